@@ -1,0 +1,98 @@
+"""The shared cost model: the predicted MSE of eq. 15 plus the threat penalty of eq. 26.
+
+Each term is written once over an array namespace (``models.ops``), so the
+greedy planner evaluates it on a NumPy batch of candidate positions and an
+optimiser evaluates the very same code on CasADi symbols.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .covariance import bearing_information, one_step_covariance, position_mse, predicted_position_mse
+from .motion import process_noise, transition_matrix
+from .ops import NUMPY, casadi_ops
+
+
+class CostModel:
+    """``J_c(pi_k) = J(pi_k) + w * sum_ij 1 / (1 - exp(-|p_j - c_i|^2 / kappa_i))``.
+
+    ``J`` is eq. 15 computed with the filter's model (F, Q from the EKF's
+    acceleration variances); ``w = threat_weight_m2`` turns the dimensionless
+    penalty of eq. 26 into m^2 (the paper works in km, so its weight is 1 km^2).
+    """
+
+    def __init__(self, scenario):
+        self.n_platforms = scenario.n_platforms
+        self.F = transition_matrix(scenario.dt_s)
+        self.Q = process_noise(scenario.dt_s, scenario.ekf_accel_var)
+        self.sigma_rad = scenario.bearing_sigma_rad
+        self.gamma = scenario.noise_exponent
+        self.threat_weight_m2 = scenario.threat_weight_m2
+        self.threats = [(t.center_m[0], t.center_m[1], t.kappa_m2) for t in scenario.threats]
+        self._casadi_greedy = None
+
+    # ------------------------------------------------------------ terms
+
+    def next_covariance(self, ops, P_prior, target_xy, px, py):
+        """``P_{k+1|k}`` from ``P_{k|k-1}`` with bearings taken at ``px, py`` (eqs. 8b-8f)."""
+        return one_step_covariance(ops, P_prior, target_xy, px, py, self.F, self.Q,
+                                   self.sigma_rad, self.gamma)
+
+    def mse_term(self, ops, P_prior, target_xy, px, py):
+        """Eq. 15: ``P_{k+1|k}(1,1) + P_{k+1|k}(3,3)``, m^2."""
+        return position_mse(ops, self.next_covariance(ops, P_prior, target_xy, px, py))
+
+    def threat_term(self, ops, px, py):
+        """Eq. 26 penalty times ``threat_weight_m2``, summed over threats and platforms."""
+        total = 0.0
+        for cx, cy, kappa in self.threats:
+            d2 = (px - cx) ** 2 + (py - cy) ** 2
+            total = total + ops.sum_last(1.0 / (1.0 - ops.exp(-d2 / kappa)))
+        return self.threat_weight_m2 * total
+
+    def greedy_cost(self, ops, P_prior, target_xy, px, py):
+        """The paper's ``J_c`` at platform coordinates ``px, py`` (eq. 26 with eq. 15)."""
+        return self.mse_term(ops, P_prior, target_xy, px, py) + self.threat_term(ops, px, py)
+
+    # ------------------------------------------------------------ numpy entry points
+
+    def greedy_costs(self, prior, positions_m) -> np.ndarray:
+        """``J_c`` for each candidate in ``positions_m`` (..., N, 2), from the prior belief.
+
+        One array computation for the whole batch, in the closed information
+        form of ``predicted_position_mse``; returns shape (...).
+        """
+        positions_m = np.asarray(positions_m, dtype=float)
+        W, Z = bearing_information(prior.position, positions_m, self.sigma_rad, self.gamma)
+        cost = predicted_position_mse(prior.P, self.F, self.Q, W, Z)  # eq. 15
+        if self.threats:
+            cost = cost + self.threat_term(NUMPY, positions_m[..., 0], positions_m[..., 1])
+        return cost
+
+    # ------------------------------------------------------------ casadi entry points
+
+    def casadi_greedy(self):
+        """A CasADi Function ``(p[2N], x[4], P[4x4]) -> (J_c, dJ_c/dp)``, built once.
+
+        ``p`` stacks the platforms as ``[x_1, y_1, x_2, y_2, ...]``, the order of eq. 19.
+        """
+        if self._casadi_greedy is None:
+            import casadi as ca
+
+            ops = casadi_ops()
+            n = self.n_platforms
+            p = ca.SX.sym("p", 2 * n)
+            x = ca.SX.sym("x", 4)
+            P = ca.SX.sym("P", 4, 4)
+            px, py = p[0::2], p[1::2]
+            J = self.greedy_cost(ops, P, (x[0], x[2]), px, py)
+            self._casadi_greedy = ca.Function("greedy_cost", [p, x, P], [J, ca.gradient(J, p)],
+                                              ["p", "x", "P"], ["J", "grad"])
+        return self._casadi_greedy
+
+    def greedy_gradient(self, prior, positions_m) -> np.ndarray:
+        """The exact gradient ``dJ_c/dp`` (N, 2) by CasADi's automatic differentiation."""
+        f = self.casadi_greedy()
+        _, grad = f(np.asarray(positions_m, dtype=float).reshape(-1), prior.x, prior.P)
+        return np.asarray(grad).reshape(-1, 2)

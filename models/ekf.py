@@ -1,0 +1,74 @@
+"""The extended Kalman filter of paper eqs. 8a-8f and 12, for bearings only."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bearings import bearings as bearing_model
+from .bearings import wrap_angle
+from .covariance import joseph_update, measurement_model, predict_covariance
+from .motion import POSITION_INDEX, process_noise, transition_matrix
+from .ops import NUMPY
+
+
+@dataclass(frozen=True, eq=False)
+class Belief:
+    """A Gaussian belief: mean ``x`` (4,) as ``[x, xdot, y, ydot]`` and covariance ``P`` (4, 4)."""
+
+    x: np.ndarray
+    P: np.ndarray
+
+    def __post_init__(self):
+        for name in ("x", "P"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def position(self) -> np.ndarray:
+        """The mean position ``[x, y]`` in metres."""
+        return self.x[list(POSITION_INDEX)]
+
+    @property
+    def position_mse(self) -> float:
+        """Trace of the position block of P (the eq. 15 functional), m^2."""
+        return float(self.P[0, 0] + self.P[2, 2])
+
+
+class EKF:
+    """The filter a scenario prescribes: F and Q from ``dt_s`` and ``ekf_accel_var``,
+    bearing noise from ``bearing_sigma_rad`` and ``noise_exponent``.
+
+    Methods are pure: they return a new ``Belief`` and keep no state.
+    """
+
+    def __init__(self, scenario):
+        self.F = transition_matrix(scenario.dt_s)
+        self.Q = process_noise(scenario.dt_s, scenario.ekf_accel_var)
+        self.sigma_rad = scenario.bearing_sigma_rad
+        self.gamma = scenario.noise_exponent
+        self.initial = Belief(scenario.ekf_state0, scenario.ekf_cov0)  # eq. 12
+
+    def predict(self, belief: Belief) -> Belief:
+        """Eqs. 8a-8b: ``x_{k+1|k}, P_{k+1|k}``."""
+        return Belief(self.F @ belief.x, predict_covariance(NUMPY, belief.P, self.F, self.Q))
+
+    def update(self, belief: Belief, bearings_rad, positions_m) -> Belief:
+        """Eqs. 8c-8f with the Joseph form; the innovation is wrapped to [-pi, pi).
+
+        H and R are evaluated at the prior mean (eqs. 9-10) and ``positions_m``
+        (N, 2), the platforms that took ``bearings_rad`` (N,).
+        """
+        positions_m = np.asarray(positions_m, dtype=float)
+        H, r_var = self.measurement(belief.position, positions_m)
+        innovation = wrap_angle(np.asarray(bearings_rad) - bearing_model(belief.position, positions_m))  # eq. 8e
+        P, K = joseph_update(NUMPY, belief.P, H, r_var)  # eqs. 8d, 8f
+        P = 0.5 * (P + P.T)
+        return Belief(belief.x + K @ innovation, P)  # eq. 8c
+
+    def measurement(self, target_xy, positions_m):
+        """H (eq. 9) and diag R (eq. 7) at ``target_xy`` for platforms at ``positions_m``."""
+        return measurement_model(NUMPY, target_xy, positions_m[..., 0], positions_m[..., 1],
+                                 self.sigma_rad, self.gamma)

@@ -1,0 +1,323 @@
+"""Scenarios: a frozen dataclass in SI units and its TOML loader.
+
+Every quantity inside a ``Scenario`` is SI (metres, seconds, radians, m^2).
+A scenario file may give a field whose name ends in a unit in another unit by
+changing the suffix (``d_min_km = 0.5`` for ``d_min_m``); the conversion
+happens once, here, at load time.  Arrays of one dimension may carry a suffix
+too (``platform_positions0_km``, ``platform_headings0_deg``).  States,
+covariances and acceleration variances mix dimensions, so they are SI only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScenarioError
+
+UNITS = {
+    "length": {"m": 1.0, "km": 1e3},
+    "area": {"m2": 1.0, "km2": 1e6},
+    "angle": {"rad": 1.0, "deg": math.pi / 180.0},
+    "time": {"s": 1.0, "ms": 1e-3, "min": 60.0},
+    "speed": {"mps": 1.0, "kmps": 1e3, "kmh": 1.0 / 3.6},
+}
+
+# canonical field -> (base name in a file, dimension); a field whose canonical
+# name carries no suffix (the arrays) is SI when written without one.
+UNIT_FIELDS = {
+    "dt_s": ("dt", "time"),
+    "speed_mps": ("speed", "speed"),
+    "max_turn_rad": ("max_turn", "angle"),
+    "d_min_m": ("d_min", "length"),
+    "threat_weight_m2": ("threat_weight", "area"),
+    "bearing_sigma_rad": ("bearing_sigma", "angle"),
+    "fd_step_m": ("fd_step", "length"),
+    "platform_positions0": ("platform_positions0", "length"),
+    "platform_headings0": ("platform_headings0", "angle"),
+}
+THREAT_UNIT_FIELDS = {"center_m": ("center", "length"), "kappa_m2": ("kappa", "area")}
+
+MIN_START_RANGE_M = 1.0  # a platform closer than this to the target "starts on it"
+
+
+def _frozen_array(value, shape=None) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"has shape {arr.shape}, expected {shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Threat:
+    """A threat at ``center_m`` (2,) with risk parameter ``kappa_m2`` (eq. 26)."""
+
+    center_m: np.ndarray
+    kappa_m2: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "center_m", _frozen_array(self.center_m))
+        object.__setattr__(self, "kappa_m2", float(self.kappa_m2))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One tracking problem, in SI units; validated on construction.
+
+    Arrays: ``target_state0`` and ``ekf_state0`` are ``[x, xdot, y, ydot]``
+    (m, m/s); ``ekf_cov0`` is 4x4 in the same units squared;
+    ``target_accel_var`` and ``ekf_accel_var`` are ``(q^x, q^y)`` in m^2/s^4;
+    ``platform_positions0`` is (N, 2) metres; ``platform_headings0`` is (N,)
+    radians (default: each platform pointing at the initial estimate).
+    """
+
+    name: str
+    dt_s: float
+    steps: int
+    target_state0: np.ndarray
+    platform_positions0: np.ndarray
+    speed_mps: float
+    max_turn_rad: float
+    d_min_m: float
+    bearing_sigma_rad: float
+    ekf_state0: np.ndarray
+    ekf_cov0: np.ndarray
+    target_accel_var: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    platform_headings0: np.ndarray | None = None
+    threats: tuple[Threat, ...] = ()
+    threat_weight_m2: float = 1e6
+    noise_exponent: float = 0.0
+    ekf_accel_var: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    fd_step_m: float = 1.0
+    description: str = ""
+
+    def __post_init__(self):
+        _normalise(self)
+        _validate(self)
+
+    @property
+    def n_platforms(self) -> int:
+        return self.platform_positions0.shape[0]
+
+    def replace(self, **changes) -> "Scenario":
+        """``dataclasses.replace``, validated again."""
+        return dataclasses.replace(self, **changes)
+
+
+def _set(s, name, value):
+    object.__setattr__(s, name, value)
+
+
+def _normalise(s: Scenario) -> None:
+    """Turn inputs into read-only float arrays of the documented shapes."""
+    shapes = {
+        "target_state0": (4,),
+        "ekf_state0": (4,),
+        "ekf_cov0": (4, 4),
+    }
+    for name, shape in shapes.items():
+        _with_field(name, lambda n=name, sh=shape: _set(s, n, _frozen_array(getattr(s, n), sh)))
+    for name in ("target_accel_var", "ekf_accel_var"):
+        _with_field(name, lambda n=name: _set(s, n, _frozen_array(np.broadcast_to(np.asarray(getattr(s, n), float), (2,)))))
+    _with_field("platform_positions0", lambda: _set(s, "platform_positions0", _positions(s.platform_positions0)))
+    n = s.platform_positions0.shape[0]
+    if s.platform_headings0 is None:
+        d = s.ekf_state0[[0, 2]] - s.platform_positions0
+        _set(s, "platform_headings0", _frozen_array(np.arctan2(d[:, 1], d[:, 0])))
+    else:
+        _with_field("platform_headings0", lambda: _set(s, "platform_headings0", _frozen_array(s.platform_headings0, (n,))))
+    for name in ("dt_s", "speed_mps", "max_turn_rad", "d_min_m", "bearing_sigma_rad",
+                 "threat_weight_m2", "noise_exponent", "fd_step_m"):
+        _with_field(name, lambda n=name: _set(s, n, _scalar(getattr(s, n))))
+    _with_field("steps", lambda: _set(s, "steps", _whole(s.steps)))
+    _with_field("threats", lambda: _set(s, "threats", tuple(_threat(t) for t in s.threats)))
+
+
+def _with_field(name, fn):
+    try:
+        fn()
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ScenarioError):
+            raise
+        raise ScenarioError(name, str(exc)) from None
+
+
+def _positions(value) -> np.ndarray:
+    arr = _frozen_array(value)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
+        raise ValueError(f"has shape {arr.shape}, expected (N, 2) with N >= 1")
+    return arr
+
+
+def _scalar(value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"must be a number, got {value!r}")
+    return float(value)
+
+
+def _whole(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"must be a whole number, got {value!r}")
+    return int(value)
+
+
+def _threat(value) -> Threat:
+    if isinstance(value, Threat):
+        return value
+    if isinstance(value, dict):
+        return Threat(**value)
+    raise ValueError(f"each threat must be a table with center_m and kappa_m2, got {value!r}")
+
+
+def _check(ok: bool, name: str, problem: str) -> None:
+    if not ok:
+        raise ScenarioError(name, problem)
+
+
+def _validate(s: Scenario) -> None:
+    """Reject what no tracking problem can mean; each failure names its field."""
+    for name in ("target_state0", "ekf_state0", "ekf_cov0", "target_accel_var", "ekf_accel_var",
+                 "platform_positions0", "platform_headings0", "dt_s", "speed_mps", "max_turn_rad",
+                 "d_min_m", "bearing_sigma_rad", "threat_weight_m2", "noise_exponent", "fd_step_m"):
+        _check(bool(np.all(np.isfinite(getattr(s, name)))), name, "is not finite (NaN or inf)")
+    for name in ("dt_s", "speed_mps", "d_min_m", "bearing_sigma_rad", "fd_step_m"):
+        _check(getattr(s, name) > 0, name, f"must be positive, got {getattr(s, name)}")
+    _check(0 < s.max_turn_rad <= math.pi, "max_turn_rad",
+           f"must lie in (0, pi] rad, got {s.max_turn_rad}")
+    _check(s.steps >= 1, "steps", f"must be at least 1, got {s.steps}")
+    _check(s.noise_exponent >= 0, "noise_exponent", f"must be >= 0, got {s.noise_exponent}")
+    _check(s.threat_weight_m2 >= 0, "threat_weight_m2", f"must be >= 0, got {s.threat_weight_m2}")
+    for name in ("target_accel_var", "ekf_accel_var"):
+        v = getattr(s, name)
+        _check(bool(np.all(v >= 0)), name, f"a variance cannot be negative, got {v.tolist()}")
+    _check_covariance(s.ekf_cov0)
+    for i, t in enumerate(s.threats):
+        _check(t.center_m.shape == (2,), f"threats[{i}].center_m", f"has shape {t.center_m.shape}, expected (2,)")
+        _check(bool(np.all(np.isfinite(t.center_m))), f"threats[{i}].center_m", "is not finite")
+        _check(t.kappa_m2 > 0 and math.isfinite(t.kappa_m2), f"threats[{i}].kappa_m2",
+               f"must be positive, got {t.kappa_m2}")
+    for label, state in (("target_state0", s.target_state0), ("ekf_state0", s.ekf_state0)):
+        r = np.hypot(*(s.platform_positions0 - state[[0, 2]]).T)
+        i = int(np.argmin(r))
+        _check(r[i] >= MIN_START_RANGE_M, "platform_positions0",
+               f"platform {i} starts on the target ({r[i]:.3g} m from {label}; need >= {MIN_START_RANGE_M} m)")
+
+
+def _check_covariance(P: np.ndarray) -> None:
+    _check(bool(np.allclose(P, P.T, rtol=1e-9, atol=0.0)), "ekf_cov0", "is not symmetric")
+    _check(bool(np.all(np.diag(P) >= 0)), "ekf_cov0",
+           f"a variance cannot be negative, diagonal is {np.diag(P).tolist()}")
+    _check(bool(np.linalg.eigvalsh(P).min() > 0), "ekf_cov0", "is not positive definite")
+
+
+# ---------------------------------------------------------------- loading
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``models/scenarios``."""
+    folder = resources.files("models") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(path_or_name) -> Scenario:
+    """Load a scenario from a TOML file, or by the name of a shipped one.
+
+    Raises ``ScenarioError`` (a ``ValueError``) whose message names the file,
+    the field and what is wrong.
+    """
+    path = Path(path_or_name)
+    if path.is_file():
+        return _load_file(path, str(path))
+    name = str(path_or_name)
+    shipped = resources.files("models") / "scenarios" / f"{name}.toml"
+    if shipped.is_file():
+        return _load_file(shipped, f"{name} (shipped)")
+    raise ScenarioError("scenario", f"not a file and not a shipped scenario "
+                        f"(shipped: {', '.join(shipped_scenarios())})", source=name)
+
+
+def _load_file(path, source: str) -> Scenario:
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("toml", f"syntax error: {exc}", source=source) from None
+    except OSError as exc:
+        raise ScenarioError("file", f"cannot be read: {exc.strerror}", source=source) from None
+    try:
+        return scenario_from_dict(data, default_name=Path(str(path)).stem)
+    except ScenarioError as exc:
+        raise exc.at(source) from None
+
+
+def scenario_from_dict(data: dict, default_name: str = "scenario") -> Scenario:
+    """Build a ``Scenario`` from a file's table, converting unit suffixes to SI."""
+    known = {f.name for f in dataclasses.fields(Scenario)}
+    kwargs = _convert_units(data, known, UNIT_FIELDS, prefix="")
+    if "threats" in kwargs:
+        threats = kwargs["threats"]
+        if not isinstance(threats, list):
+            raise ScenarioError("threats", "must be an array of tables ([[threats]])")
+        kwargs["threats"] = tuple(_threat_from_dict(t, i) for i, t in enumerate(threats))
+    kwargs.setdefault("name", default_name)
+    missing = sorted(n for n in known if n not in kwargs and not _has_default(n))
+    if missing:
+        raise ScenarioError(missing[0], "is required but missing")
+    return Scenario(**kwargs)
+
+
+def _has_default(name: str) -> bool:
+    f = {f.name: f for f in dataclasses.fields(Scenario)}[name]
+    return f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+
+
+def _threat_from_dict(table, i: int) -> Threat:
+    where = f"threats[{i}]."
+    if not isinstance(table, dict):
+        raise ScenarioError(f"threats[{i}]", "must be a table with center_m and kappa_m2")
+    kwargs = _convert_units(table, set(THREAT_UNIT_FIELDS), THREAT_UNIT_FIELDS, prefix=where)
+    for name in THREAT_UNIT_FIELDS:
+        if name not in kwargs:
+            raise ScenarioError(where + name, "is required but missing")
+    try:
+        return Threat(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"threats[{i}]", str(exc)) from None
+
+
+def _convert_units(table: dict, known: set, unit_fields: dict, prefix: str) -> dict:
+    """Map file keys to canonical fields, multiplying by the unit factor once."""
+    by_base = {base: (canon, dim) for canon, (base, dim) in unit_fields.items()}
+    out: dict = {}
+    for key, value in table.items():
+        canon, factor = _resolve_key(key, known, by_base, prefix)
+        if canon in out:
+            raise ScenarioError(prefix + key, f"gives {prefix + canon} a second time")
+        out[canon] = value if factor == 1.0 else _scale(value, factor, prefix + key)
+    return out
+
+
+def _resolve_key(key: str, known: set, by_base: dict, prefix: str):
+    if key in known:
+        return key, 1.0
+    for base, (canon, dim) in by_base.items():
+        if key.startswith(base + "_"):
+            suffix = key[len(base) + 1:]
+            if suffix in UNITS[dim]:
+                return canon, UNITS[dim][suffix]
+            raise ScenarioError(prefix + key, f"unknown unit suffix '{suffix}' for {prefix + canon} "
+                                f"(use one of: {', '.join(UNITS[dim])})")
+    raise ScenarioError(prefix + key, "unknown key")
+
+
+def _scale(value, factor: float, key: str):
+    try:
+        return (np.asarray(value, dtype=float) * factor).tolist()
+    except (TypeError, ValueError):
+        raise ScenarioError(key, f"must be a number or an array of numbers, got {value!r}") from None

@@ -1,0 +1,90 @@
+"""The Planner interface: what a planner is handed each step, and what it returns."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from models import Belief, CostModel, InputError, Scenario
+
+# The one status vocabulary of every planner (tables never special-case a solver).
+OK = "ok"  # solved as asked
+INACCURATE = "inaccurate"  # solved, but only to a loose tolerance ("almost solved")
+FALLBACK = "fallback"  # the planner's own method failed; a fallback heading was returned
+FAILED = "failed"  # no usable plan; the previous headings were kept
+STATUSES = (OK, INACCURATE, FALLBACK, FAILED)
+
+
+@dataclass(frozen=True, eq=False)
+class PlanRequest:
+    """Everything a planner may know at step k (arrays are read-only).
+
+    ``prior`` is ``(x_{k|k-1}, P_{k|k-1})``, ``posterior`` is ``(x_{k|k}, P_{k|k})``
+    after the bearings taken at ``positions_m`` (N, 2); ``headings_rad`` (N,) are
+    the headings flown into those positions (the turn-rate reference).
+    """
+
+    step: int
+    prior: Belief
+    posterior: Belief
+    positions_m: np.ndarray
+    headings_rad: np.ndarray
+    scenario: Scenario
+    cost: CostModel
+
+    def __post_init__(self):
+        for name in ("positions_m", "headings_rad"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planner's answer: the next heading of each platform, and how it got there.
+
+    ``planned_positions_m`` (H, N, 2) are the positions the planner expects to
+    visit, when it plans ahead; ``objective`` is its own objective value at the
+    returned plan (NaN if it has none); ``status`` is one of ``STATUSES``.
+    """
+
+    headings_rad: np.ndarray
+    status: str = OK
+    objective: float = float("nan")
+    planned_positions_m: np.ndarray | None = None
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    diagnostics: dict = field(default_factory=dict)
+
+
+class Planner:
+    """Base class: subclasses set ``name``, ``description``, an ``Options`` dataclass,
+    and implement ``plan``.
+
+    ``Planner(**options)`` validates the options (unknown ones are an
+    ``InputError``); ``reset(scenario, seed)`` is called once before each run;
+    ``plan(request)`` must not modify the request.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+
+    @dataclass(frozen=True)
+    class Options:
+        pass
+
+    def __init__(self, **options: Any):
+        try:
+            self.options = self.Options(**options)
+        except TypeError as exc:
+            known = ", ".join(f.name for f in dataclasses.fields(self.Options)) or "none"
+            raise InputError(f"planner {self.name or type(self).__name__}: {exc} (options: {known})") from None
+
+    def reset(self, scenario: Scenario, seed: int = 0) -> None:
+        """Prepare for a run on ``scenario``; ``seed`` fixes any randomness of the planner."""
+
+    def plan(self, request: PlanRequest) -> Plan:
+        raise NotImplementedError

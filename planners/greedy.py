@@ -1,0 +1,58 @@
+"""The paper's greedy steering: normalised finite-difference gradient descent (eqs. 16-24)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from models import InputError
+
+from .base import OK, Plan, Planner, PlanRequest
+
+
+class GreedyPlanner(Planner):
+    """Each platform heads down the gradient of ``J_c`` (eq. 26 with eq. 15) at its
+    current position, with J evaluated from the filter's prior ``(x_{k|k-1},
+    P_{k|k-1})``, H and R at the perturbed positions.
+
+    ``gradient="fd"`` (default) is the paper's forward difference with step
+    ``fd_step_m`` (eqs. 20-21); ``"exact"`` is CasADi's automatic derivative of
+    the same cost.  Where a platform's gradient is zero its heading is kept.
+    The safety layer is applied by the simulator, as for every planner.
+    """
+
+    name = "greedy"
+    description = "paper's normalised finite-difference gradient steering (eqs. 16-24)"
+
+    @dataclass(frozen=True)
+    class Options:
+        gradient: str = "fd"  # "fd" (paper, eqs. 20-22) or "exact" (CasADi AD)
+
+        def __post_init__(self):
+            if self.gradient not in ("fd", "exact"):
+                raise InputError(f"planner greedy: gradient must be 'fd' or 'exact', got {self.gradient!r}")
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        n = scenario.n_platforms
+        # row 0: pi_k; row i: pi_k + delta_i (eq. 21), coordinates ordered x_1, y_1, x_2, ...
+        offsets = np.zeros((2 * n + 1, 2 * n))
+        offsets[1:] = scenario.fd_step_m * np.eye(2 * n)
+        self._offsets = offsets.reshape(2 * n + 1, n, 2)
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        cost = request.cost
+        if self.options.gradient == "fd":
+            J = cost.greedy_costs(request.prior, request.positions_m + self._offsets)
+            alpha = (J[1:] - J[0]).reshape(-1, 2)  # eq. 22; the 1/delta is absorbed (eq. 24)
+            objective = J[0]
+        else:
+            alpha = cost.greedy_gradient(request.prior, request.positions_m)
+            objective = float(cost.greedy_costs(request.prior, request.positions_m))
+        # u_i = -v T alpha_i / |alpha_i| (eqs. 16-17, 23-24): only the direction matters
+        moving = (alpha != 0.0).any(axis=1)
+        headings = np.where(moving, np.arctan2(-alpha[:, 1], -alpha[:, 0]), request.headings_rad)
+        return Plan(headings, OK, float(objective), iterations=1,
+                    solve_time_s=time.perf_counter() - start)
