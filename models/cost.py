@@ -48,7 +48,8 @@ class CostModel:
         total = 0.0
         for cx, cy, kappa in self.threats:
             d2 = (px - cx) ** 2 + (py - cy) ** 2
-            total = total + ops.sum_last(1.0 / (1.0 - ops.exp(-d2 / kappa)))
+            # 1 / (1 - exp(-d2/kappa)) = -1 / expm1(-d2/kappa), accurate near the threat
+            total = total + ops.sum_last(-1.0 / ops.expm1(d2 * (-1.0 / kappa)))
         return self.threat_weight_m2 * total
 
     def greedy_cost(self, ops, P_prior, target_xy, px, py):

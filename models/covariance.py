@@ -63,27 +63,28 @@ def one_step_covariance(ops, P_prior, target_xy, px, py, F, Q, sigma_rad, gamma)
 # The planners' cost needs only the trace of the position block of P_{k+1|k},
 # for many candidate platform positions and one prior.  Bearings inform only
 # the position, so the update is fixed by the 2x2 position information
-#   M = H^T R^-1 H (position block) = 1/2 [[W - Zr, -Zi], [-Zi, W + Zr]],
-# with W = sum_i w_i, Zr + j Zi = sum_i w_i exp(2j theta_i), w_i = 1/(sigma^2 r_i^(2+gamma))
-# (eqs. 7 and 9).  ``predicted_position_mse`` evaluates eq. 15 from (W, Z) in
-# closed form, a handful of array operations for a whole batch; tests pin it to
-# ``one_step_covariance`` (the Joseph form), which is what CasADi differentiates.
+# M = H^T R^-1 H (eqs. 7 and 9, position rows and columns).
+# ``predicted_position_mse`` evaluates eq. 15 from M in closed form, a handful
+# of array operations for a whole batch; tests pin it to ``one_step_covariance``
+# (the Joseph form), which is what CasADi differentiates.
 
 
 def bearing_information(target_xy, positions_m, sigma_rad: float, gamma: float):
-    """``(W, Z)``: the position information of the bearings from ``positions_m``
-    (..., N, 2) to ``target_xy`` (2,), summed over the platforms, in 1/m^2.
+    """The position information ``M = sum_i h_i h_i^T / R_ii`` of the bearings from
+    ``positions_m`` (..., N, 2) to ``target_xy`` (2,), in the form ``(W, Z)``:
+    ``M = 1/2 [[W - Re Z, -Im Z], [-Im Z, W + Re Z]]``, 1/m^2, both of shape (...).
 
-    ``W`` is real, ``Z = Zr + j Zi`` complex, both of shape (...).
+    With ``w_i = 1 / (sigma^2 r_i^(2+gamma))`` (eqs. 7, 9) and ``theta_i`` the
+    bearing, ``W = sum_i w_i`` and ``Z = sum_i w_i exp(2j theta_i)``.
     """
     d = np.asarray(target_xy, dtype=float) - positions_m  # eq. 10
     z2 = np.ascontiguousarray(d).view(complex)[..., 0] ** 2  # r^2 exp(2j theta)
     r2 = np.abs(z2)
-    w_r2 = r2 ** -(2.0 + gamma / 2.0) / sigma_rad**2  # w_i / r_i^2
+    w_r2 = r2 ** -(2.0 + gamma / 2.0) * (1.0 / sigma_rad**2)  # w_i / r_i^2
     return (w_r2 * r2).sum(axis=-1), (w_r2 * z2).sum(axis=-1)
 
 
-def predicted_position_mse(P, F, Q, W, Z):
+def predicted_position_mse(P, F, Q, W, Z) -> np.ndarray:
     """Eq. 15, ``tr_pos P_{k+1|k}``, from a prior ``P`` (4x4) and the bearing
     information ``(W, Z)`` of ``bearing_information`` (any batch shape).
 
@@ -91,28 +92,28 @@ def predicted_position_mse(P, F, Q, W, Z):
     ``P_{k|k} = P - U M (I + C M)^-1 U^T`` (eq. 8d by the push-through identity), so
     ``tr_pos P_{k+1|k} = J_inf + tr(S (I + M~)^-1)`` with ``S = L^-1 A^T A L^-T`` and
     ``J_inf = tr_pos(F P F^T + Q) - tr S`` (the MSE if the position were known).
-    ``I + M~ = [[p, q], [q, r]]`` is affine in ``(W, Zr, Zi)``, and so is the numerator.
+    ``I + M~ = [[p, q], [q, r]]`` and ``tr(S adj(I + M~))`` are affine in ``(W, Z)``.
     """
     (c00, _, c02, _), _, (_, _, c22, _), _ = P.tolist()
-    l00 = c00**0.5  # Cholesky of the position block
+    l00 = c00**0.5  # Cholesky factor of the position block C
     l10 = c02 / l00
     l11 = (c22 - l10 * l10) ** 0.5
     FP = F @ P
     (a00, _, a01, _), _, (a10, _, a11, _), _ = FP.tolist()
-    # columns of L^-1 A^T, by forward substitution
-    b00, b01 = a00 / l00, a10 / l00
+    b00, b01 = a00 / l00, a10 / l00  # L^-1 A^T by forward substitution
     b10, b11 = (a01 - l10 * b00) / l11, (a11 - l10 * b01) / l11
     s00, s01, s11 = b00 * b00 + b01 * b01, b00 * b10 + b01 * b11, b10 * b10 + b11 * b11
-    pred = FP @ F.T + Q
+    pred = FP @ F.T + Q  # eq. 8b without the update
     j_inf = pred[0, 0] + pred[2, 2] - s00 - s11
-    # M~ = L^T M L with M = 1/2 [[W - Zr, -Zi], [-Zi, W + Zr]], as linear forms in (W, Zr, Zi)
-    coef = 0.5 * np.array([
-        [l00 * l00 + l10 * l10, l10 * l10 - l00 * l00, -2.0 * l00 * l10],  # M~_00
-        [l11 * l10, l11 * l10, -l11 * l00],  # M~_01
-        [l11 * l11, l11 * l11, 0.0],  # M~_11
-    ])
-    coef = np.vstack([coef, s11 * coef[0] - 2.0 * s01 * coef[1] + s00 * coef[2]])
-    const = np.array([1.0, 0.0, 1.0, s00 + s11])  # p = 1 + M~_00, r = 1 + M~_11
-    pqrn = const + W[..., None] * coef[:, 0] + np.asarray(Z)[..., None].view(float) @ coef[:, 1:].T
-    p, q, r, num = pqrn[..., 0], pqrn[..., 1], pqrn[..., 2], pqrn[..., 3]
-    return j_inf + num / (p * r - q * q)
+    # M~ entries as linear forms in (Mxx, Mxy, Myy) ...
+    m00 = (l00 * l00, 2.0 * l00 * l10, l10 * l10)
+    m01 = (0.0, l11 * l00, l11 * l10)
+    m11 = (0.0, 0.0, l11 * l11)
+    num = tuple(s11 * u - 2.0 * s01 * v + s00 * w for u, v, w in zip(m00, m01, m11))
+    # ... and in (W, Re Z, Im Z), with Mxx = (W - Re Z)/2, Mxy = -Im Z/2, Myy = (W + Re Z)/2
+    coef = np.array([[0.5 * (c[0] + c[2]), 0.5 * (c[2] - c[0]), -0.5 * c[1]] for c in (m00, m01, m11, num)])
+    pqrn = W[..., None] * coef[:, 0] + np.asarray(Z)[..., None].view(float) @ coef[:, 1:].T
+    p = 1.0 + pqrn[..., 0]
+    q = pqrn[..., 1]
+    r = 1.0 + pqrn[..., 2]
+    return j_inf + (s00 + s11 + pqrn[..., 3]) / (p * r - q * q)

@@ -32,6 +32,7 @@ class Ops:
     entry: Callable[[Any, int, int], Any]  # matrix entry (i, j) of (..., n, n)
     sqrt: Callable[[Any], Any]
     exp: Callable[[Any], Any]
+    expm1: Callable[[Any], Any]  # exp(x) - 1, accurate for small x
     power: Callable[[Any, float], Any]
     zeros_like: Callable[[Any], Any]
     eye: Callable[[int], Any]
@@ -53,6 +54,7 @@ NUMPY = Ops(
     entry=lambda a, i, j: a[..., i, j],
     sqrt=np.sqrt,
     exp=np.exp,
+    expm1=np.expm1,
     power=np.power,
     zeros_like=np.zeros_like,
     eye=np.eye,
@@ -77,6 +79,7 @@ def casadi_ops() -> Ops:
         entry=lambda a, i, j: a[i, j],
         sqrt=ca.sqrt,
         exp=ca.exp,
+        expm1=ca.expm1,
         power=lambda a, p: a**p,
         zeros_like=lambda a: ca.DM.zeros(*a.shape) if isinstance(a, ca.DM) else 0 * a,
         eye=lambda n: ca.DM.eye(n),

@@ -26,34 +26,76 @@ def step_positions(positions_m, headings_rad, speed_mps: float, dt_s: float) -> 
     return np.asarray(positions_m, dtype=float) + u
 
 
+def _next_distance(positions_m, headings_rad, center_m, step_m: float) -> np.ndarray:
+    nxt = step_positions(positions_m, headings_rad, step_m, 1.0) - np.asarray(center_m, dtype=float)
+    return np.hypot(nxt[:, 0], nxt[:, 1])
+
+
+def clear_arc(positions_m, center_m, d_min_m: float, step_m: float):
+    """The headings whose next position is outside the ``d_min_m`` circle around
+    ``center_m`` form the arc ``|psi - away| <= half``; returns ``(away, half)`` (N,).
+
+    ``away`` points from the centre through the platform.  ``half`` is ``pi``
+    when every heading is clear and NaN when none is.
+    """
+    d = np.asarray(positions_m, dtype=float) - np.asarray(center_m, dtype=float)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    away = np.arctan2(d[:, 1], d[:, 0])
+    # |d + L u|^2 >= d_min^2  <=>  cos(psi - away) >= rho
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (d_min_m**2 - dist**2 - step_m**2) / (2.0 * step_m * dist)
+    half = np.where(rho > 1.0, np.nan, np.arccos(np.clip(rho, -1.0, 1.0)))
+    return away, half
+
+
 def rotate_for_clearance(positions_m, headings_rad, center_m, d_min_m: float, step_m: float):
     """Section 4.1: rotate each heading by the least angle that keeps ``p + u`` outside
     the ``d_min_m`` circle around ``center_m``.
 
     A heading whose next position lies outside the circle (or on it, up to
-    ``CLEARANCE_RTOL``) is kept.
-    Otherwise it is turned onto the nearer of the two headings that land on the
-    circle; if no reachable point is on or outside it, the platform heads
-    straight away from the centre.  Returns ``(headings, rotated)``.
+    ``CLEARANCE_RTOL``) is kept.  Otherwise it is turned onto the nearer of the
+    two headings that land on the circle; if no reachable point is on or
+    outside it, the platform heads straight away from the centre.
+    Returns ``(headings, rotated)``.
     """
-    positions_m = np.asarray(positions_m, dtype=float)
     headings = np.array(headings_rad, dtype=float)
-    d = positions_m - np.asarray(center_m, dtype=float)  # from centre to platform
-    dist = np.hypot(d[:, 0], d[:, 1])
-    nxt = step_positions(positions_m, headings, step_m, 1.0) - center_m
-    inside = np.hypot(nxt[:, 0], nxt[:, 1]) < d_min_m * (1.0 - CLEARANCE_RTOL)
+    inside = _next_distance(positions_m, headings, center_m, step_m) < d_min_m * (1.0 - CLEARANCE_RTOL)
     if not inside.any():
         return headings, inside
-    away = np.arctan2(d[:, 1], d[:, 0])
-    # |d + L u|^2 = d_min^2  <=>  cos(psi - away) = rho
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = (d_min_m**2 - dist**2 - step_m**2) / (2.0 * step_m * dist)
-    half = np.arccos(np.clip(rho, -1.0, 1.0))
+    away, half = clear_arc(positions_m, center_m, d_min_m, step_m)
     plus, minus = away + half, away - half
     nearer = np.where(np.abs(wrap_angle(plus - headings)) <= np.abs(wrap_angle(minus - headings)),
                       plus, minus)
-    on_circle = np.where(rho > 1.0, away, nearer)  # rho > 1: no reachable point outside
+    on_circle = np.where(np.isnan(half), away, nearer)
     return np.where(inside, wrap_angle(on_circle), headings), inside
+
+
+def recover_clearance(positions_m, previous_rad, headings_rad, center_m, d_min_m: float,
+                      step_m: float, max_turn_rad: float):
+    """After the clamp: where a heading breaks clearance although some heading within
+    the turn limit keeps it, take the clear, turn-feasible heading nearest to it.
+
+    The paper's rotate-then-clamp can miss such a heading when the least
+    rotation lies beyond the turn limit on one side and a clear heading lies
+    within it on the other.  Returns ``(headings, recovered)``.
+    """
+    headings = np.array(headings_rad, dtype=float)
+    breach = _next_distance(positions_m, headings, center_m, step_m) < d_min_m * (1.0 - CLEARANCE_RTOL)
+    recovered = np.zeros_like(breach)
+    if not breach.any():
+        return headings, recovered
+    previous_rad = np.asarray(previous_rad, dtype=float)
+    away, half = clear_arc(positions_m, center_m, d_min_m, step_m)
+    for i in np.flatnonzero(breach & ~np.isnan(half)):
+        candidates = [away[i] + half[i], away[i] - half[i],
+                      previous_rad[i] + max_turn_rad, previous_rad[i] - max_turn_rad]
+        ok = [c for c in candidates
+              if abs(wrap_angle(c - previous_rad[i])) <= max_turn_rad * (1.0 + 1e-12)
+              and abs(wrap_angle(c - away[i])) <= half[i] * (1.0 + 1e-12)]
+        if ok:
+            headings[i] = wrap_angle(min(ok, key=lambda c: abs(wrap_angle(c - headings[i]))))
+            recovered[i] = True
+    return headings, recovered
 
 
 def clamp_turn(previous_rad, headings_rad, max_turn_rad: float):
@@ -72,22 +114,28 @@ class SafetyResult:
     headings: np.ndarray  # (N,) headings actually flown, rad
     rotated: np.ndarray  # (N,) clearance rotation applied
     clamped: np.ndarray  # (N,) turn-rate clamp applied
+    recovered: np.ndarray  # (N,) a clear heading within the turn limit replaced a breach
     violated: np.ndarray  # (N,) next position inside d_min of the centre after the clamp
     clearance_m: np.ndarray  # (N,) distance of the next position from the centre
 
     @property
     def intervened(self) -> np.ndarray:
-        return self.rotated | self.clamped
+        return self.rotated | self.clamped | self.recovered
 
 
 def apply_safety(positions_m, previous_rad, headings_rad, center_m, scenario) -> SafetyResult:
     """Clearance rotation around ``center_m`` (the predicted target position
-    ``x_{k+1|k}``), then the turn-rate clamp relative to ``previous_rad``.
+    ``x_{k+1|k}``), then the turn-rate clamp relative to ``previous_rad`` (it
+    wins), then ``recover_clearance`` where the clamp broke a clearance that the
+    turn limit allows.  A clearance that no turn-feasible heading keeps is
+    reported in ``violated``.
     """
     step_m = scenario.speed_mps * scenario.dt_s
-    headings, rotated = rotate_for_clearance(positions_m, headings_rad, center_m, scenario.d_min_m, step_m)
-    headings, clamped = clamp_turn(previous_rad, headings, scenario.max_turn_rad)
-    nxt = step_positions(positions_m, headings, step_m, 1.0) - np.asarray(center_m, dtype=float)
-    clearance = np.hypot(nxt[:, 0], nxt[:, 1])
-    violated = clearance < scenario.d_min_m * (1.0 - CLEARANCE_RTOL)
-    return SafetyResult(headings, rotated, clamped, violated, clearance)
+    d_min, max_turn = scenario.d_min_m, scenario.max_turn_rad
+    headings, rotated = rotate_for_clearance(positions_m, headings_rad, center_m, d_min, step_m)
+    headings, clamped = clamp_turn(previous_rad, headings, max_turn)
+    headings, recovered = recover_clearance(positions_m, previous_rad, headings, center_m, d_min,
+                                            step_m, max_turn)
+    clearance = _next_distance(positions_m, headings, center_m, step_m)
+    violated = clearance < d_min * (1.0 - CLEARANCE_RTOL)
+    return SafetyResult(headings, rotated, clamped, recovered, violated, clearance)

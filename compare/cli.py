@@ -1,0 +1,176 @@
+"""The ``aoa-compare`` command line (also ``python -m compare``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from pathlib import Path
+
+from tqdm import tqdm
+
+from models import InputError, load_scenario, shipped_scenarios
+from planners import make_planner, planner_class, planner_names
+
+from . import plots
+from .results import csv_text, run_rows, write_atomic
+from .simulate import simulate
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and status 2."""
+
+    def error(self, message):
+        raise InputError(f"{self.prog}: {message}")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0:50"`` (a half-open range), ``"7"`` or ``"1,3,5"`` -> a list of seeds."""
+    try:
+        if ":" in text:
+            lo, hi = (int(v) for v in text.split(":"))
+            seeds = list(range(lo, hi))
+        else:
+            seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--seeds: cannot read {text!r} (use 0:50, 7 or 1,3,5)") from None
+    if not seeds:
+        raise InputError(f"--seeds: {text!r} is an empty seed range")
+    if min(seeds) < 0:
+        raise InputError(f"--seeds: seeds must be >= 0, got {text!r}")
+    return seeds
+
+
+def parse_options(pairs: list[str]) -> dict:
+    """``["horizon=5", "solver=ipopt"]`` -> options; values are read as TOML when they can be."""
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise InputError(f"--option: expected key=value, got {pair!r}")
+        try:
+            options[key] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            options[key] = value
+    return options
+
+
+def _prepare_out(out: str) -> Path:
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    if not path.is_dir():
+        raise InputError(f"--out {out}: not a folder")
+    probe = path / ".aoa-write-test"
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"--out {out}: not writable ({exc.strerror})") from None
+    return path
+
+
+def cmd_simulate(args) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.steps is not None and args.steps < 1:
+        raise InputError(f"--steps: must be at least 1, got {args.steps}")
+    seeds = parse_seeds(args.seeds)
+    options = parse_options(args.option)
+    planner = make_planner(args.planner, **options)  # fail on a bad name before running
+    out = None if args.out is None else _prepare_out(args.out)
+    runs = []
+    for seed in tqdm(seeds, desc=f"{scenario.name}/{planner.name}", unit="run",
+                     disable=not sys.stderr.isatty()):
+        runs.append(simulate(scenario, make_planner(args.planner, **options), seed=seed,
+                             steps=args.steps, noise_scale=args.noise_scale))
+    horizon = options.get("horizon")
+    rows = [row for run in runs for row in run_rows(run, horizon)]
+    if out is not None:
+        write_atomic(out / "runs.csv", csv_text(rows))
+        write_atomic(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
+        write_atomic(out / "mse.png", plots.mse_png(runs, scenario.name, planner.name))
+    _print_summary(runs, out)
+    return 0
+
+
+def _print_summary(runs, out) -> None:
+    import numpy as np
+
+    sq = np.array([r.sq_err for r in runs])
+    K = sq.shape[1] - 1
+    marks = sorted({k for k in (0, 50, 100, 200, K) if k <= K})
+    print(f"{runs[0].scenario_name} / {runs[0].planner_name}: {len(runs)} seeds, {K} steps")
+    print("step  empirical MSE (m^2)  filter trace  posterior CRLB  geometry bound")
+    for k in marks:
+        print(f"{k:4d}  {sq[:, k].mean():19.6g}  {np.mean([r.mse_filter[k] for r in runs]):12.6g}"
+              f"  {np.mean([r.crlb[k] for r in runs]):14.6g}  {np.mean([r.bound[k] for r in runs]):14.6g}")
+    violations = sum(int(r.violated.sum()) for r in runs)
+    times = np.concatenate([r.plan_time_s for r in runs]) * 1e6
+    print(f"plan time median {np.median(times):.1f} us; clearance violations after the turn clamp: {violations}")
+    if out is not None:
+        print(f"wrote {out / 'runs.csv'}, {out / 'trajectory.png'}, {out / 'mse.png'}")
+
+
+def cmd_scenarios(args) -> int:
+    for name in shipped_scenarios():
+        s = load_scenario(name)
+        print(f"{name:10s} N={s.n_platforms} steps={s.steps}  {s.description}")
+    return 0
+
+
+def cmd_planners(args) -> int:
+    import dataclasses
+
+    for name in planner_names():
+        try:
+            cls = planner_class(name)
+        except InputError as exc:
+            print(f"{name:10s} (unavailable: {exc})")
+            continue
+        opts = ", ".join(f"{f.name}={f.default!r}" for f in dataclasses.fields(cls.Options))
+        print(f"{name:10s} {cls.description}" + (f"  [options: {opts}]" if opts else ""))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_planner
+
+    bench_planner(args.planner, counts=[int(v) for v in args.platforms.split(",")])
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="aoa-compare", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sim = sub.add_parser("simulate", help="closed-loop runs of one planner on one scenario")
+    sim.add_argument("scenario", help="a scenario file or the name of a shipped one")
+    sim.add_argument("--planner", default="greedy", help="a registered name or module:Class")
+    sim.add_argument("--option", "-o", action="append", default=[], metavar="KEY=VALUE",
+                     help="a planner option (repeatable)")
+    sim.add_argument("--seeds", default="0:1", help="0:50 (half-open range), 7, or 1,3,5")
+    sim.add_argument("--steps", type=int, default=None, help="steps to run (default: the scenario's)")
+    sim.add_argument("--noise-scale", type=float, default=1.0, help="bearing noise multiplier (0: noise-free)")
+    sim.add_argument("--out", default=None, help="folder for runs.csv and the figures")
+    sim.set_defaults(func=cmd_simulate)
+    sub.add_parser("scenarios", help="list the shipped scenarios").set_defaults(func=cmd_scenarios)
+    sub.add_parser("planners", help="list the registered planners").set_defaults(func=cmd_planners)
+    bench = sub.add_parser("bench", help="time one planning step")
+    bench.add_argument("planner", help="a registered planner name")
+    bench.add_argument("--platforms", default="1,3,10", help="platform counts, comma-separated")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except InputError as exc:
+        print(f"aoa-compare: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Tidy per-step rows of runs, and atomic file writing."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = [
+    "scenario", "planner", "horizon", "seed", "step", "sq_err", "mse_filter", "crlb", "bound",
+    "plan_time_s", "status", "intervened", "violated", "min_clearance_m", "min_clearance_est_m",
+]
+
+
+def run_rows(run, horizon: int | None = None) -> list[dict]:
+    """One row per measurement time k = 0..K of ``run``, with the columns of ``COLUMNS``.
+
+    Row k carries the error of ``x_{k|k}`` and the plan made at step k (the
+    last row has no plan: its plan fields are empty).  Clearances are the
+    least over platforms, to the true target and to ``x_{k|k-1}``.
+    """
+    true_c = run.clearance_true_m().min(axis=1)
+    est_c = run.clearance_est_m().min(axis=1)
+    sq_err, mse, K = run.sq_err, run.mse_filter, run.steps
+    rows = []
+    for k in range(K + 1):
+        planned = k < K
+        rows.append({
+            "scenario": run.scenario_name, "planner": run.planner_name,
+            "horizon": "" if horizon is None else horizon, "seed": run.seed, "step": k,
+            "sq_err": sq_err[k], "mse_filter": mse[k], "crlb": run.crlb[k], "bound": run.bound[k],
+            "plan_time_s": run.plan_time_s[k] if planned else "",
+            "status": run.statuses[k] if planned else "",
+            "intervened": int((run.rotated[k] | run.clamped[k]).sum()) if planned else "",
+            "violated": int(run.violated[k].sum()) if planned else "",
+            "min_clearance_m": true_c[k], "min_clearance_est_m": est_c[k],
+        })
+    return rows
+
+
+def csv_text(rows: list[dict]) -> str:
+    """The rows as CSV text with a header, floats in full precision (``repr``)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: repr(float(v)) if isinstance(v, (float, np.floating)) else v
+                         for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
