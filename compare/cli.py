@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tomllib
 from pathlib import Path
@@ -21,7 +22,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line and status 2."""
 
     def error(self, message):
-        raise InputError(f"{self.prog}: {message}")
+        raise InputError(f"{message} (see {self.prog} --help)")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -102,9 +103,10 @@ def _print_summary(runs, out) -> None:
     K = sq.shape[1] - 1
     marks = sorted({k for k in (0, 50, 100, 200, K) if k <= K})
     print(f"{runs[0].scenario_name} / {runs[0].planner_name}: {len(runs)} seeds, {K} steps")
-    print("step  empirical MSE (m^2)  filter trace  posterior CRLB  geometry bound")
+    print("step  empirical MSE (m^2)  median sq. err  filter trace  posterior CRLB  geometry bound")
     for k in marks:
-        print(f"{k:4d}  {sq[:, k].mean():19.6g}  {np.mean([r.mse_filter[k] for r in runs]):12.6g}"
+        print(f"{k:4d}  {sq[:, k].mean():19.6g}  {np.median(sq[:, k]):14.6g}"
+              f"  {np.mean([r.mse_filter[k] for r in runs]):12.6g}"
               f"  {np.mean([r.crlb[k] for r in runs]):14.6g}  {np.mean([r.bound[k] for r in runs]):14.6g}")
     violations = sum(int(r.violated.sum()) for r in runs)
     times = np.concatenate([r.plan_time_s for r in runs]) * 1e6
@@ -164,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())  # module:Class from the working folder, as `python -m` finds it
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

@@ -77,11 +77,12 @@ class Planner:
         pass
 
     def __init__(self, **options: Any):
-        try:
-            self.options = self.Options(**options)
-        except TypeError as exc:
-            known = ", ".join(f.name for f in dataclasses.fields(self.Options)) or "none"
-            raise InputError(f"planner {self.name or type(self).__name__}: {exc} (options: {known})") from None
+        known = [f.name for f in dataclasses.fields(self.Options)]
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise InputError(f"planner {self.name or type(self).__name__}: unknown option "
+                             f"{unknown[0]!r} (options: {', '.join(known) or 'none'})")
+        self.options = self.Options(**options)
 
     def reset(self, scenario: Scenario, seed: int = 0) -> None:
         """Prepare for a run on ``scenario``; ``seed`` fixes any randomness of the planner."""
