@@ -29,3 +29,60 @@ def test_same_seed_same_run(planner_name):
     a = simulate(scenario, make_planner(planner_name), seed=5, steps=40)
     b = simulate(scenario, make_planner(planner_name), seed=5, steps=40)
     assert (a.positions == b.positions).all() and (a.estimate == b.estimate).all()
+
+
+# ---------------------------------------------------------------- the suite catches what it should
+
+
+import numpy as np  # noqa: E402
+
+from planners import Plan, Planner  # noqa: E402
+
+
+class _Straight(Planner):
+    name = "test-straight"
+
+    def plan(self, request):
+        return Plan(np.array(request.headings_rad))
+
+
+class _NaN(_Straight):
+    def plan(self, request):
+        return Plan(np.full(len(request.headings_rad), np.nan))
+
+
+class _WrongShape(_Straight):
+    def plan(self, request):
+        return Plan(np.zeros(len(request.headings_rad) + 1))
+
+
+class _BadStatus(_Straight):
+    def plan(self, request):
+        return Plan(np.array(request.headings_rad), status="great")
+
+
+class _Unseeded(_Straight):
+    def plan(self, request):
+        return Plan(np.random.uniform(-np.pi, np.pi, len(request.headings_rad)))
+
+
+def test_a_planner_that_keeps_the_contract_passes():
+    check_planner(_Straight)
+
+
+@pytest.mark.parametrize("cls, words", [
+    (_NaN, "not finite"), (_WrongShape, "shape"), (_BadStatus, "status"), (_Unseeded, "deterministic"),
+])
+def test_the_contract_catches_a_broken_planner(cls, words):
+    with pytest.raises(AssertionError, match=words):
+        check_planner(cls)
+
+
+def test_check_run_catches_an_unreported_breach():
+    scenario = load_scenario("paper-a")
+    run = simulate(scenario, make_planner("greedy"), seed=0, steps=120)
+    breached = run.violated.any(axis=1)
+    assert breached.any(), "paper-a greedy has unavoidable breaches to hide in this test"
+    run.violated[:] = False
+    with pytest.raises(AssertionError, match="unreported clearance breach"):
+        check_run(run, scenario)
