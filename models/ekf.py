@@ -28,8 +28,8 @@ class Belief:
 
     @property
     def position(self) -> np.ndarray:
-        """The mean position ``[x, y]`` in metres."""
-        return self.x[list(POSITION_INDEX)]
+        """The mean position ``[x, y]`` in metres (a read-only view)."""
+        return self.x[POSITION_INDEX[0]::2]
 
     @property
     def position_mse(self) -> float:

@@ -42,7 +42,7 @@ def clear_arc(positions_m, center_m, d_min_m: float, step_m: float):
     dist = np.hypot(d[:, 0], d[:, 1])
     away = np.arctan2(d[:, 1], d[:, 0])
     # |d + L u|^2 >= d_min^2  <=>  cos(psi - away) >= rho
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         rho = (d_min_m**2 - dist**2 - step_m**2) / (2.0 * step_m * dist)
     half = np.where(rho > 1.0, np.nan, np.arccos(np.clip(rho, -1.0, 1.0)))
     return away, half

@@ -46,13 +46,14 @@ class GreedyPlanner(Planner):
         cost = request.cost
         if self.options.gradient == "fd":
             J = cost.greedy_costs(request.prior, request.positions_m + self._offsets)
-            alpha = (J[1:] - J[0]).reshape(-1, 2)  # eq. 22; the 1/delta is absorbed (eq. 24)
+            descent = (J[0] - J[1:]).reshape(-1, 2)  # -alpha of eq. 22; 1/delta is absorbed (eq. 24)
             objective = J[0]
         else:
-            alpha = cost.greedy_gradient(request.prior, request.positions_m)
+            descent = -cost.greedy_gradient(request.prior, request.positions_m)
             objective = float(cost.greedy_costs(request.prior, request.positions_m))
         # u_i = -v T alpha_i / |alpha_i| (eqs. 16-17, 23-24): only the direction matters
-        moving = (alpha != 0.0).any(axis=1)
-        headings = np.where(moving, np.arctan2(-alpha[:, 1], -alpha[:, 0]), request.headings_rad)
+        headings = np.arctan2(descent[:, 1], descent[:, 0])
+        if not descent.any(axis=1).all():  # a zero gradient keeps the previous heading
+            headings = np.where(descent.any(axis=1), headings, request.headings_rad)
         return Plan(headings, OK, float(objective), iterations=1,
                     solve_time_s=time.perf_counter() - start)

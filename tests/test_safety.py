@@ -173,6 +173,56 @@ def test_unchanged_when_landing_outside(case, turn):
     np.testing.assert_array_equal(headings[outside], proposal[outside])
 
 
+@st.composite
+def near_circle_with_history(draw):
+    """Platforms within two steps of the circle, any previous heading and proposal."""
+    n = draw(st.integers(1, 3))
+    center = np.array([draw(st.floats(-5000, 5000)), draw(st.floats(-5000, 5000))])
+    r = [draw(st.floats(D_MIN - 2 * L, D_MIN + 2 * L)) for _ in range(n)]
+    phi = [draw(angles) for _ in range(n)]
+    pos = center + np.column_stack([np.multiply(r, np.cos(phi)), np.multiply(r, np.sin(phi))])
+    previous = np.array([draw(wide_angles) for _ in range(n)])
+    proposal = np.array([draw(wide_angles) for _ in range(n)])
+    return pos, previous, proposal, center
+
+
+@SETTINGS
+@given(st.one_of(platforms(), near_circle_with_history()), turn_limits)
+def test_clearance_kept_wherever_the_turn_limit_allows(case, turn):
+    """DESIGN.md: clearance is kept after the safety layer wherever the turn limit
+    allows it; a step that breaks it is one where no turn-feasible heading clears."""
+    pos, previous, proposal, center = case
+    s = scenario_for(turn)
+    phi = s.max_turn_rad
+    res = apply_safety(pos, previous, proposal, center, s)
+    grid = np.linspace(-1.0, 1.0, 2001)
+    for i in range(len(pos)):
+        feasible = previous[i] + phi * grid
+        nxt = pos[i] + L * np.column_stack([np.cos(feasible), np.sin(feasible)])
+        best = np.hypot(*(nxt - center).T).max()
+        if best > D_MIN + 1e-6:
+            assert not res.violated[i], (i, best)
+            assert res.clearance_m[i] >= D_MIN * (1 - 1e-8)
+        if res.violated[i]:
+            assert best < D_MIN + 1e-6
+
+
+def test_recovery_when_least_rotation_is_beyond_the_turn_limit():
+    """Just outside the circle, flying north (tangent, clear), asked to turn towards the
+    centre: the least rotation is onto the south edge of the clear arc, beyond 40 deg;
+    the north edge of the arc is within 40 deg of the previous heading and clears."""
+    center = np.zeros(2)
+    pos = np.array([[D_MIN + 10.0, 0.0]])
+    previous = np.array([math.pi / 2])
+    res = apply_safety(pos, previous, np.array([math.pi + 0.3]), center, SCENARIO)
+    r0 = D_MIN + 10.0
+    half = math.acos((D_MIN**2 - r0**2 - L**2) / (2 * L * r0))  # law of cosines
+    assert abs(half - math.pi / 2) < math.radians(40.0)  # the north edge is turn-feasible
+    assert not res.violated[0]
+    assert float(wrap(res.headings[0] - half)) == pytest.approx(0.0, abs=1e-9)
+    assert res.clearance_m[0] == pytest.approx(D_MIN, abs=1e-6)
+
+
 # ---------------------------------------------------------------- worked cases
 
 

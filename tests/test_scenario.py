@@ -142,6 +142,18 @@ BAD = [
      "platform_positions0"),  # platform 1 on the initial estimate
     (r"fd_step_m =", "fd_step_m = 1.0\nwind_speed_mps = 3.0", "wind_speed_mps"),  # unknown key
     (r"d_min_km =", "d_min_ft = 1640.0", "d_min_ft"),  # unknown unit suffix
+    (r"steps =", "steps = 0", "steps"),
+    (r"speed_mps =", "speed_mps = true", "speed"),
+    (r"noise_exponent =", "noise_exponent = -0.2", "noise_exponent"),
+    (r"kappa_km2 =", "kappa_km2 = -0.08", "kappa"),
+    (r"kappa_km2 =", "kappa_km2 = nan", "kappa"),
+    (r"kappa_km2 =", "kappa_km2 = 0.08\nradius_km = 1.0", "radius_km"),  # unknown key in a threat
+    (r"fd_step_m =", "fd_step_m = 1.0\nplatform_headings0_deg = [0.0, 0.0]", "platform_headings0"),
+    (r"ekf_cov0 =", "ekf_cov0 = [[5e6, 1.0, 0.0, 0.0], [0.0, 5e6, 0.0, 0.0], [0.0, 0.0, 5e6, 0.0], "
+     "[0.0, 0.0, 0.0, 5e6]]", "ekf_cov0"),  # not symmetric
+    (r"ekf_cov0 =", "ekf_cov0 = [[5e6, 0.0, 0.0, 0.0], [0.0, -5e6, 0.0, 0.0], [0.0, 0.0, 5e6, 0.0], "
+     "[0.0, 0.0, 0.0, 5e6]]", "ekf_cov0"),  # negative variance
+    (r"d_min_km =", "d_min_km = 0.5\nd_min_m = 500.0", "d_min"),  # given twice
     (r"dt_s =", "dt_s = 2.0 s", "toml"),  # TOML syntax error
     (r"steps =", "steps = [200", "toml"),  # TOML syntax error
 ]
@@ -158,6 +170,19 @@ def test_bad_file_is_rejected_with_path_and_field(tmp_path, pattern, replacement
     # also a ValueError, caught as one
     with pytest.raises(ValueError):
         load_scenario(str(path))
+
+
+@pytest.mark.parametrize("pattern,replacement,field,value", [
+    (r"max_turn_deg =", "max_turn_deg = 180.0", "max_turn_rad", math.pi),  # (0, pi] includes pi
+    (r"max_turn_deg =", "max_turn_rad = 0.5", "max_turn_rad", 0.5),
+    (r"speed_mps =", "speed_kmh = 108.0", "speed_mps", 30.0),
+    (r"speed_mps =", "speed_mps = 30", "speed_mps", 30.0),  # a TOML integer is a number
+    (r"dt_s =", "dt_ms = 2000", "dt_s", 2.0),
+    (r"d_min_km =", "d_min_m = 750.0", "d_min_m", 750.0),
+])
+def test_unit_suffixes_and_edges_accepted(tmp_path, pattern, replacement, field, value):
+    s = load_scenario(write_variant(tmp_path, pattern, replacement))
+    assert getattr(s, field) == pytest.approx(value, rel=1e-15)
 
 
 def test_unknown_unit_suffix_lists_the_known_ones(tmp_path):
