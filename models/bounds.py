@@ -68,7 +68,10 @@ def geometry_bound(scenario, truth) -> np.ndarray:
 
     After step j a platform is at most ``j v T`` from where it started, and is
     kept ``d_min`` from the target, so its range is at least
-    ``max(d_min, |x_j - p_0| - j v T)``.  Each bearing adds at most
+    ``max(min(d_min, r_0), |x_j - p_0| - j v T)`` (``r_0`` its starting range).
+    It assumes the clearance holds to the true target; the safety layer keeps
+    it to the estimate, so a platform near the circle with a poor estimate
+    (or in a breach the turn limit forced) could in principle beat it.  Each bearing adds at most
     ``bearing_information(range)`` to the trace of the position information;
     with the prior's position information this bounds ``tr J_k``, and for a
     2x2 information matrix ``tr(J^-1) >= 4 / tr(J)``.  Process noise only
@@ -79,7 +82,8 @@ def geometry_bound(scenario, truth) -> np.ndarray:
     p0 = scenario.platform_positions0
     initial = np.linalg.norm(truth[:, None, [0, 2]] - p0[None, :, :], axis=-1)  # (K+1, N)
     reach = (steps * scenario.speed_mps * scenario.dt_s)[:, None]
-    ranges = np.maximum(scenario.d_min_m, initial - reach)
+    floor = np.minimum(scenario.d_min_m, initial[:1])  # a platform may start inside the circle
+    ranges = np.maximum(floor, initial - reach)
     info = bearing_information(ranges, scenario.bearing_sigma_rad, scenario.noise_exponent).sum(axis=1)
     J0 = np.linalg.inv(scenario.ekf_cov0)
     prior_info = J0[0, 0] + J0[2, 2]

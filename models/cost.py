@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .covariance import bearing_information, one_step_covariance, position_mse, predicted_position_mse
+from .covariance import (bearing_information, one_step_covariance, position_mse, predict_covariance,
+                         predicted_position_mse)
 from .motion import process_noise, transition_matrix
 from .ops import NUMPY, casadi_ops
 
@@ -55,6 +56,27 @@ class CostModel:
     def greedy_cost(self, ops, P_prior, target_xy, px, py):
         """The paper's ``J_c`` at platform coordinates ``px, py`` (eq. 26 with eq. 15)."""
         return self.mse_term(ops, P_prior, target_xy, px, py) + self.threat_term(ops, px, py)
+
+    def horizon_stages(self, ops, posterior_P, posterior_x, steps, objective: str = "mse"):
+        """Stage values of a plan: for each planned step j = 1..H with platform
+        coordinates ``steps[j-1] = (px, py)``, the predicted covariance after the
+        bearings taken there, ``P_{k+j+1|k+j}``, rolled forward from ``P_{k|k}``
+        with H and R at the predicted target positions ``F^j x_{k|k}``.
+
+        ``objective="mse"`` gives ``tr_pos`` (eq. 15, m^2) of each; ``"logdet"``
+        gives the log-determinant of its position block (D-optimality).
+        """
+        x = posterior_x
+        P = predict_covariance(ops, posterior_P, self.F, self.Q)  # P_{k+1|k}
+        values = []
+        for px, py in steps:
+            x = ops.matmul(self.F, x)  # x_{k+j|k}
+            P = self.next_covariance(ops, P, (x[0], x[2]), px, py)  # P_{k+j+1|k+j}
+            if objective == "mse":
+                values.append(position_mse(ops, P))
+            else:
+                values.append(ops.log(ops.entry(P, 0, 0) * ops.entry(P, 2, 2) - ops.entry(P, 0, 2) ** 2))
+        return values
 
     # ------------------------------------------------------------ numpy entry points
 

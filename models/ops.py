@@ -33,6 +33,7 @@ class Ops:
     sqrt: Callable[[Any], Any]
     exp: Callable[[Any], Any]
     expm1: Callable[[Any], Any]  # exp(x) - 1, accurate for small x
+    log: Callable[[Any], Any]
     power: Callable[[Any, float], Any]
     zeros_like: Callable[[Any], Any]
     eye: Callable[[int], Any]
@@ -55,6 +56,7 @@ NUMPY = Ops(
     sqrt=np.sqrt,
     exp=np.exp,
     expm1=np.expm1,
+    log=np.log,
     power=np.power,
     zeros_like=np.zeros_like,
     eye=np.eye,
@@ -80,6 +82,7 @@ def casadi_ops() -> Ops:
         sqrt=ca.sqrt,
         exp=ca.exp,
         expm1=ca.expm1,
+        log=ca.log,
         power=lambda a, p: a**p,
         zeros_like=lambda a: ca.DM.zeros(*a.shape) if isinstance(a, ca.DM) else 0 * a,
         eye=lambda n: ca.DM.eye(n),

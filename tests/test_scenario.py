@@ -115,7 +115,7 @@ def test_unmodified_copy_loads(tmp_path):
 
 BAD = [
     # (line to replace, replacement, a field name the message must contain)
-    (r"target_accel_var =", "target_accel_var = [-1.0, 0.0]", "target_accel_var"),
+    (r"target_accel_var =", "target_accel_var = [-1, 0]", "target_accel_var"),
     (r"ekf_accel_var =", "ekf_accel_var = [0.0, -1e-3]", "ekf_accel_var"),
     (r"target_accel_var =", "target_accel_var = [nan, 0.0]", "target_accel_var"),
     (r"speed_mps =", "speed_mps = nan", "speed"),
