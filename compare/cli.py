@@ -123,16 +123,30 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_planners(args) -> int:
+    """Each planner: name, provider, one-line description, then its options and defaults.
+    A plugin that cannot be loaded is one line saying why; the others are listed."""
     import dataclasses
 
+    from planners.registry import planner_source
+
+    def default(f):
+        if f.default is not dataclasses.MISSING:
+            return repr(f.default)
+        if f.default_factory is not dataclasses.MISSING:
+            return repr(f.default_factory())
+        return "(required)"
+
     for name in planner_names():
+        source = planner_source(name)
         try:
             cls = planner_class(name)
         except InputError as exc:
-            print(f"{name:10s} (unavailable: {exc})")
+            print(f"{name:10s} [{source}] unavailable: {exc}")
             continue
-        opts = ", ".join(f"{f.name}={f.default!r}" for f in dataclasses.fields(cls.Options))
-        print(f"{name:10s} {cls.description}" + (f"  [options: {opts}]" if opts else ""))
+        description = (cls.description or (cls.__doc__ or "").strip()).splitlines()
+        print(f"{name:10s} [{source}] {description[0] if description else ''}")
+        opts = ", ".join(f"{f.name}={default(f)}" for f in dataclasses.fields(cls.Options))
+        print(f"{'':10s} options: {opts or 'none'}")
     return 0
 
 

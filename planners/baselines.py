@@ -1,0 +1,459 @@
+"""Baseline planners: what no optimisation, a textbook geometry, exhaustive search
+and chance give, registered like any other planner.
+
+- ``straight``: every platform flies at the current estimate.
+- ``orbit``: close in, then circle the estimate just outside d_min, the
+  platforms spread evenly in angle.
+- ``lattice``: exhaustive search of a heading lattice on the shared cost model
+  (horizons 1 and 2), an optimality reference for small problems.
+- ``random``: a seeded random heading within the turn limit.
+
+The simulator applies the shared safety layer to all of them, as to every planner.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from models import EKF, Belief, InputError
+from models.bearings import wrap_angle
+from models.ops import NUMPY
+from models.safety import CLEARANCE_RTOL, apply_safety, clear_arc, step_positions
+
+from .base import FALLBACK, OK, Plan, Planner, PlanRequest
+
+
+def _bearing_from(center_m, positions_m) -> np.ndarray:
+    d = np.asarray(positions_m, dtype=float) - np.asarray(center_m, dtype=float)
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def _predicted(request: PlanRequest) -> Belief:
+    """``(x_{k+1|k}, P_{k+1|k})``: where the target is expected when the platforms arrive."""
+    return EKF(request.scenario).predict(request.posterior)
+
+
+# ---------------------------------------------------------------- straight
+
+
+class StraightPlanner(Planner):
+    """Each platform heads straight at the current estimate ``x_{k|k}`` (the
+    posterior position): the usual "no optimisation" baseline.  Close to the
+    target the safety layer turns it away from the d_min circle.  A platform
+    exactly on the estimate keeps its heading.
+    """
+
+    name = "straight"
+    description = "fly straight at the current target estimate (no optimisation)"
+
+    @dataclass(frozen=True)
+    class Options:
+        pass
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        to_target = request.posterior.position - request.positions_m
+        headings = np.arctan2(to_target[:, 1], to_target[:, 0])
+        on_it = ~to_target.any(axis=1)
+        headings = np.where(on_it, request.headings_rad, headings)
+        return Plan(headings, OK, solve_time_s=time.perf_counter() - start)
+
+
+# ---------------------------------------------------------------- orbit
+
+LOOKAHEAD_RAD = math.radians(30.0)  # the chased point leads the platform's slot by this angle ...
+MIN_LEAD_RAD = math.radians(10.0)  # ... and the platform itself by at least this (never turn back)
+MAX_LEAD_RAD = math.radians(150.0)  # ... and by at most this (never aim through the target)
+FAR_FRACTION = 0.6  # far out, the chased point lies on a circle of this fraction of the platform's range
+
+
+def slot_spacing(n_platforms: int) -> float:
+    """Angle between neighbouring slots around the target.
+
+    ``2 pi / N`` for N >= 3 and ``pi / 2`` for N = 2: either makes
+    ``sum_i exp(2j theta_i) = 0``, the condition for the optimal bearings-only
+    geometry of N sensors at equal range (Dogancay & Hmam 2008); ``2 pi / N``
+    also spreads the platforms all round (for N = 2 it would put them on one
+    line through the target, the worst geometry).  0 for one platform.
+    """
+    if n_platforms >= 3:
+        return 2.0 * math.pi / n_platforms
+    return math.pi / 2.0 if n_platforms == 2 else 0.0
+
+
+class OrbitPlanner(Planner):
+    """Close in, then circle the predicted target position ``x_{k+1|k}`` at radius
+    ``R = d_min (1 + margin)``, the platforms held in evenly spaced slots
+    (``slot_spacing``).
+
+    Slots: at the first step after ``reset`` each platform is given a slot in
+    its own cyclic order around the estimate (so no two paths need to cross);
+    the assignment is kept for the run.  The slot pattern's phase is the
+    circular mean of the platforms' angles less their slot offsets, so it turns
+    with the platforms, at the angular speed ``v / R`` a platform holds on the
+    circle.  Guidance is carrot chasing: each platform heads for a point on a
+    circle around the estimate that leads its slot by ``LOOKAHEAD_RAD`` (clipped
+    to lead the platform itself by 10 to 150 degrees).  Far out this points it
+    at its slot's side of the target; on the circle it follows the circle.  A
+    platform ahead of its slot chases a point on a wider circle (up to ``2 R``
+    when a whole slot ahead), which slows its angular rate until the others
+    catch up; one behind chases the ``R`` circle from inside it, which is
+    faster.  Threats are ignored; clearance is the safety layer's.
+    """
+
+    name = "orbit"
+    description = "close in, then circle the estimate just outside d_min, platforms evenly spaced in angle"
+
+    @dataclass(frozen=True)
+    class Options:
+        margin: float = 0.1  # orbit radius R = d_min * (1 + margin)
+        clockwise: bool = False  # direction of the orbit
+
+        def __post_init__(self):
+            if isinstance(self.margin, bool) or not isinstance(self.margin, (int, float)) \
+                    or not 0.0 <= self.margin <= 10.0:
+                raise InputError(f"planner orbit: margin must be a number in [0, 10], got {self.margin!r}")
+            if not isinstance(self.clockwise, bool):
+                raise InputError(f"planner orbit: clockwise must be true or false, got {self.clockwise!r}")
+
+    _ranks = None
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        self._ranks = None
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        s = request.scenario
+        n = s.n_platforms
+        center = _predicted(request).position
+        radius = s.d_min_m * (1.0 + self.options.margin)
+        sense = -1.0 if self.options.clockwise else 1.0
+        beta = _bearing_from(center, request.positions_m)  # angle of each platform around the estimate
+        if self._ranks is None or len(self._ranks) != n:
+            self._ranks = np.argsort(np.argsort(beta, kind="stable"), kind="stable")  # cyclic order
+        spacing = slot_spacing(n)
+        offsets = spacing * self._ranks
+        phase = np.angle(np.exp(1j * (beta - offsets)).sum())  # the pattern follows the platforms
+        slot = phase + offsets
+        ahead = sense * wrap_angle(beta - slot)  # > 0: ahead of the slot in the direction of flight
+        chase = beta + sense * np.clip(LOOKAHEAD_RAD - ahead, MIN_LEAD_RAD, MAX_LEAD_RAD)
+        widen = np.clip(ahead / spacing, 0.0, 1.0) if spacing else np.zeros(n)
+        distance = np.hypot(*(request.positions_m - center).T)
+        chase_radius = np.maximum(radius * (1.0 + widen), FAR_FRACTION * distance)  # spiral in from far out
+        target = center + chase_radius[:, None] * np.stack([np.cos(chase), np.sin(chase)], axis=1)
+        d = target - request.positions_m
+        headings = np.arctan2(d[:, 1], d[:, 0])
+        return Plan(headings, OK, solve_time_s=time.perf_counter() - start,
+                    diagnostics={"slot_rad": wrap_angle(slot), "ahead_rad": ahead})
+
+
+# ---------------------------------------------------------------- lattice
+
+CHUNK = 1 << 16  # joint candidates per call of the cost model (bounds the memory)
+
+
+def heading_offsets(max_turn_rad: float, grid_rad: float) -> np.ndarray:
+    """Heading changes of the lattice: ``[-phi, phi]`` in equal steps of at most
+    ``grid_rad``, both turn limits included (the full circle once if phi = pi)."""
+    if max_turn_rad >= math.pi * (1.0 - 1e-12):
+        m = max(int(math.ceil(2.0 * math.pi / grid_rad - 1e-9)), 1)
+        return -math.pi + 2.0 * math.pi * np.arange(m) / m
+    m = int(math.ceil(2.0 * max_turn_rad / grid_rad - 1e-9)) + 1
+    return np.linspace(-max_turn_rad, max_turn_rad, max(m, 2))
+
+
+def safe_candidates(positions_m, previous_rad, offsets, center_m, scenario):
+    """Each platform's lattice headings ``previous + offsets`` passed through the
+    shared safety layer around ``center_m``: headings (N, M) and next positions (N, M, 2).
+
+    A lattice heading that would enter the d_min circle becomes the heading the
+    safety layer would fly instead, so the search scores what is really flown.
+    """
+    positions_m = np.asarray(positions_m, dtype=float)
+    n, m = positions_m.shape[0], len(offsets)
+    previous = np.repeat(np.asarray(previous_rad, dtype=float), m)
+    wanted = previous + np.tile(offsets, n)
+    where = np.repeat(positions_m, m, axis=0)
+    flown = apply_safety(where, previous, wanted, center_m, scenario).headings
+    nxt = step_positions(where, flown, scenario.speed_mps, scenario.dt_s)
+    return flown.reshape(n, m), nxt.reshape(n, m, 2)
+
+
+def _joint(candidates: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Rows ``idx`` of the joint lattice: platform i takes candidate digit i of ``idx``
+    in base M.  ``candidates`` is (N, M, ...); returns (len(idx), N, ...)."""
+    n, m = candidates.shape[:2]
+    digits = (idx[:, None] // (m ** np.arange(n - 1, -1, -1))) % m
+    return candidates[np.arange(n), digits]
+
+
+def _best(costs: np.ndarray) -> int:
+    costs = np.where(np.isnan(costs), np.inf, costs)
+    return int(np.argmin(costs))
+
+
+def one_step_objective(request: PlanRequest, headings_rad) -> float:
+    """The lattice's horizon-1 objective at ``headings_rad`` (N,): the headings
+    through the safety layer, then ``J_c`` of the bearings taken at the next
+    positions ``p_{k+1}``, from the predicted belief ``(x_{k+1|k}, P_{k+1|k})``:
+    ``tr_pos P_{k+2|k+1}`` plus the threat penalty at ``p_{k+1}``, m^2.
+
+    The same quantity as the NLP planner's horizon-1 objective (unscaled), so
+    any planner's heading can be scored the same way.
+    """
+    s = request.scenario
+    predicted = _predicted(request)
+    flown = apply_safety(request.positions_m, request.headings_rad, np.asarray(headings_rad, dtype=float),
+                         predicted.position, s).headings
+    nxt = step_positions(request.positions_m, flown, s.speed_mps, s.dt_s)
+    return float(request.cost.greedy_costs(predicted, nxt))
+
+
+class LatticePlanner(Planner):
+    """Exhaustive search over a lattice of headings on the shared cost model.
+
+    Each platform's next heading is one of ``previous + offsets``, the offsets
+    spanning ``[-phi, phi]`` in steps of at most ``grid_deg`` (both turn limits
+    included); a heading that would enter the d_min circle around ``x_{k+1|k}``
+    is replaced by the one the safety layer would fly.  Every joint combination
+    (M^N of them) is scored and the best is flown.
+
+    Objective (horizon 1): the planner chooses the next positions ``p_{k+1}``,
+    which take the next bearings, so it scores ``J_c`` (eq. 26 with eq. 15) of
+    bearings at ``p_{k+1}`` from the predicted belief ``(x_{k+1|k}, P_{k+1|k}) =
+    EKF(scenario).predict(posterior)``, i.e. ``tr_pos P_{k+2|k+1}`` plus the
+    threat penalty at ``p_{k+1}`` (``one_step_objective``).  This is the
+    NLP planner's horizon-1 objective.  (The greedy planner instead evaluates J
+    at ``pi_k`` from the prior, the paper's eq. 15.)  The MSE part is not
+    separable across platforms, so the joint lattice is scored in batches of
+    ``CHUNK`` through ``request.cost.greedy_costs``.
+
+    Horizon 2: two-step sequences.  The first step uses the ``grid_deg``
+    lattice, the second a coarser one (``grid2_deg``, relative to each first
+    heading, clearance kept around ``x_{k+2|k}``); for every joint first step
+    the whole joint second-step lattice is scored from the covariance that the
+    first step's bearings leave (``P_{k+2|k+1}``, H at ``x_{k+1|k}``; the second
+    step's H at ``x_{k+2|k}``), as the NLP planner rolls it.  ``stage="sum"``
+    adds the two steps' ``tr_pos``, ``"terminal"`` keeps the second only; the
+    threat penalty of both positions is always added.  That is at most ``M1^N``
+    first evaluations plus ``M1^N M2^N`` second ones (0.6 M for N = 3 at the
+    defaults).  First steps are taken cheapest first, and one whose own cost
+    already reaches the best total is skipped with all the rest (the second step
+    only adds): exact pruning, so the count reported is what was evaluated.
+
+    Cost: horizon 1 at the default 5 degrees is 17^3 = 4913 evaluations for N = 3
+    (about 2 ms a step on this project's machine); 1 degree is 81^3 = 531441
+    (about 0.2 s).  A lattice larger than ``max_evaluations`` is refused.
+    ``Plan.objective`` is the best objective (m^2), ``planned_positions_m`` the
+    best sequence, ``diagnostics["evaluations"]`` the number of cost
+    evaluations and ``diagnostics["grid_size"]`` the number of joint sequences
+    (equal for horizon 1; ``grid_points`` gives M1 and M2).
+    """
+
+    name = "lattice"
+    description = "exhaustive search of a heading lattice on the shared cost model (horizon 1 or 2)"
+
+    @dataclass(frozen=True)
+    class Options:
+        grid_deg: float = 5.0  # lattice step of the (first) heading, degrees
+        horizon: int = 1  # 1 or 2 steps searched
+        grid2_deg: float = 20.0  # lattice step of the second heading (horizon 2), degrees
+        stage: str = "sum"  # horizon 2: "sum" of both steps' tr_pos, or "terminal" (second only)
+        max_evaluations: int = 2_000_000  # refuse a lattice larger than this
+
+        def __post_init__(self):
+            for field_name in ("grid_deg", "grid2_deg"):
+                value = getattr(self, field_name)
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 360.0:
+                    raise InputError(f"planner lattice: {field_name} must be a number in (0, 360] degrees, "
+                                     f"got {value!r}")
+            if self.horizon not in (1, 2) or isinstance(self.horizon, bool):
+                raise InputError(f"planner lattice: horizon must be 1 or 2, got {self.horizon!r}")
+            if self.stage not in ("sum", "terminal"):
+                raise InputError(f"planner lattice: stage must be 'sum' or 'terminal', got {self.stage!r}")
+            if isinstance(self.max_evaluations, bool) or not isinstance(self.max_evaluations, int) \
+                    or self.max_evaluations < 1:
+                raise InputError(f"planner lattice: max_evaluations must be an integer >= 1, "
+                                 f"got {self.max_evaluations!r}")
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        self._check_size(scenario)
+
+    def lattice(self, scenario):
+        """The heading offsets of the first and (horizon 2) second step, and the
+        number of cost evaluations one plan takes."""
+        first = heading_offsets(scenario.max_turn_rad, math.radians(self.options.grid_deg))
+        second = heading_offsets(scenario.max_turn_rad, math.radians(self.options.grid2_deg))
+        n = scenario.n_platforms
+        evaluations = len(first) ** n
+        if self.options.horizon == 2:
+            evaluations += len(first) ** n * len(second) ** n
+        return first, (second if self.options.horizon == 2 else None), evaluations
+
+    def _check_size(self, scenario) -> None:
+        first, second, evaluations = self.lattice(scenario)
+        if evaluations > self.options.max_evaluations:
+            sizes = f"{len(first)}^{scenario.n_platforms}" + (
+                f" x (1 + {len(second)}^{scenario.n_platforms})" if second is not None else "")
+            raise InputError(f"planner lattice: {sizes} = {evaluations:.3g} evaluations per step for "
+                             f"{scenario.n_platforms} platforms exceeds max_evaluations="
+                             f"{self.options.max_evaluations} (use a coarser grid_deg or grid2_deg)")
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        s = request.scenario
+        self._check_size(s)
+        first, second, _ = self.lattice(s)
+        predicted = _predicted(request)  # (x_{k+1|k}, P_{k+1|k})
+        headings1, next1 = safe_candidates(request.positions_m, request.headings_rad, first,
+                                           predicted.position, s)
+        if second is None:
+            best, objective, evaluations = self._search_one(request.cost, predicted, next1)
+            grid_size = evaluations
+            idx = np.array([best])
+            headings = _joint(headings1, idx)[0]
+            planned = _joint(next1, idx)[None, 0]
+        else:
+            best, best2, objective, evaluations, grid_size, headings, planned = self._search_two(
+                request, predicted, headings1, next1, second)
+        status = OK if np.isfinite(objective) else FALLBACK
+        if status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
+            headings = headings1[:, int(np.argmin(np.abs(first)))]
+        return Plan(headings, status, float(objective), planned, iterations=1,
+                    solve_time_s=time.perf_counter() - start,
+                    diagnostics={"evaluations": int(evaluations), "grid_size": int(grid_size),
+                                 "grid_points": [len(first)] + ([len(second)] if second is not None else []),
+                                 "grid_step_deg": float(np.degrees(first[1] - first[0]))})
+
+    @staticmethod
+    def _search_one(cost, belief, candidates):
+        """Best joint row of the lattice ``candidates`` (N, M, 2) under ``greedy_costs``."""
+        n, m = candidates.shape[:2]
+        total = m**n
+        best, best_cost = 0, np.inf
+        for lo in range(0, total, CHUNK):
+            idx = np.arange(lo, min(lo + CHUNK, total))
+            J = cost.greedy_costs(belief, _joint(candidates, idx))
+            i = _best(J)
+            if J[i] < best_cost:
+                best, best_cost = lo + i, float(J[i])
+        return best, best_cost, total
+
+    def _search_two(self, request, predicted, headings1, next1, second):
+        s, cost = request.scenario, request.cost
+        n, m1 = headings1.shape
+        m2 = len(second)
+        # second-step candidates of every platform after each of its first-step candidates
+        center2 = (cost.F @ predicted.x)[[0, 2]]  # x_{k+2|k}
+        headings2, next2 = safe_candidates(next1.reshape(-1, 2), headings1.ravel(), second, center2, s)
+        headings2, next2 = headings2.reshape(n, m1, m2), next2.reshape(n, m1, m2, 2)
+        x2 = cost.F @ predicted.x
+        total1, total2 = m1**n, m2**n
+        idx2 = np.arange(total2)
+        digits2 = (idx2[:, None] // (m2 ** np.arange(n - 1, -1, -1))) % m2  # (M2^N, N)
+        platforms = np.arange(n)
+        best = (np.inf, 0, 0)
+        evaluations = total1
+        for lo in range(0, total1, CHUNK):
+            idx1 = np.arange(lo, min(lo + CHUNK, total1))
+            p1 = _joint(next1, idx1)  # (B, N, 2)
+            P1 = cost.next_covariance(NUMPY, predicted.P, predicted.position, p1[..., 0], p1[..., 1])  # P_{k+2|k+1}
+            if self.options.stage == "sum":
+                J1 = cost.greedy_costs(predicted, p1)
+            else:
+                J1 = np.broadcast_to(cost.threat_term(NUMPY, p1[..., 0], p1[..., 1]), idx1.shape)
+            digits1 = (idx1[:, None] // (m1 ** np.arange(n - 1, -1, -1))) % m1
+            for b in np.argsort(J1, kind="stable"):  # the most promising first steps first
+                if not J1[b] < best[0]:
+                    break  # the second step only adds (tr_pos and the penalties are >= 0): exact pruning
+                p2 = next2[platforms, digits1[b]][platforms, digits2]  # (M2^N, N, 2)
+                J2 = cost.greedy_costs(Belief(x2, P1[b]), p2)
+                evaluations += total2
+                j = _best(J2)
+                if J1[b] + J2[j] < best[0]:
+                    best = (float(J1[b] + J2[j]), lo + int(b), j)
+        objective, i1, i2 = best
+        a = (i1 // (m1 ** np.arange(n - 1, -1, -1))) % m1
+        c = digits2[i2]
+        headings = headings1[platforms, a]
+        planned = np.stack([next1[platforms, a], next2[platforms, a, c]])
+        return i1, i2, objective, evaluations, total1 * total2, headings, planned
+
+
+# ---------------------------------------------------------------- random
+
+
+class RandomPlanner(Planner):
+    """A heading drawn uniformly at random within the turn limit of the last one,
+    to show what chance gives.
+
+    With ``keep_clear`` (default) the draw is uniform over the turn-feasible
+    headings whose next position stays outside the d_min circle around
+    ``x_{k+1|k}``, where there are any (else over the whole turn range, and the
+    safety layer does what it can).  One uniform number per platform per step
+    from a NumPy Generator seeded by ``reset(scenario, seed)``, so a seed fixes
+    the run exactly.
+    """
+
+    name = "random"
+    description = "a seeded random heading within the turn limit (what chance gives)"
+
+    @dataclass(frozen=True)
+    class Options:
+        keep_clear: bool = True  # draw only among headings that keep d_min, where there are any
+
+        def __post_init__(self):
+            if not isinstance(self.keep_clear, bool):
+                raise InputError(f"planner random: keep_clear must be true or false, got {self.keep_clear!r}")
+
+    def __init__(self, **options):
+        super().__init__(**options)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        s = request.scenario
+        u = self._rng.random(s.n_platforms)
+        phi = s.max_turn_rad
+        turns = phi * (2.0 * u - 1.0)
+        if self.options.keep_clear:
+            center = _predicted(request).position
+            step_m = s.speed_mps * s.dt_s
+            away, half = clear_arc(request.positions_m, center, s.d_min_m * (1.0 + CLEARANCE_RTOL), step_m)
+            for i in range(s.n_platforms):
+                pieces = _clear_turns(wrap_angle(away[i] - request.headings_rad[i]), half[i], phi)
+                if pieces:
+                    turns[i] = _uniform_on(pieces, u[i])
+        return Plan(wrap_angle(request.headings_rad + turns), OK, solve_time_s=time.perf_counter() - start)
+
+
+def _clear_turns(away_rel: float, half: float, phi: float) -> list[tuple[float, float]]:
+    """The turns ``t`` in ``[-phi, phi]`` with ``|wrap(t - away_rel)| <= half``, as intervals."""
+    if np.isnan(half):
+        return []
+    if half >= math.pi:
+        return [(-phi, phi)]
+    pieces = []
+    for shift in (-2.0 * math.pi, 0.0, 2.0 * math.pi):
+        lo, hi = max(away_rel - half + shift, -phi), min(away_rel + half + shift, phi)
+        if hi > lo:
+            pieces.append((lo, hi))
+    return pieces
+
+
+def _uniform_on(pieces, u: float) -> float:
+    """The point at fraction ``u`` of the total length of ``pieces``."""
+    lengths = np.array([hi - lo for lo, hi in pieces])
+    at = u * lengths.sum()
+    for (lo, hi), length in zip(pieces, lengths):
+        if at <= length:
+            return lo + at
+        at -= length
+    return pieces[-1][1]
