@@ -39,6 +39,7 @@ class Run:
     prior_mean: np.ndarray  # (K+1, 4)
     plan_time_s: np.ndarray  # (K,) wall time of planner.plan
     statuses: list  # (K,) Plan.status
+    diagnostics: list  # (K,) Plan.diagnostics (e.g. whether a clearance slack was used)
     objective: np.ndarray  # (K,)
     rotated: np.ndarray  # (K, N) clearance rotation by the safety layer
     clamped: np.ndarray  # (K, N) turn-rate clamp by the safety layer
@@ -114,7 +115,7 @@ def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
         ("plan_time_s", (K,)), ("objective", (K,)),
     ]}
     flags = {name: np.zeros((K, n), dtype=bool) for name in ("rotated", "clamped", "violated")}
-    statuses = []
+    statuses, diagnostics = [], []
 
     x = np.array(scenario.target_state0, dtype=float)
     positions = np.array(scenario.platform_positions0, dtype=float)
@@ -135,6 +136,7 @@ def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
         out["plan_time_s"][k] = time.perf_counter() - start
         wanted, status = _checked_headings(plan, headings)
         statuses.append(status)
+        diagnostics.append(plan.diagnostics)
         out["objective"][k] = plan.objective
         safety = apply_safety(positions, headings, wanted, predicted.position, scenario)
         for name in flags:
@@ -145,7 +147,7 @@ def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
         prior = predicted
 
     run = Run(scenario.name, getattr(planner, "name", type(planner).__name__), seed,
-              statuses=statuses, **out, **flags)
+              statuses=statuses, diagnostics=diagnostics, **out, **flags)
     run.crlb = posterior_crlb(scenario, run.truth, run.positions)
     run.bound = geometry_bound(scenario, run.truth)
     return run

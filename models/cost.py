@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .covariance import (bearing_information, one_step_covariance, position_mse, predict_covariance,
+from .covariance import (one_step_covariance, position_information, position_mse, predict_covariance,
                          predicted_position_mse)
 from .motion import process_noise, transition_matrix
 from .ops import NUMPY, casadi_ops
@@ -87,10 +87,16 @@ class CostModel:
         form of ``predicted_position_mse``; returns shape (...).
         """
         positions_m = np.asarray(positions_m, dtype=float)
-        W, Z = bearing_information(prior.position, positions_m, self.sigma_rad, self.gamma)
-        cost = predicted_position_mse(prior.P, self.F, self.Q, W, Z)  # eq. 15
+        px, py = np.ascontiguousarray(positions_m[..., 0]), np.ascontiguousarray(positions_m[..., 1])
+        return self.greedy_costs_xy(prior, px, py)
+
+    def greedy_costs_xy(self, prior, px, py) -> np.ndarray:
+        """``greedy_costs`` with the candidates' coordinates given apart, (..., N) each."""
+        tx, ty = prior.position.tolist()
+        information = position_information(NUMPY, tx, ty, px, py, self.sigma_rad, self.gamma)
+        cost = predicted_position_mse(prior.P, self.F, self.Q, *information)  # eq. 15
         if self.threats:
-            cost = cost + self.threat_term(NUMPY, positions_m[..., 0], positions_m[..., 1])
+            cost = cost + self.threat_term(NUMPY, px, py)
         return cost
 
     # ------------------------------------------------------------ casadi entry points

@@ -1,9 +1,18 @@
-"""The one-step covariance map every estimator, bound and planner uses.
+"""The covariance algebra, once, for every estimator, bound and planner.
 
-Written once over an array namespace (``models.ops``): the EKF calls it with
-NumPy, the posterior CRLB calls it with the true target position, the greedy
-planner calls it on a batch of perturbed positions, and an optimiser calls it
-on CasADi symbols.  Nothing else in the toolkit writes the covariance algebra.
+Written over an array namespace (``models.ops``), so the same code runs on
+NumPy arrays and on CasADi symbols.  Two forms of the update of eq. 8d:
+
+* ``joseph_update``: the EKF's, with the gain of eq. 8f (it needs K for the
+  mean) in Joseph form (robust to rounding);
+* ``information_update``: the planners' and bounds', in information form.
+  Bearings inform only the position, so the update is fixed by the 2x2
+  position information ``M = H^T R^-1 H`` (eqs. 7, 9); this keeps the
+  CasADi expressions small (the NLP's exact Hessian is three times cheaper
+  than through the Joseph form).  ``predicted_position_mse`` is its trace
+  in closed form for a NumPy batch of candidate positions.
+
+Tests pin the three to each other and to FilterPy.
 """
 
 from __future__ import annotations
@@ -47,52 +56,56 @@ def measurement_model(ops, target_xy, px, py, sigma_rad, gamma):
     return H, r_var
 
 
+def position_information(ops, tx, ty, px, py, sigma_rad: float, gamma: float):
+    """``(Mxx, Mxy, Myy)``: the position block of ``H^T R^-1 H`` (eqs. 7, 9) for the
+    bearings from ``px, py`` to ``(tx, ty)``, summed over the platforms (last axis), 1/m^2.
+
+    Row i of H is ``[-dy, 0, dx, 0] / r^2`` and ``R_ii = sigma^2 r^gamma``, so
+    ``h h^T / R_ii = a [[dy^2, -dx dy], [-dx dy, dx^2]]`` with ``a = 1/(sigma^2 r^(4+gamma))``.
+    """
+    dx = tx - px
+    dy = ty - py
+    r2 = dx * dx + dy * dy
+    a = ops.power(r2, -(2.0 + gamma / 2.0)) * (1.0 / sigma_rad**2)
+    a_dx = a * dx
+    return ops.sum_last(a * dy * dy), -ops.sum_last(a_dx * dy), ops.sum_last(a_dx * dx)
+
+
+def information_update(ops, P, mxx, mxy, myy):
+    """Eq. 8d in information form: ``P - U M (I + C M)^-1 U^T`` with ``U = P E^T``
+    and ``C = E P E^T`` the position block (push-through identity on eqs. 8d, 8f)."""
+    c00, c02, c22 = ops.entry(P, 0, 0), ops.entry(P, 0, 2), ops.entry(P, 2, 2)
+    n00, n01 = 1.0 + c00 * mxx + c02 * mxy, c00 * mxy + c02 * myy  # N = I + C M
+    n10, n11 = c02 * mxx + c22 * mxy, 1.0 + c02 * mxy + c22 * myy
+    det = n00 * n11 - n01 * n10
+    w00 = (mxx * n11 - mxy * n10) / det  # W = M N^-1 (symmetric)
+    w01 = (mxy * n00 - mxx * n01) / det
+    w11 = (myy * n00 - mxy * n01) / det
+    U = ops.position_columns(P)
+    return P - ops.matmul(ops.matmul(U, ops.sym2(w00, w01, w11)), ops.transpose(U))
+
+
 def one_step_covariance(ops, P_prior, target_xy, px, py, F, Q, sigma_rad, gamma):
     """``P_{k|k-1} -> P_{k+1|k}`` (eqs. 8b, 8d, 8f) for bearings taken from ``px, py``.
 
     H and R are evaluated at ``target_xy`` (the filter's prior mean in the
     planners, the true position in the CRLB).
     """
-    H, r_var = measurement_model(ops, target_xy, px, py, sigma_rad, gamma)
-    P_post, _ = joseph_update(ops, P_prior, H, r_var)
-    return predict_covariance(ops, P_post, F, Q)
+    tx, ty = target_xy
+    information = position_information(ops, tx, ty, px, py, sigma_rad, gamma)
+    return predict_covariance(ops, information_update(ops, P_prior, *information), F, Q)
 
 
-# ------------------------------------------------------------------ information form
-#
-# The planners' cost needs only the trace of the position block of P_{k+1|k},
-# for many candidate platform positions and one prior.  Bearings inform only
-# the position, so the update is fixed by the 2x2 position information
-# M = H^T R^-1 H (eqs. 7 and 9, position rows and columns).
-# ``predicted_position_mse`` evaluates eq. 15 from M in closed form, a handful
-# of array operations for a whole batch; tests pin it to ``one_step_covariance``
-# (the Joseph form), which is what CasADi differentiates.
+def predicted_position_mse(P, F, Q, mxx, mxy, myy) -> np.ndarray:
+    """Eq. 15, ``tr_pos P_{k+1|k}``, from a prior ``P`` (4x4, NumPy) and the position
+    information ``(Mxx, Mxy, Myy)`` of ``position_information`` (any batch shape):
+    the trace of ``one_step_covariance`` in closed form.
 
-
-def bearing_information(target_xy, positions_m, sigma_rad: float, gamma: float):
-    """The position information ``M = sum_i h_i h_i^T / R_ii`` of the bearings from
-    ``positions_m`` (..., N, 2) to ``target_xy`` (2,), in the form ``(W, Z)``:
-    ``M = 1/2 [[W - Re Z, -Im Z], [-Im Z, W + Re Z]]``, 1/m^2, both of shape (...).
-
-    With ``w_i = 1 / (sigma^2 r_i^(2+gamma))`` (eqs. 7, 9) and ``theta_i`` the
-    bearing, ``W = sum_i w_i`` and ``Z = sum_i w_i exp(2j theta_i)``.
-    """
-    d = np.asarray(target_xy, dtype=float) - positions_m  # eq. 10
-    z2 = np.ascontiguousarray(d).view(complex)[..., 0] ** 2  # r^2 exp(2j theta)
-    r2 = np.abs(z2)
-    w_r2 = r2 ** -(2.0 + gamma / 2.0) * (1.0 / sigma_rad**2)  # w_i / r_i^2
-    return (w_r2 * r2).sum(axis=-1), (w_r2 * z2).sum(axis=-1)
-
-
-def predicted_position_mse(P, F, Q, W, Z) -> np.ndarray:
-    """Eq. 15, ``tr_pos P_{k+1|k}``, from a prior ``P`` (4x4) and the bearing
-    information ``(W, Z)`` of ``bearing_information`` (any batch shape).
-
-    With ``C = P_pos = L L^T``, ``U = P E^T``, ``A = E F U`` and ``M~ = L^T M L``:
-    ``P_{k|k} = P - U M (I + C M)^-1 U^T`` (eq. 8d by the push-through identity), so
-    ``tr_pos P_{k+1|k} = J_inf + tr(S (I + M~)^-1)`` with ``S = L^-1 A^T A L^-T`` and
-    ``J_inf = tr_pos(F P F^T + Q) - tr S`` (the MSE if the position were known).
-    ``I + M~ = [[p, q], [q, r]]`` and ``tr(S adj(I + M~))`` are affine in ``(W, Z)``.
+    With ``C = L L^T``, ``A = E F U`` and ``M~ = L^T M L``:
+    ``tr_pos P_{k+1|k} = J_inf + tr(S (I + M~)^-1)`` with ``S = L^-1 A^T A L^-T``
+    and ``J_inf = tr_pos(F P F^T + Q) - tr S`` (the MSE if the position were
+    known).  ``I + M~ = [[p, q], [q, r]]`` and ``tr(S adj(I + M~))`` are affine
+    in M, so a batch costs a few array operations.
     """
     (c00, _, c02, _), _, (_, _, c22, _), _ = P.tolist()
     l00 = c00**0.5  # Cholesky factor of the position block C
@@ -105,15 +118,11 @@ def predicted_position_mse(P, F, Q, W, Z) -> np.ndarray:
     s00, s01, s11 = b00 * b00 + b01 * b01, b00 * b10 + b01 * b11, b10 * b10 + b11 * b11
     pred = FP @ F.T + Q  # eq. 8b without the update
     j_inf = pred[0, 0] + pred[2, 2] - s00 - s11
-    # M~ entries as linear forms in (Mxx, Mxy, Myy) ...
+    # M~ entries and tr(S adj(I + M~)) - tr S as linear forms in (Mxx, Mxy, Myy)
     m00 = (l00 * l00, 2.0 * l00 * l10, l10 * l10)
     m01 = (0.0, l11 * l00, l11 * l10)
     m11 = (0.0, 0.0, l11 * l11)
     num = tuple(s11 * u - 2.0 * s01 * v + s00 * w for u, v, w in zip(m00, m01, m11))
-    # ... and in (W, Re Z, Im Z), with Mxx = (W - Re Z)/2, Mxy = -Im Z/2, Myy = (W + Re Z)/2
-    coef = np.array([[0.5 * (c[0] + c[2]), 0.5 * (c[2] - c[0]), -0.5 * c[1]] for c in (m00, m01, m11, num)])
-    pqrn = W[..., None] * coef[:, 0] + np.asarray(Z)[..., None].view(float) @ coef[:, 1:].T
-    p = 1.0 + pqrn[..., 0]
-    q = pqrn[..., 1]
-    r = 1.0 + pqrn[..., 2]
+    pqrn = np.stack([mxx, mxy, myy], axis=-1) @ np.array([m00, m01, m11, num]).T
+    p, q, r = 1.0 + pqrn[..., 0], pqrn[..., 1], 1.0 + pqrn[..., 2]
     return j_inf + (s00 + s11 + pqrn[..., 3]) / (p * r - q * q)

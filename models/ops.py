@@ -37,6 +37,8 @@ class Ops:
     power: Callable[[Any, float], Any]
     zeros_like: Callable[[Any], Any]
     eye: Callable[[int], Any]
+    position_columns: Callable[[Any], Any]  # columns 0 and 2 (x, y) of (..., 4, 4)
+    sym2: Callable[[Any, Any, Any], Any]  # (a, b, c) -> [[a, b], [b, c]], (..., 2, 2)
 
 
 def _np_diag(v):
@@ -51,7 +53,7 @@ NUMPY = Ops(
     solve=np.linalg.solve,
     diag=_np_diag,
     columns=lambda cols: np.stack(cols, axis=-1),
-    sum_last=lambda v: np.sum(v, axis=-1),
+    sum_last=lambda v: np.add.reduce(v, axis=-1),
     entry=lambda a, i, j: a[..., i, j],
     sqrt=np.sqrt,
     exp=np.exp,
@@ -60,6 +62,8 @@ NUMPY = Ops(
     power=np.power,
     zeros_like=np.zeros_like,
     eye=np.eye,
+    position_columns=lambda a: a[..., [0, 2]],
+    sym2=lambda a, b, c: np.stack([np.stack([a, b], axis=-1), np.stack([b, c], axis=-1)], axis=-2),
 )
 
 
@@ -86,4 +90,6 @@ def casadi_ops() -> Ops:
         power=lambda a, p: a**p,
         zeros_like=lambda a: ca.DM.zeros(*a.shape) if isinstance(a, ca.DM) else 0 * a,
         eye=lambda n: ca.DM.eye(n),
+        position_columns=lambda a: a[:, [0, 2]],
+        sym2=lambda a, b, c: ca.blockcat([[a, b], [b, c]]),
     )

@@ -39,13 +39,15 @@ class GreedyPlanner(Planner):
         # row 0: pi_k; row i: pi_k + delta_i (eq. 21), coordinates ordered x_1, y_1, x_2, ...
         offsets = np.zeros((2 * n + 1, 2 * n))
         offsets[1:] = scenario.fd_step_m * np.eye(2 * n)
-        self._offsets = offsets.reshape(2 * n + 1, n, 2)
+        # kept as (x or y, candidate, platform) so each coordinate is one contiguous array
+        self._offsets = np.ascontiguousarray(offsets.reshape(2 * n + 1, n, 2).transpose(2, 0, 1))
 
     def plan(self, request: PlanRequest) -> Plan:
         start = time.perf_counter()
         cost = request.cost
         if self.options.gradient == "fd":
-            J = cost.greedy_costs(request.prior, request.positions_m + self._offsets)
+            px, py = request.positions_m.T[:, None, :] + self._offsets
+            J = cost.greedy_costs_xy(request.prior, px, py)
             descent = (J[0] - J[1:]).reshape(-1, 2)  # -alpha of eq. 22; 1/delta is absorbed (eq. 24)
             objective = J[0]
         else:

@@ -19,6 +19,7 @@ BUILTIN = {
     "orbit": "planners.baselines:OrbitPlanner",
     "lattice": "planners.baselines:LatticePlanner",
     "random": "planners.baselines:RandomPlanner",
+    "nlp": "planners.nlp:NLPPlanner",
 }
 
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from models import EKF, Belief, CostModel, Threat, load_scenario
-from models.covariance import bearing_information, one_step_covariance, predicted_position_mse
+from models.covariance import (joseph_update, measurement_model, one_step_covariance, position_information,
+                               predict_covariance, predicted_position_mse)
 from models.ops import NUMPY
 from planners import PlanRequest, make_planner
 
@@ -131,36 +132,42 @@ def test_information_form_equals_joseph_and_direct(seed, n, gamma):
     target = rng.uniform(-5000.0, 5000.0, 2)
     positions = random_positions(rng, target, 7, n)  # a batch of 7 candidates
 
-    W, Z = bearing_information(target, positions, sigma, gamma)
-    assert W.shape == (7,) and Z.shape == (7,)
-    closed = predicted_position_mse(P, F, Q, W, Z)
+    info = position_information(NUMPY, target[0], target[1], positions[..., 0], positions[..., 1], sigma, gamma)
+    assert all(m.shape == (7,) for m in info)
+    closed = predicted_position_mse(P, F, Q, *info)
     assert closed.shape == (7,)
 
     for b in range(len(positions)):
         px, py = positions[b, :, 0], positions[b, :, 1]
-        Pj = one_step_covariance(NUMPY, P, target, px, py, F, Q, sigma, gamma)
-        joseph = Pj[0, 0] + Pj[2, 2]
+        Pi = one_step_covariance(NUMPY, P, target, px, py, F, Q, sigma, gamma)  # information form
+        H, r_var = measurement_model(NUMPY, target, px, py, sigma, gamma)
+        Pj = predict_covariance(NUMPY, joseph_update(NUMPY, P, H, r_var)[0], F, Q)  # the EKF's Joseph form
         direct = direct_mse(P, target, positions[b], F, Q, sigma, gamma)
-        assert closed[b] == pytest.approx(joseph, rel=1e-10)
-        assert joseph == pytest.approx(direct, rel=1e-10)
-        # the full matrix too, not only its trace
+        assert closed[b] == pytest.approx(Pi[0, 0] + Pi[2, 2], rel=1e-10)
+        assert Pi[0, 0] + Pi[2, 2] == pytest.approx(direct, rel=1e-10)
+        assert Pj[0, 0] + Pj[2, 2] == pytest.approx(direct, rel=1e-10)
+        # the full matrices too, not only their traces
         Pd = direct_next_covariance(P, target, positions[b], F, Q, sigma, gamma)
-        np.testing.assert_allclose(Pj, Pd, rtol=1e-9, atol=1e-9 * np.abs(Pd).max())
+        for got in (Pi, Pj):
+            np.testing.assert_allclose(got, Pd, rtol=1e-9, atol=1e-9 * np.abs(Pd).max())
 
 
-def test_bearing_information_closed_form():
-    """W = sum w_i, Z = sum w_i exp(2j theta_i), w_i = 1/(sigma^2 r_i^(2+gamma))."""
+def test_position_information_closed_form():
+    """M = 1/2 [[W - Re Z, -Im Z], [-Im Z, W + Re Z]] with W = sum w_i,
+    Z = sum w_i exp(2j theta_i), w_i = 1/(sigma^2 r_i^(2+gamma)) (the CRLB's form)."""
     rng = np.random.default_rng(7)
     target = np.array([1234.0, -567.0])
     positions = random_positions(rng, target, 1, 4)[0]
     sigma, gamma = math.radians(2.0), 0.2
-    W, Z = bearing_information(target, positions, sigma, gamma)
+    mxx, mxy, myy = position_information(NUMPY, *target, positions[:, 0], positions[:, 1], sigma, gamma)
     d = target - positions
     r = np.hypot(d[:, 0], d[:, 1])
     th = np.arctan2(d[:, 1], d[:, 0])
     w = 1.0 / (sigma**2 * r ** (2 + gamma))
-    assert W == pytest.approx(w.sum(), rel=1e-12)
-    assert Z == pytest.approx(np.sum(w * np.exp(2j * th)), rel=1e-12)
+    W, Z = w.sum(), np.sum(w * np.exp(2j * th))
+    assert mxx == pytest.approx(0.5 * (W - Z.real), rel=1e-12)
+    assert mxy == pytest.approx(-0.5 * Z.imag, rel=1e-12)
+    assert myy == pytest.approx(0.5 * (W + Z.real), rel=1e-12)
 
 
 def test_unbatched_information_form():
@@ -170,8 +177,8 @@ def test_unbatched_information_form():
     F, Q = paper_F(2.0), paper_Q(2.0, 1e-3, 1e-3)
     target = np.array([3000.0, 0.0])
     positions = random_positions(rng, target, 1, 3)[0]
-    W, Z = bearing_information(target, positions, 0.01, 0.2)
-    got = float(predicted_position_mse(P, F, Q, W, Z))
+    info = position_information(NUMPY, *target, positions[:, 0], positions[:, 1], 0.01, 0.2)
+    got = float(predicted_position_mse(P, F, Q, *info))
     assert got == pytest.approx(direct_mse(P, target, positions, F, Q, 0.01, 0.2), rel=1e-10)
 
 

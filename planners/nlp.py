@@ -1,0 +1,328 @@
+"""Receding-horizon NLP planner (CasADi): the next H headings of every platform at once,
+with the turn-rate and clearance constraints inside the problem."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from models import InputError
+from models.bearings import wrap_angle
+from models.ops import casadi_ops
+
+from .base import FALLBACK, INACCURATE, OK, Plan, Planner, PlanRequest
+from .greedy import GreedyPlanner
+
+# Solver return statuses -> the toolkit's vocabulary (anything else is a failure).
+SOLVER_STATUS = {
+    "Solve_Succeeded": OK,
+    "Solved_To_Acceptable_Level": INACCURATE,
+    "Feasible_Point_Found": INACCURATE,
+}
+RTI_STATUS = {"Maximum_Iterations_Exceeded": OK}  # a real-time iteration stops there by design
+# The problem's turn and clearance limits sit this far (relative) inside the shared
+# safety layer's, so that a solution to the solver's tolerance never needs its help.
+CONSTRAINT_MARGIN = 1e-6
+SLACK_USED = 1e-6  # a clearance slack above this (relative to d_min^2) counts as used
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level writes to stdout (qpOASES prints a licence banner on its first use)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def inflated_clearance(d_min_m: float, step_m: float) -> float:
+    """Radius whose waypoints keep the straight legs between them outside ``d_min_m``.
+
+    Two consecutive waypoints on a circle of radius ``d`` joined by a leg of
+    length ``L`` bring the leg's midpoint to ``sqrt(d^2 - L^2/4)`` from the
+    centre; ``d = sqrt(d_min^2 + L^2/4)`` keeps it at ``d_min``.  (Our own
+    chord-sagitta derivation, standing in for Dogancay 2012, eqs. 48-50.)
+    """
+    return float(np.sqrt(d_min_m**2 + step_m**2 / 4.0))
+
+
+@dataclass(frozen=True)
+class NLPOptions:
+    horizon: int = 5  # headings planned ahead, H
+    objective: str = "mse"  # "mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)
+    stage: str = "sum"  # "sum" over the horizon or "terminal" (last step only)
+    solver: str = "ipopt"  # "ipopt", or "sqp" (CasADi sqpmethod + qrqp: real-time iterations)
+    max_iter: int | None = None  # default 100 for ipopt, 1 (one real-time iteration) for sqp
+    max_time_s: float = 0.2  # wall-time cap of one solve
+    inflate_clearance: bool = False  # keep the legs between waypoints outside d_min too
+    hard_threats: bool = False  # threats as keep-out circles of radius sqrt(kappa) instead of eq. 26
+    slack_weight: float = 100.0  # exact (L1) penalty on the clearance slack, scaled objective units
+
+    def __post_init__(self):
+        checks = [
+            (isinstance(self.horizon, int) and self.horizon >= 1, f"horizon must be an integer >= 1, got {self.horizon!r}"),
+            (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
+            (self.stage in ("sum", "terminal"), f"stage must be 'sum' or 'terminal', got {self.stage!r}"),
+            (self.solver in ("ipopt", "sqp"), f"solver must be 'ipopt' or 'sqp', got {self.solver!r}"),
+            (self.max_iter is None or (isinstance(self.max_iter, int) and self.max_iter >= 1),
+             f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
+            (self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
+            (self.slack_weight > 0, f"slack_weight must be positive, got {self.slack_weight!r}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise InputError(f"planner nlp: {message}")
+
+
+class _Problem:
+    """The NLP for one (scenario, options), built once and re-solved with new parameters.
+
+    Parameters: platform positions p_k (2N), last headings (N), x_{k|k} (4),
+    P_{k|k} (16), objective scale, threat scale.  Variables: headings psi
+    (H x N, row j = step k+j, unwrapped), then the clearance slacks (H x N),
+    then the threat slacks (H x N x K, when threats are hard).
+    """
+
+    def __init__(self, scenario, cost, options: NLPOptions):
+        import casadi as ca
+
+        ops = casadi_ops()
+        H, N = options.horizon, scenario.n_platforms
+        K = len(scenario.threats) if options.hard_threats else 0
+        step_m = scenario.speed_mps * scenario.dt_s
+        self.H, self.N, self.K = H, N, K
+
+        # --- decision variables
+        psi = ca.SX.sym("psi", H * N)
+        slack = ca.SX.sym("slack", H * N)
+        threat_slack = ca.SX.sym("threat_slack", H * N * K)
+        # --- parameters
+        p0 = ca.SX.sym("p0", 2 * N)
+        psi_prev = ca.SX.sym("psi_prev", N)
+        x_post = ca.SX.sym("x_post", 4)
+        P_post = ca.SX.sym("P_post", 4, 4)
+        scale = ca.SX.sym("scale")
+        threat_scale = ca.SX.sym("threat_scale")
+        params = ca.vertcat(p0, psi_prev, x_post, ca.vec(P_post), scale, threat_scale)
+
+        # --- dynamics: p_{j+1} = p_j + v T [cos psi_j, sin psi_j] (eq. 13, speed exact)
+        px, py = p0[0::2], p0[1::2]
+        steps = []
+        for j in range(H):
+            heading = psi[j * N:(j + 1) * N]
+            px, py = px + step_m * ca.cos(heading), py + step_m * ca.sin(heading)
+            steps.append((px, py))
+
+        # --- objective: the shared cost model rolled over the horizon
+        stages = cost.horizon_stages(ops, P_post, x_post, steps, options.objective)
+        tracking = ca.sum1(ca.vertcat(*stages)) if options.stage == "sum" else stages[-1]
+        objective = tracking / scale
+        if scenario.threats and not options.hard_threats:
+            # eq. 26 is at least 1 per threat and platform; its far-field constant
+            # (which moves no optimum) is taken out so the scaled objective stays near 1
+            floor = cost.threat_weight_m2 * len(scenario.threats) * N * H
+            objective += (sum(cost.threat_term(ops, sx, sy) for sx, sy in steps) - floor) / threat_scale
+        objective += options.slack_weight * (ca.sum1(slack) + ca.sum1(threat_slack))
+
+        # --- constraints: turn rate (linear), clearance and hard threats (with slack)
+        previous = ca.vertcat(psi_prev, psi[:-N]) if H > 1 else psi_prev
+        turn = psi - previous
+        d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
+        d_min *= 1.0 + CONSTRAINT_MARGIN
+        clearance, keep_out = [], []
+        x = x_post
+        for j, (sx, sy) in enumerate(steps):
+            x = ca.mtimes(cost.F, x)  # predicted target at step k+j+1
+            d2 = (sx - x[0]) ** 2 + (sy - x[2]) ** 2
+            clearance.append(d2 / d_min**2 - 1.0 + slack[j * N:(j + 1) * N])
+            for t, threat in enumerate(scenario.threats if K else ()):
+                c = threat.center_m
+                t2 = ((sx - c[0]) ** 2 + (sy - c[1]) ** 2) / threat.kappa_m2
+                base = (j * K + t) * N
+                keep_out.append(t2 - 1.0 + threat_slack[base:base + N])
+        g = ca.vertcat(turn, *clearance, *keep_out)
+        phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
+        self.lbg = np.concatenate([np.full(H * N, -phi), np.zeros(H * N * (1 + K))])
+        self.ubg = np.concatenate([np.full(H * N, phi), np.full(H * N * (1 + K), np.inf)])
+        n_slack = H * N * (1 + K)
+        self.lbx = np.concatenate([np.full(H * N, -np.inf), np.zeros(n_slack)])
+        self.ubx = np.full(H * N + n_slack, np.inf)
+        self.n_x, self.n_g = H * N + n_slack, g.shape[0]
+
+        # --- solver
+        variables = ca.vertcat(psi, slack, threat_slack)
+        nlp = {"x": variables, "p": params, "f": objective, "g": g}
+        with _quiet_stdout():
+            self.solver = ca.nlpsol("aoa_nlp", self._plugin(options), nlp, self._solver_options(options))
+        self.solved_once = False
+        self.positions = ca.Function("positions", [psi, p0], [ca.horzcat(*[ca.horzcat(sx, sy) for sx, sy in steps])])
+        self.objective = ca.Function("objective", [variables, params], [objective])
+        self.tracking = ca.Function("tracking", [psi, params], [tracking])
+
+    @staticmethod
+    def _plugin(options: NLPOptions) -> str:
+        return "ipopt" if options.solver == "ipopt" else "sqpmethod"
+
+    @staticmethod
+    def _solver_options(options: NLPOptions) -> dict:
+        common = {"print_time": False, "error_on_fail": False}
+        if options.solver == "ipopt":
+            return {**common, "ipopt": {
+                "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
+                "max_wall_time": options.max_time_s, "tol": 1e-6, "acceptable_tol": 1e-4,
+                "mu_strategy": "adaptive", "mu_init": 1e-4,
+                # a warm start from the shifted plan, primal and dual, pushed as little as possible
+                "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
+            }}
+        # qpOASES: 2.4 ms a step at N = 3, H = 10 here, against 20 ms for qrqp and 4 ms for OSQP
+        # (which solves too loosely for the clearance rows)
+        return {**common, "qpsol": "qpoases", "max_iter": options.max_iter or 1,
+                "print_header": False, "print_iteration": False, "print_status": False,
+                "convexify_strategy": "regularize",
+                "qpsol_options": {"printLevel": "none", "error_on_fail": False}}
+
+
+class NLPPlanner(Planner):
+    """Receding horizon: minimise the predicted covariance rolled over the next H
+    steps (the shared cost model in CasADi symbols) over the headings, with
+    ``|psi_j - psi_{j-1}| <= phi`` and ``|p_j - F^j x| >= d_min`` (with an L1
+    slack) inside the problem, then fly the first heading.
+
+    The problem is built once per (scenario, options) and re-solved each step,
+    warm-started from the previous plan shifted by one step.  When the solver
+    fails the planner flies the shifted previous plan, or the greedy heading if
+    there is none, and says ``fallback``.  ``horizon=1`` is the exact one-step
+    optimum that the greedy step approximates.
+    """
+
+    name = "nlp"
+    description = "receding-horizon NLP (CasADi; IPOPT or real-time SQP) with turn-rate and clearance constraints"
+    Options = NLPOptions
+    _cache: dict = {}
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        from models import CostModel
+
+        key = (_scenario_key(scenario), self.options)
+        if key not in self._cache:
+            self._cache.clear()  # one problem at a time is enough for a sweep
+            self._cache[key] = _Problem(scenario, CostModel(scenario), self.options)
+        self._problem = self._cache[key]
+        self._previous = None  # (psi (H, N), lam_x, lam_g) of the last successful solve
+        self._greedy = GreedyPlanner()
+        self._greedy.reset(scenario, seed)
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        problem = self._problem
+        params = self._parameters(request)
+        x0, lam_x, lam_g = self._initial_guess(request)
+        quiet = _quiet_stdout() if not problem.solved_once else contextlib.nullcontext()
+        try:
+            with quiet:
+                sol = problem.solver(x0=x0, p=params, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg,
+                                     ubg=problem.ubg, lam_x0=lam_x, lam_g0=lam_g)
+            problem.solved_once = True
+            stats = problem.solver.stats()
+            x = np.asarray(sol["x"]).ravel()
+            status = self._status(stats, x)
+        except RuntimeError as exc:  # CasADi raises on NaN/Inf in evaluation
+            stats, x, status = {"return_status": f"error: {exc}"}, None, FALLBACK
+        iterations = int(stats.get("iter_count", 0))
+        if status == FALLBACK:
+            return self._fallback(request, start, stats, iterations)
+        H, N = problem.H, problem.N
+        psi = x[:H * N].reshape(H, N)
+        self._previous = (psi, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        slack = x[H * N:]
+        positions = np.asarray(problem.positions(psi.ravel(), request.positions_m.ravel())).reshape(N, H, 2)
+        return Plan(wrap_angle(psi[0]), status, float(sol["f"]), positions.transpose(1, 0, 2), iterations,
+                    time.perf_counter() - start,
+                    {"slack_used": bool(slack.size and slack.max() > SLACK_USED),
+                     "solver_status": stats.get("return_status", "")})
+
+    # ------------------------------------------------------------ pieces
+
+    def _parameters(self, request: PlanRequest) -> np.ndarray:
+        """Parameters of the NLP; the scales make the objective about 1 whatever the MSE."""
+        cost = request.cost
+        P_pred = cost.F @ request.posterior.P @ cost.F.T + cost.Q  # P_{k+1|k}
+        mse_scale = max(float(P_pred[0, 0] + P_pred[2, 2]), 1e-12)
+        stages = self.options.horizon if self.options.stage == "sum" else 1
+        scale = stages * (mse_scale if self.options.objective == "mse" else 1.0)
+        return np.concatenate([request.positions_m.ravel(), request.headings_rad, request.posterior.x,
+                               request.posterior.P.ravel(order="F"), [scale, mse_scale]])
+
+    def _initial_guess(self, request: PlanRequest):
+        problem = self._problem
+        H, N = problem.H, problem.N
+        lam_x = np.zeros(problem.n_x)
+        lam_g = np.zeros(problem.n_g)
+        if self._previous is not None:
+            psi, prev_lam_x, prev_lam_g = self._previous
+            psi = np.vstack([psi[1:], psi[-1:]])  # shift by one step
+            lam_x[:H * N] = _shift(prev_lam_x[:H * N], N)
+            lam_g[:] = _shift_blocks(prev_lam_g, H, N)
+        else:
+            heading = self._greedy.plan(request).headings_rad
+            change = np.clip(wrap_angle(heading - request.headings_rad), -request.scenario.max_turn_rad,
+                             request.scenario.max_turn_rad)
+            psi = np.tile(request.headings_rad + change, (H, 1))
+        psi = _anchor(psi, request.headings_rad)
+        x0 = np.concatenate([psi.ravel(), np.zeros(problem.n_x - H * N)])
+        return x0, lam_x, lam_g
+
+    def _status(self, stats: dict, x: np.ndarray) -> str:
+        if not np.all(np.isfinite(x)):
+            return FALLBACK
+        table = {**SOLVER_STATUS, **(RTI_STATUS if self.options.solver == "sqp" else {})}
+        return table.get(stats.get("return_status", ""), FALLBACK)
+
+    def _fallback(self, request: PlanRequest, start: float, stats: dict, iterations: int) -> Plan:
+        if self._previous is not None:
+            psi = self._previous[0]
+            heading = wrap_angle(psi[1] if len(psi) > 1 else psi[0])
+            self._previous = (np.vstack([psi[1:], psi[-1:]]), *self._previous[1:])
+            source = "shifted previous plan"
+        else:
+            heading = self._greedy.plan(request).headings_rad
+            source = "greedy heading"
+        return Plan(heading, FALLBACK, float("nan"), None, iterations, time.perf_counter() - start,
+                    {"fallback": source, "solver_status": stats.get("return_status", "")})
+
+
+def _anchor(psi: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Unwrap a heading plan (H, N) so it starts within pi of ``last`` and moves
+    by wrapped increments (the turn bounds are linear in these values)."""
+    steps = wrap_angle(np.diff(np.vstack([last, psi]), axis=0))
+    return last + np.cumsum(steps, axis=0)
+
+
+def _shift(values: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([values[n:], values[-n:]])
+
+
+def _shift_blocks(lam_g: np.ndarray, H: int, N: int) -> np.ndarray:
+    """Shift each (H x N)-block of constraint multipliers by one step."""
+    blocks = lam_g.reshape(-1, H * N)
+    return np.concatenate([_shift(b, N) for b in blocks])
+
+
+def _scenario_key(scenario) -> tuple:
+    """What the problem depends on, as a hashable value."""
+    arrays = (scenario.ekf_accel_var, *(t.center_m for t in scenario.threats))
+    numbers = (scenario.n_platforms, scenario.dt_s, scenario.speed_mps, scenario.max_turn_rad, scenario.d_min_m,
+               scenario.bearing_sigma_rad, scenario.noise_exponent, scenario.threat_weight_m2,
+               *(t.kappa_m2 for t in scenario.threats))
+    return numbers + tuple(a.tobytes() for a in arrays)
