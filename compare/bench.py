@@ -72,3 +72,40 @@ def bench_planner(name: str, counts=(1, 3, 10), steps: int = 100, **options) -> 
         results.append(row)
         print(f"{n:4d}   {row['median_us']:11.1f}   {row['p95_us']:8.1f}   {row['max_us']:8.1f}")
     return results
+
+
+def time_sequence(planner, requests):
+    """Time (s) and status of ``planner.plan`` on each request in order, once: the
+    way a receding-horizon planner meets them, warm-started from its previous plan."""
+    times, statuses = np.empty(len(requests)), []
+    for i, request in enumerate(requests):
+        start = time.perf_counter()
+        statuses.append(planner.plan(request).status)
+        times[i] = time.perf_counter() - start
+    return times, statuses
+
+
+def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"), steps: int = 100) -> list[dict]:
+    """Print and return NLP solve times (median, p95, max) per solver, N and H, on
+    the requests of a greedy closed-loop run of paper-a variants, with the build time."""
+    print(f"nlp: one solve per step on {steps} replayed requests of paper-a variants (in order, warm-started)")
+    print("solver     N    H   median (ms)   p95 (ms)   max (ms)   build (s)   fallbacks")
+    results = []
+    for n in counts:
+        scenario = bench_scenario(n)
+        requests = replayed_requests("greedy", scenario, steps)
+        for solver in solvers:
+            for horizon in horizons:
+                start = time.perf_counter()
+                planner = make_planner("nlp", horizon=horizon, solver=solver)
+                planner.reset(scenario)
+                build = time.perf_counter() - start
+                t, statuses = time_sequence(planner, requests)
+                t = t * 1e3
+                row = {"solver": solver, "N": n, "H": horizon, "median_ms": float(np.median(t)),
+                       "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max()), "build_s": build,
+                       "fallbacks": statuses.count("fallback")}
+                results.append(row)
+                print(f"{solver:8s} {n:3d} {horizon:4d}   {row['median_ms']:11.2f}   {row['p95_ms']:8.2f}"
+                      f"   {row['max_ms']:8.2f}   {build:9.2f}   {row['fallbacks']:9d}")
+    return results

@@ -43,6 +43,7 @@ class Run:
     objective: np.ndarray  # (K,)
     rotated: np.ndarray  # (K, N) clearance rotation by the safety layer
     clamped: np.ndarray  # (K, N) turn-rate clamp by the safety layer
+    recovered: np.ndarray  # (K, N) clearance recovered within the turn limit by the safety layer
     violated: np.ndarray  # (K, N) next position inside d_min of x_{k+1|k} after the clamp
     crlb: np.ndarray = field(default=None)  # (K+1,) posterior CRLB trace, m^2
     bound: np.ndarray = field(default=None)  # (K+1,) geometry bound, m^2
@@ -114,7 +115,7 @@ def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
         ("estimate", (K + 1, 4)), ("covariance", (K + 1, 4, 4)), ("prior_mean", (K + 1, 4)),
         ("plan_time_s", (K,)), ("objective", (K,)),
     ]}
-    flags = {name: np.zeros((K, n), dtype=bool) for name in ("rotated", "clamped", "violated")}
+    flags = {name: np.zeros((K, n), dtype=bool) for name in ("rotated", "clamped", "recovered", "violated")}
     statuses, diagnostics = [], []
 
     x = np.array(scenario.target_state0, dtype=float)

@@ -1,0 +1,140 @@
+"""The receding-horizon NLP planner: its objective is the shared cost model's, it
+beats the greedy heading on its own objective, keeps its constraints in closed
+loop, and survives a failing solver."""
+
+import numpy as np
+import pytest
+
+from compare import simulate
+from compare.bench import replayed_requests
+from models import load_scenario
+from models.bearings import wrap_angle
+from models.ops import NUMPY
+from models.safety import step_positions
+from planners import FALLBACK, OK, make_planner
+from planners.testing import check_run
+
+
+@pytest.fixture(scope="module")
+def paper_a():
+    return load_scenario("paper-a")
+
+
+@pytest.fixture(scope="module")
+def requests_a(paper_a):
+    return replayed_requests("greedy", paper_a, steps=100)
+
+
+def _positions(request, psi):
+    """p_{k+1..k+H} (H, N, 2) from headings psi (H, N)."""
+    s, p, out = request.scenario, request.positions_m, []
+    for heading in psi:
+        p = step_positions(p, heading, s.speed_mps, s.dt_s)
+        out.append(p)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("horizon, objective", [(1, "mse"), (5, "mse"), (3, "logdet")])
+def test_casadi_objective_equals_numpy_cost_model(paper_a, requests_a, horizon, objective):
+    planner = make_planner("nlp", horizon=horizon, objective=objective)
+    planner.reset(paper_a)
+    rng = np.random.default_rng(horizon)
+    for request in requests_a[::10]:
+        psi = request.headings_rad + np.cumsum(rng.uniform(-0.6, 0.6, (horizon, paper_a.n_platforms)), axis=0)
+        params = planner._parameters(request)
+        casadi_value = float(planner._problem.tracking(psi.ravel(), params))
+        steps = [(p[:, 0], p[:, 1]) for p in _positions(request, psi)]
+        stages = request.cost.horizon_stages(NUMPY, request.posterior.P, request.posterior.x, steps, objective)
+        assert casadi_value == pytest.approx(sum(stages), rel=1e-10)
+
+
+def test_horizon_1_never_worse_than_the_greedy_heading(paper_a, requests_a):
+    """On its own objective, at the greedy heading turned within the limit and where
+    that heading keeps clearance (so needs no slack)."""
+    nlp, greedy = make_planner("nlp", horizon=1), make_planner("greedy")
+    nlp.reset(paper_a)
+    greedy.reset(paper_a)
+    compared = 0
+    for request in requests_a:
+        plan = nlp.plan(request)
+        assert plan.status == OK
+        g = greedy.plan(request).headings_rad
+        change = np.clip(wrap_angle(g - request.headings_rad), -paper_a.max_turn_rad, paper_a.max_turn_rad)
+        psi = (request.headings_rad + change)[None, :]
+        center = request.cost.F @ request.posterior.x
+        nxt = _positions(request, psi)[0]
+        if np.min(np.hypot(*(nxt - center[[0, 2]]).T)) <= paper_a.d_min_m * 1.001:
+            continue
+        x = np.concatenate([psi.ravel(), np.zeros(nlp._problem.n_x - psi.size)])
+        at_greedy = float(nlp._problem.objective(x, nlp._parameters(request)))
+        assert plan.objective <= at_greedy + 1e-6 * abs(at_greedy)
+        compared += 1
+    assert compared >= 50
+
+
+@pytest.mark.parametrize("scenario_name", ["paper-a", "paper-c"])
+@pytest.mark.parametrize("horizon", [1, 5])
+def test_closed_loop_constraints(scenario_name, horizon):
+    scenario = load_scenario(scenario_name)
+    run = simulate(scenario, make_planner("nlp", horizon=horizon), seed=0, steps=120)
+    check_run(run, scenario)  # speed exact, turn rate within phi, every breach reported
+    slack = np.array([d.get("slack_used", False) for d in run.diagnostics])
+    ok = np.array([s == OK for s in run.statuses])
+    clearance = run.clearance_est_m()[1:].min(axis=1)
+    assert np.all((clearance >= scenario.d_min_m - 1e-3) | slack)
+    intervened = (run.rotated | run.clamped | run.recovered).any(axis=1)
+    assert not np.any(intervened & ok & ~slack)
+    assert slack.mean() < 0.1  # slack is rare; the closing note reports how rare
+
+
+@pytest.mark.parametrize("options", [{"max_iter": 1}, {"max_time_s": 1e-7}])
+def test_a_failing_solver_falls_back_and_is_counted(paper_a, options):
+    run = simulate(paper_a, make_planner("nlp", horizon=3, **options), seed=0, steps=25)
+    fallbacks = run.statuses.count(FALLBACK)
+    assert fallbacks == len(run.statuses)
+    assert run.diagnostics[0]["fallback"] == "greedy heading"
+    check_run(run, paper_a)
+    assert np.isfinite(run.sq_err).all()
+
+
+def test_fallback_uses_the_shifted_previous_plan(paper_a, requests_a):
+    planner = make_planner("nlp", horizon=4)
+    planner.reset(paper_a)
+    first = planner.plan(requests_a[0])
+    assert first.status == OK
+    planner._problem.solver = _failing_solver  # the next solve fails
+    second = planner.plan(requests_a[1])
+    assert second.status == FALLBACK and second.diagnostics["fallback"] == "shifted previous plan"
+    planned_second_heading = np.arctan2(*(first.planned_positions_m[1] - first.planned_positions_m[0]).T[::-1])
+    np.testing.assert_allclose(wrap_angle(second.headings_rad - planned_second_heading), 0.0, atol=1e-9)
+
+
+def _failing_solver(**kwargs):
+    raise RuntimeError("forced failure")
+
+
+def test_hard_threats_keep_out(paper_a):
+    run = simulate(paper_a, make_planner("nlp", horizon=3, hard_threats=True), seed=0, steps=120)
+    threat = paper_a.threats[0]
+    assert np.linalg.norm(run.positions - threat.center_m, axis=-1).min() >= np.sqrt(threat.kappa_m2) * 0.999
+
+
+def test_inflated_clearance_keeps_the_legs_outside(paper_a):
+    from planners.nlp import inflated_clearance
+
+    step = paper_a.speed_mps * paper_a.dt_s
+    d = inflated_clearance(paper_a.d_min_m, step)
+    a, b = np.array([d, 0.0]), None
+    # a leg of length `step` between two points on the inflated circle: its midpoint is at d_min
+    angle = 2 * np.arcsin(step / (2 * d))
+    b = d * np.array([np.cos(angle), np.sin(angle)])
+    assert np.linalg.norm(b - a) == pytest.approx(step)
+    assert np.linalg.norm((a + b) / 2) == pytest.approx(paper_a.d_min_m)
+
+
+@pytest.mark.parametrize("bad", [{"horizon": 0}, {"objective": "fisher"}, {"stage": "mean"}, {"solver": "snopt"}])
+def test_bad_options(bad):
+    from models import InputError
+
+    with pytest.raises(InputError, match="planner nlp"):
+        make_planner("nlp", **bad)
