@@ -151,9 +151,80 @@ def cmd_planners(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_planner
+    from .bench import bench_nlp, bench_planner
 
-    bench_planner(args.planner, counts=[int(v) for v in args.platforms.split(",")])
+    if args.planner == "nlp":
+        bench_nlp(counts=[int(v) for v in (args.platforms or "1,3").split(",")])
+    else:
+        bench_planner(args.planner, counts=[int(v) for v in (args.platforms or "1,3,10").split(",")])
+    return 0
+
+
+def _parse_list(text: str | None, flag: str, convert=str) -> list | None:
+    if text is None:
+        return None
+    try:
+        values = [convert(v.strip()) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"{flag}: cannot read {text!r} (a comma-separated list)") from None
+    if not values:
+        raise InputError(f"{flag}: empty list {text!r}")
+    return values
+
+
+def cmd_run(args) -> int:
+    from .runner import run_suite
+    from .store import ensure_folder
+    from .suite import load_suite
+
+    if args.jobs < 1:
+        raise InputError(f"--jobs: must be at least 1, got {args.jobs}")
+    if args.steps is not None and args.steps < 1:
+        raise InputError(f"--steps: must be at least 1, got {args.steps}")
+    suite = load_suite(args.suite, planners=_parse_list(args.planners, "--planners"),
+                       seeds=args.seeds, steps=args.steps)  # every check before DIR is touched
+    if args.scheduler is not None:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise InputError("--scheduler needs Dask: pip install 'aoa-pathopt[dask]'") from None
+    out = ensure_folder(args.out)
+    try:
+        report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
+                           retry_failed=args.retry_failed)
+    except KeyboardInterrupt:
+        print(f"aoa-compare: interrupted; finished runs are kept in {out}: run the same command "
+              "again to resume", file=sys.stderr)
+        return 130
+    print(f"{suite.name}: {report.total} runs ({report.written} new, {report.skipped} already in {out}, "
+          f"{report.failed_total} failed) in {report.seconds:.1f} s; wrote {out / 'runs.csv'}, "
+          f"{out / 'metrics.csv'}")
+    if report.failed_total:
+        print(f"aoa-compare: {report.failed_total} runs failed: see {out / 'failures.csv'}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_table(args) -> int:
+    from .store import load_store
+    from .tables import FORMATS, build_tables
+
+    suite, runs = load_store(args.dir)
+    steps = _parse_list(args.steps, "--steps", int)
+    tables = build_tables(suite, runs, steps, args.metric)
+    print(FORMATS[args.format](tables, args.metric), end="")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plots import suite_figures
+    from .store import load_store
+
+    suite, runs = load_store(args.dir)
+    steps = _parse_list(args.steps, "--steps", int)
+    written = suite_figures(suite, runs, args.dir, steps=steps, pdf=args.pdf,
+                            trajectories=not args.no_trajectories)
+    print(f"wrote {len(written)} figures to {Path(args.dir) / 'figures'}")
     return 0
 
 
@@ -174,8 +245,33 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("planners", help="list the registered planners").set_defaults(func=cmd_planners)
     bench = sub.add_parser("bench", help="time one planning step")
     bench.add_argument("planner", help="a registered planner name")
-    bench.add_argument("--platforms", default="1,3,10", help="platform counts, comma-separated")
+    bench.add_argument("--platforms", default=None, help="platform counts, comma-separated (default 1,3,10; nlp 1,3)")
     bench.set_defaults(func=cmd_bench)
+    run = sub.add_parser("run", help="run a comparison suite into a resumable results folder")
+    run.add_argument("suite", help="a suite file or the name of a shipped one (quick, paper, horizon)")
+    run.add_argument("--out", required=True, help="results folder (rerun the same command to resume)")
+    run.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1: serial)")
+    run.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="a Dask scheduler (tcp://host:port), or 'local' for a LocalCluster of --jobs workers")
+    run.add_argument("--planners", default=None, help="run only these planners of the suite (comma-separated)")
+    run.add_argument("--seeds", default=None, help="replace the suite's seeds (0:50, or 1,3,5 in the file)")
+    run.add_argument("--steps", type=int, default=None, help="replace the suite's steps")
+    run.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
+    run.set_defaults(func=cmd_run)
+    table = sub.add_parser("table", help="MSE-versus-horizon tables of a results folder")
+    table.add_argument("dir", help="a folder written by aoa-compare run")
+    table.add_argument("--steps", default=None, help="steps to tabulate (default 50,100,200 where they exist)")
+    table.add_argument("--metric", default="mse", choices=["mse", "rmse", "median", "diff", "filter", "nees",
+                                                           "divergence"], help="the number in each cell")
+    table.add_argument("--format", default="md", choices=["md", "csv", "latex"])
+    table.set_defaults(func=cmd_table)
+    plot = sub.add_parser("plot", help="figures of a results folder (into DIR/figures)")
+    plot.add_argument("dir", help="a folder written by aoa-compare run")
+    plot.add_argument("--steps", default=None, help="steps of the MSE-versus-horizon figure (default 50,100,200)")
+    plot.add_argument("--pdf", action="store_true", help="write PDF as well as PNG")
+    plot.add_argument("--no-trajectories", action="store_true",
+                      help="skip the trajectory figures (they re-run seed 0 of each planner)")
+    plot.set_defaults(func=cmd_plot)
     return parser
 
 

@@ -27,6 +27,11 @@ def _png(fig) -> bytes:
 def trajectory_png(run, scenario) -> bytes:
     """Platform paths, the target's true path and final estimate, threats and the
     d_min circle around the final true target position; final positions marked."""
+    return _png(trajectory_figure(run, scenario))
+
+
+def trajectory_figure(run, scenario):
+    """The figure of ``trajectory_png``."""
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
     km = KM_PER_M
     truth = run.truth[:, [0, 2]] * km
@@ -52,7 +57,7 @@ def trajectory_png(run, scenario) -> bytes:
     ax.set_title(f"{run.scenario_name}, {run.planner_name}, seed {run.seed}, {run.steps} steps")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    return _png(fig)
+    return fig
 
 
 def mse_png(runs, scenario_name: str, planner_name: str) -> bytes:
@@ -71,3 +76,193 @@ def mse_png(runs, scenario_name: str, planner_name: str) -> bytes:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return _png(fig)
+
+
+# ---------------------------------------------------------------- figures of a suite's results folder
+
+MAX_HORIZON_LINES = 6  # per planner in the MSE-evolution figure; more would hide each other
+
+
+def _save(fig, folder, stem: str, pdf: bool) -> list:
+    from .results import write_atomic
+
+    paths = []
+    for fmt in ("png", "pdf") if pdf else ("png",):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=120, bbox_inches="tight")
+        path = folder / f"{stem}.{fmt}"
+        write_atomic(path, buf.getvalue())
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _safe(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in str(text))
+
+
+def _series_label(planner: str, horizon) -> str:
+    return planner if horizon is None else f"{planner} H={horizon}"
+
+
+def _shown_horizons(horizons: list) -> list:
+    """At most MAX_HORIZON_LINES of a planner's horizons, the smallest and largest included."""
+    if len(horizons) <= MAX_HORIZON_LINES:
+        return horizons
+    idx = np.unique(np.round(np.linspace(0, len(horizons) - 1, MAX_HORIZON_LINES)).astype(int))
+    return [horizons[i] for i in idx]
+
+
+def mse_evolution_figure(metrics, scenario: str, planners: list):
+    """Empirical MSE per planner (and horizon) over k with its 95% band, the posterior
+    CRLB of each (thin dashed), and the geometry bound, on a log axis."""
+    fig, ax = plt.subplots(figsize=(7.2, 4.6))
+    m = metrics[metrics["scenario"] == scenario]
+    bound_drawn = False
+    for p in planners:
+        horizons = [None] if p["horizons"] == [None] else _shown_horizons(p["horizons"])
+        for h in horizons:
+            s = m[(m["planner"] == p["label"]) & (m["horizon"].isna() if h is None else m["horizon"] == h)]
+            if s.empty:
+                continue
+            line, = ax.semilogy(s["step"], s["mse"], lw=1.4, label=_series_label(p["label"], h))
+            lo = np.maximum(s["mse_lo"].to_numpy(float), s["mse"].to_numpy(float) * 1e-3)
+            ax.fill_between(s["step"], lo, s["mse_hi"], color=line.get_color(), alpha=0.15, lw=0)
+            ax.semilogy(s["step"], s["crlb"], "--", lw=0.7, color=line.get_color())
+            if not bound_drawn:
+                ax.semilogy(s["step"], s["bound"], "k:", lw=1.3, label="geometry bound")
+                bound_drawn = True
+    ax.plot([], [], "--", color="gray", lw=0.7, label="posterior CRLB (each)")
+    ax.set_xlabel("waypoint update k")
+    ax.set_ylabel(r"position MSE (m$^2$)")
+    n = int(m["n"].max()) if len(m) else 0
+    ax.set_title(f"{scenario}: empirical MSE, 95% CI bands ({n} seeds)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def mse_vs_horizon_figure(metrics, scenario: str, planners: list, steps: list):
+    """MSE against H at the chosen steps, with 95% intervals; planners without a
+    horizon as horizontal reference lines with their band."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    m = metrics[(metrics["scenario"] == scenario) & metrics["step"].isin(steps)]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = ["-", "--", "-.", ":"]
+    takes = [p for p in planners if p["horizons"] != [None]]
+    refs = [p for p in planners if p["horizons"] == [None]]
+    for j, k in enumerate(steps):
+        c = colours[j % len(colours)]
+        for i, p in enumerate(takes):
+            s = m[(m["planner"] == p["label"]) & (m["step"] == k)].sort_values("horizon")
+            h = s["horizon"].to_numpy(float)
+            ax.errorbar(h, s["mse"], yerr=[s["mse"] - s["mse_lo"].clip(lower=s["mse"] * 1e-3),
+                                           s["mse_hi"] - s["mse"]],
+                        fmt="o" + styles[i % len(styles)], color=c, ms=4, capsize=3, lw=1.2,
+                        label=f"{p['label']}, k={k}")
+        for i, p in enumerate(refs):
+            s = m[(m["planner"] == p["label"]) & (m["step"] == k)]
+            if s.empty:
+                continue
+            ax.axhline(float(s["mse"].iloc[0]), color=c, lw=0.9, ls=styles[(i + 1) % len(styles)],
+                       label=f"{p['label']}, k={k}")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon H (steps)")
+    ax.set_ylabel(r"position MSE (m$^2$)")
+    ax.set_title(f"{scenario}: MSE versus horizon (95% CI)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def plan_time_figure(times, planners: list):
+    """Median plan time per step against H (bars to p95 and max), over every scenario;
+    planners without a horizon as horizontal lines."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, p in enumerate(planners):
+        t = times[times["planner"] == p["label"]]
+        c = colours[i % len(colours)]
+        if t.empty:
+            continue
+        if p["horizons"] == [None]:
+            ax.axhline(float(t["plan_time_median_s"].median()) * 1e3, ls="--", lw=1, color=c,
+                       label=f"{p['label']} (median)")
+            continue
+        g = t.groupby("horizon")[["plan_time_median_s", "plan_time_p95_s", "plan_time_max_s"]].median()
+        h = g.index.to_numpy(float)
+        med = g["plan_time_median_s"].to_numpy() * 1e3
+        line, = ax.plot(h, med, "o-", ms=4, color=c, label=f"{p['label']} median")
+        ax.plot(h, g["plan_time_p95_s"].to_numpy() * 1e3, "^--", ms=3, lw=0.8, color=line.get_color(),
+                label=f"{p['label']} p95")
+        ax.plot(h, g["plan_time_max_s"].to_numpy() * 1e3, "v:", ms=3, lw=0.8, color=line.get_color(),
+                label=f"{p['label']} max")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon H (steps)")
+    ax.set_ylabel("plan time per step (ms)")
+    ax.set_title("plan time versus horizon (median over scenarios)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
+
+
+def _first_seed_run(suite: dict, entry: dict, planner: dict, horizon):
+    """Seed ``suite.seeds[0]`` of one planner, simulated again (a run is a pure
+    function of its spec, so this is the stored run)."""
+    from models import Scenario
+    from planners import make_planner
+
+    from .simulate import simulate
+
+    scenario = Scenario(**entry["scenario"])
+    options = dict(planner["options"]) if horizon is None else {**planner["options"], "horizon": horizon}
+    run = simulate(scenario, make_planner(planner["name"], **options), seed=suite["seeds"][0],
+                   steps=suite["steps"] or scenario.steps, noise_scale=suite["noise_scale"])
+    run.planner_name = _series_label(planner["label"], horizon)
+    run.scenario_name = entry["label"]
+    return run, scenario
+
+
+def suite_figures(suite: dict, runs, out, steps=None, pdf: bool = False, trajectories: bool = True) -> list:
+    """Every figure of a results folder into ``out/figures``: ``trajectory_<scenario>_<planner>``
+    (seed 0 of each planner, at its largest horizon), ``mse_<scenario>``,
+    ``mse_vs_horizon_<scenario>`` (when a planner takes a horizon) and ``plan_time``."""
+    import sys
+    from pathlib import Path
+
+    from models import InputError
+
+    from .metrics import plan_time_summary, step_metrics
+    from .tables import choose_steps
+
+    folder = Path(out) / "figures"
+    folder.mkdir(exist_ok=True)
+    d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
+    metrics = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"])
+    steps = choose_steps(runs, steps)
+    planners = suite["planners"]
+    written = []
+    for entry in suite["scenarios"]:
+        scen = entry["label"]
+        if trajectories:
+            for p in planners:
+                h = None if p["horizons"] == [None] else max(p["horizons"])
+                try:
+                    run, scenario = _first_seed_run(suite, entry, p, h)
+                except InputError as exc:
+                    print(f"aoa-compare: no trajectory of {p['label']} on {scen}: {exc}", file=sys.stderr)
+                    continue
+                stored = runs[(runs["scenario"] == scen) & (runs["planner"] == p["label"])
+                              & (runs["seed"] == suite["seeds"][0])
+                              & (runs["horizon"].isna() if h is None else runs["horizon"] == h)]
+                if len(stored) and not np.array_equal(stored["sq_err"].to_numpy(float), run.sq_err):
+                    print(f"aoa-compare: warning: seed {suite['seeds'][0]} of {p['label']} on {scen} does not "
+                          "reproduce the stored run (were the packages or the code changed?)", file=sys.stderr)
+                written += _save(trajectory_figure(run, scenario), folder,
+                                 f"trajectory_{_safe(scen)}_{_safe(run.planner_name)}", pdf)
+        written += _save(mse_evolution_figure(metrics, scen, planners), folder, f"mse_{_safe(scen)}", pdf)
+        if any(p["horizons"] != [None] for p in planners):
+            written += _save(mse_vs_horizon_figure(metrics, scen, planners, steps), folder,
+                             f"mse_vs_horizon_{_safe(scen)}", pdf)
+    written += _save(plan_time_figure(plan_time_summary(runs), planners), folder, "plan_time", pdf)
+    return written

@@ -12,8 +12,17 @@ import numpy as np
 
 COLUMNS = [
     "scenario", "planner", "horizon", "seed", "step", "sq_err", "mse_filter", "crlb", "bound",
-    "plan_time_s", "status", "intervened", "violated", "min_clearance_m", "min_clearance_est_m",
+    "plan_time_s", "status", "intervened", "violated", "min_clearance_m", "min_clearance_est_m", "nees",
 ]
+
+
+def position_nees(run) -> np.ndarray:
+    """Position NEES of ``x_{k|k}`` per step (K+1,): ``e^T P_pos^-1 e`` with ``e`` the
+    position error and ``P_pos`` the position block of ``P_{k|k}`` (chi-square, 2 dof,
+    for a consistent filter)."""
+    e = run.estimate[:, [0, 2]] - run.truth[:, [0, 2]]
+    P = run.covariance[:, [0, 2]][:, :, [0, 2]]
+    return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[:, :, None])[:, :, 0])
 
 
 def run_rows(run, horizon: int | None = None) -> list[dict]:
@@ -21,11 +30,12 @@ def run_rows(run, horizon: int | None = None) -> list[dict]:
 
     Row k carries the error of ``x_{k|k}`` and the plan made at step k (the
     last row has no plan: its plan fields are empty).  Clearances are the
-    least over platforms, to the true target and to ``x_{k|k-1}``.
+    least over platforms, to the true target and to ``x_{k|k-1}``; ``nees`` is
+    the position NEES of ``x_{k|k}`` (``position_nees``).
     """
     true_c = run.clearance_true_m().min(axis=1)
     est_c = run.clearance_est_m().min(axis=1)
-    sq_err, mse, K = run.sq_err, run.mse_filter, run.steps
+    sq_err, mse, nees, K = run.sq_err, run.mse_filter, position_nees(run), run.steps
     rows = []
     for k in range(K + 1):
         planned = k < K
@@ -35,9 +45,9 @@ def run_rows(run, horizon: int | None = None) -> list[dict]:
             "sq_err": sq_err[k], "mse_filter": mse[k], "crlb": run.crlb[k], "bound": run.bound[k],
             "plan_time_s": run.plan_time_s[k] if planned else "",
             "status": run.statuses[k] if planned else "",
-            "intervened": int((run.rotated[k] | run.clamped[k]).sum()) if planned else "",
+            "intervened": int((run.rotated[k] | run.clamped[k] | run.recovered[k]).sum()) if planned else "",
             "violated": int(run.violated[k].sum()) if planned else "",
-            "min_clearance_m": true_c[k], "min_clearance_est_m": est_c[k],
+            "min_clearance_m": true_c[k], "min_clearance_est_m": est_c[k], "nees": nees[k],
         })
     return rows
 

@@ -1,0 +1,120 @@
+"""Monte Carlo metrics of a suite's runs, per (scenario, planner, horizon, step).
+
+Inputs are the tidy rows of runs.csv (``compare.results.COLUMNS``).  Intervals
+are 95% Student-t intervals of a mean over seeds (``n - 1`` degrees of freedom;
+the MSE's lower end clipped at 0);
+the paired difference to the baseline is taken seed by seed (the same seeds
+see the same truth and noise, so small differences show).  The NEES band is
+the two-sided 95% acceptance band of the average position NEES of ``n``
+consistent runs, ``chi2(2n) / n``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy import special  # lighter to import than scipy.stats
+
+from models.safety import CLEARANCE_RTOL
+
+GROUP = ["scenario", "planner", "horizon"]
+CELL = GROUP + ["step"]
+LEVEL = 0.95
+BAD_STATUSES = ("fallback", "failed")  # planners.base.FALLBACK, FAILED
+
+
+def t_half_width(sd, n):
+    """Half-width of the 95% t interval of a mean: ``t_{0.975, n-1} sd / sqrt(n)`` (NaN for n < 2)."""
+    n = np.asarray(n, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = special.stdtrit(np.where(n > 1, n - 1, np.nan), 0.5 + LEVEL / 2)  # t quantile
+        return q * np.asarray(sd, dtype=float) / np.sqrt(n)
+
+
+def nees_band(n, dof: int = 2):
+    """The 95% band of the mean NEES of ``n`` runs with ``dof`` degrees of freedom each."""
+    n = np.asarray(n, dtype=float)
+    # chdtri(v, y) is the chi-square quantile of the upper tail y
+    lo = special.chdtri(dof * n, 0.5 + LEVEL / 2) / n
+    hi = special.chdtri(dof * n, (1 - LEVEL) / 2) / n
+    return lo, hi
+
+
+def _groupby(df, keys):
+    return df.groupby(keys, dropna=False, sort=False)
+
+
+def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m: float) -> pd.DataFrame:
+    """One row per (scenario, planner, horizon, step); see the module doc for the intervals.
+
+    Columns: ``n`` (seeds), ``mse`` with ``mse_lo``/``mse_hi``, ``median``, ``rmse``,
+    ``diff`` (MSE minus the baseline's, paired by seed) with ``diff_lo``/``diff_hi``,
+    ``mse_filter`` (mean filter trace), ``nees`` with ``nees_lo``/``nees_hi``, ``crlb``,
+    ``bound``, ``mse_over_crlb``, ``mse_over_bound``, ``divergence_rate`` (share of seeds
+    with a position error above ``divergence_m``), ``violation_rate_true`` and
+    ``violation_rate_est`` (share of seeds with a platform inside d_min of the true
+    target / of ``x_{k|k-1}``), ``violated`` and ``intervened`` (platforms per run),
+    ``fallback_rate`` (share of plans with status fallback or failed), and the plan
+    time ``plan_time_median_s``, ``plan_time_p95_s``, ``plan_time_max_s``.
+    """
+    df = runs.copy()
+    d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
+    df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
+    df["_vt"] = (df["min_clearance_m"] < d_min).astype(float)
+    df["_ve"] = (df["min_clearance_est_m"] < d_min).astype(float)
+    planned = df["status"].notna()
+    df["_fb"] = df["status"].isin(BAD_STATUSES).astype(float).where(planned)
+    df["_int"] = df["intervened"].astype(float)
+    df["_vio"] = df["violated"].astype(float)
+    g = _groupby(df, CELL)
+    out = g.agg(
+        n=("sq_err", "size"), mse=("sq_err", "mean"), _sd=("sq_err", "std"), median=("sq_err", "median"),
+        mse_filter=("mse_filter", "mean"), nees=("nees", "mean"), crlb=("crlb", "mean"),
+        bound=("bound", "mean"), divergence_rate=("_div", "mean"), violation_rate_true=("_vt", "mean"),
+        violation_rate_est=("_ve", "mean"), violated=("_vio", "mean"), intervened=("_int", "mean"),
+        fallback_rate=("_fb", "mean"), plan_time_median_s=("plan_time_s", "median"),
+        plan_time_max_s=("plan_time_s", "max"),
+    )
+    out["plan_time_p95_s"] = g["plan_time_s"].quantile(0.95)
+    out = out.reset_index()
+    half = t_half_width(out["_sd"], out["n"])
+    out["mse_lo"] = (out["mse"] - half).clip(lower=0.0)  # an MSE is >= 0; the t interval need not be
+    out["mse_hi"] = out["mse"] + half
+    out["rmse"] = np.sqrt(out["mse"])
+    out["nees_lo"], out["nees_hi"] = nees_band(out["n"])
+    out["mse_over_crlb"] = out["mse"] / out["crlb"]
+    out["mse_over_bound"] = out["mse"] / out["bound"]
+    out = out.merge(paired_difference(df, baseline), on=CELL, how="left")
+    columns = ["scenario", "planner", "horizon", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
+               "diff", "diff_lo", "diff_hi", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
+               "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
+               "violation_rate_est", "violated", "intervened", "fallback_rate",
+               "plan_time_median_s", "plan_time_p95_s", "plan_time_max_s"]
+    return out[columns]
+
+
+def paired_difference(runs: pd.DataFrame, baseline: str) -> pd.DataFrame:
+    """Mean over seeds of ``sq_err - sq_err(baseline)`` per cell, with its 95% t interval,
+    over the seeds both have.  A baseline run at one horizon (or none) pairs with every
+    horizon; a baseline with several horizons pairs horizon by horizon."""
+    base = runs.loc[runs["planner"] == baseline, ["scenario", "horizon", "seed", "step", "sq_err"]]
+    by_horizon = base["horizon"].nunique(dropna=False) > 1
+    on = ["scenario", "seed", "step"] + (["horizon"] if by_horizon else [])
+    base = base.drop(columns=[] if by_horizon else ["horizon"]).rename(columns={"sq_err": "_base"})
+    paired = runs[CELL + ["seed", "sq_err"]].merge(base, on=on, how="inner")
+    paired["_d"] = paired["sq_err"] - paired["_base"]
+    out = _groupby(paired, CELL).agg(_n=("_d", "size"), diff=("_d", "mean"), _sd=("_d", "std")).reset_index()
+    half = t_half_width(out["_sd"], out["_n"])
+    # identical runs (the baseline itself, or a planner that flies the same path) differ by exactly 0
+    half = np.where(out["_sd"] == 0, 0.0, half)
+    out["diff_lo"], out["diff_hi"] = out["diff"] - half, out["diff"] + half
+    return out[CELL + ["diff", "diff_lo", "diff_hi"]]
+
+
+def plan_time_summary(runs: pd.DataFrame) -> pd.DataFrame:
+    """Plan time over every step and seed of each (scenario, planner, horizon):
+    ``plan_time_median_s``, ``plan_time_p95_s``, ``plan_time_max_s``, ``plans``."""
+    g = _groupby(runs.dropna(subset=["plan_time_s"]), GROUP)["plan_time_s"]
+    out = g.agg(plan_time_median_s="median", plan_time_max_s="max", plans="size")
+    out["plan_time_p95_s"] = g.quantile(0.95)
+    return out.reset_index()

@@ -1,0 +1,74 @@
+"""``aoa-compare run``: a suite's runs into a store, resumably, then its tables."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+from tqdm import tqdm
+
+from . import executors
+from .metrics import step_metrics
+from .store import Store, package_versions
+from .suite import Suite
+
+
+@dataclass
+class Report:
+    total: int
+    skipped: int  # finished (or failed) before this call
+    written: int
+    failed: int  # failed in this call
+    failed_total: int
+    seconds: float
+    complete: bool
+
+
+def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
+              retry_failed: bool = False, progress: bool | None = None) -> Report:
+    """Run what ``out`` does not hold yet, write each run as it finishes, then
+    runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a terminal."""
+    store = Store(out)
+    start = time.perf_counter()
+    try:
+        store.open(suite.resolved(), package_versions())
+        specs = suite.runs()
+        done, failed = store.done(), store.failed()
+        skip = done | (set() if retry_failed else failed)
+        todo = [s for s in specs if s.key not in skip]
+        tasks = (executors.Task(s, suite.scenario(s.scenario_label)) for s in todo)
+        if scheduler is not None:
+            outcomes = executors.run_dask(tasks, scheduler, jobs)
+        elif jobs > 1 and len(todo) > 1:
+            outcomes = executors.run_processes(tasks, jobs)
+        else:
+            outcomes = executors.run_serial(tasks)
+        written = new_failures = 0
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc=suite.name,
+                   disable=None if progress is None else not progress, file=sys.stderr, smoothing=0.1)
+        try:
+            for outcome in outcomes:
+                if outcome.text is not None:
+                    store.put(outcome.key, outcome.text)
+                    written += 1
+                else:
+                    store.put_failure(outcome.key, outcome.error)
+                    new_failures += 1
+                    bar.write(f"aoa-compare: run {outcome.key} failed: {outcome.error['error']}", file=sys.stderr)
+                bar.update(1)
+        finally:
+            bar.close()
+            if hasattr(outcomes, "close"):
+                outcomes.close()
+        runs = store.assemble(specs)
+        d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
+        metrics = step_metrics(runs, d_min, suite.baseline, suite.divergence_m)
+        from .results import write_atomic
+
+        write_atomic(store.root / "metrics.csv", metrics.to_csv(index=False, lineterminator="\n"))
+        failed_total = len(store.failed() - store.done())
+        return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
+                      time.perf_counter() - start, True)
+    finally:
+        store.close()

@@ -1,0 +1,426 @@
+"""Comparison suites: a TOML file naming scenarios, planners, horizons and seeds,
+resolved once into the list of runs it asks for.
+
+A suite file (or the name of one shipped in ``compare/suites``)::
+
+    name = "quick"
+    seeds = "0:8"                  # a half-open range, or a list [0, 3, 7]
+    steps = 40                     # default: each scenario's own
+    horizons = [1, 2, 5]           # for every planner whose Options has `horizon`
+    baseline = "greedy"            # the planner of the paired differences
+    divergence_m = 1000.0          # a run has diverged at k when |x^_{k|k} - x_k| > this
+    scenarios = ["paper-a", "my-scenario.toml",
+                 { name = "paper-a-slow", base = "paper-a", speed_mps = 20.0 }]
+
+    [[planners]]
+    name = "greedy"
+
+    [[planners]]
+    name = "nlp"
+    label = "nlp-ipopt"            # optional, for two configurations of one planner
+    options = { solver = "ipopt" }
+
+    [[planners]]
+    name = "lattice"
+    horizons = [1, 2]              # its own horizons instead of the suite's
+
+Each run is ``simulate(scenario, make_planner(name, **options, horizon=H), seed, steps)``,
+a pure function of its ``RunSpec``; nothing else decides its result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from models import InputError, Scenario, ScenarioError, load_scenario, shipped_scenarios
+from models.scenario import UNIT_FIELDS, scenario_from_dict
+from planners import planner_class, planner_names
+
+SUITE_KEYS = {"name", "description", "seeds", "steps", "horizons", "baseline", "divergence_m",
+              "divergence_km", "noise_scale", "scenarios", "planners"}
+PLANNER_KEYS = {"name", "label", "options", "horizons"}
+LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")  # scenario and planner labels name files
+FORMAT = 1  # of the resolved suite kept in the store
+
+
+class SuiteError(InputError):
+    """A suite that cannot be run: ``suite <source>: <field>: <problem>``."""
+
+    def __init__(self, source: str, field: str, problem: str):
+        super().__init__(f"suite {source}: {field}: {problem}")
+
+
+@dataclass(frozen=True)
+class ScenarioEntry:
+    label: str  # the `scenario` column; the scenario's own name unless overridden
+    source: str  # where it came from (a shipped name or a file), for people only
+    scenario: Scenario
+
+
+@dataclass(frozen=True)
+class PlannerEntry:
+    label: str  # the `planner` column
+    name: str  # a registered name or module:Class
+    options: dict  # without `horizon` unless the entry fixes it
+    horizons: tuple  # (None,) for a planner that takes no horizon
+
+    @property
+    def takes_horizon(self) -> bool:
+        return self.horizons != (None,)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run; its result depends on these fields and nothing else."""
+
+    scenario_label: str
+    planner_label: str
+    planner_name: str
+    options: tuple  # sorted (key, value) pairs, `horizon` included when the planner takes one
+    horizon: int | None
+    seed: int
+    steps: int
+    noise_scale: float
+
+    @property
+    def key(self) -> str:
+        h = "-" if self.horizon is None else str(self.horizon)
+        return f"{self.scenario_label}__{self.planner_label}__H{h}__s{self.seed}"
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    source: str
+    scenarios: tuple  # of ScenarioEntry
+    planners: tuple  # of PlannerEntry
+    seeds: tuple
+    steps: int | None  # None: each scenario's own
+    horizons: tuple
+    baseline: str
+    divergence_m: float
+    noise_scale: float
+
+    def scenario(self, label: str) -> Scenario:
+        return next(e.scenario for e in self.scenarios if e.label == label)
+
+    def planner(self, label: str) -> PlannerEntry:
+        return next(p for p in self.planners if p.label == label)
+
+    def steps_of(self, label: str) -> int:
+        return self.steps if self.steps is not None else self.scenario(label).steps
+
+    def runs(self) -> list[RunSpec]:
+        """Every run, in the suite's order: scenario, planner, horizon, seed."""
+        out = []
+        for s in self.scenarios:
+            for p in self.planners:
+                for h in p.horizons:
+                    options = dict(p.options) if h is None else {**p.options, "horizon": h}
+                    for seed in self.seeds:
+                        out.append(RunSpec(s.label, p.label, p.name, tuple(sorted(options.items())), h,
+                                           seed, self.steps_of(s.label), self.noise_scale))
+        return out
+
+    def resolved(self) -> dict:
+        """The suite as plain data (JSON): everything a run depends on, scenarios in SI."""
+        return {
+            "format": FORMAT, "name": self.name, "description": self.description,
+            "seeds": list(self.seeds), "steps": self.steps, "horizons": list(self.horizons),
+            "baseline": self.baseline, "divergence_m": self.divergence_m, "noise_scale": self.noise_scale,
+            "scenarios": [{"label": e.label, "source": e.source, "scenario": scenario_to_dict(e.scenario)}
+                          for e in self.scenarios],
+            "planners": [{"label": p.label, "name": p.name, "options": p.options,
+                          "horizons": list(p.horizons)} for p in self.planners],
+        }
+
+
+# ---------------------------------------------------------------- scenarios as data
+
+
+def scenario_to_dict(s: Scenario) -> dict:
+    """A scenario's fields in SI as plain data; ``Scenario(**d)`` rebuilds it exactly."""
+    out = {}
+    for f in dataclasses.fields(Scenario):
+        v = getattr(s, f.name)
+        if f.name == "threats":
+            v = [{"center_m": t.center_m.tolist(), "kappa_m2": t.kappa_m2} for t in v]
+        elif isinstance(v, np.ndarray):
+            v = v.tolist()
+        out[f.name] = v
+    return out
+
+
+def _raw_scenario_table(ref: str, base: Path | None) -> tuple[dict, str]:
+    """The TOML table of a scenario file or shipped name, and where it came from."""
+    path = _relative(ref, base)
+    if path.is_file():
+        return tomllib.loads(path.read_text()), str(path)
+    shipped = resources.files("models") / "scenarios" / f"{ref}.toml"
+    if shipped.is_file():
+        return tomllib.loads(shipped.read_text()), f"{ref} (shipped)"
+    raise ScenarioError("scenario", f"not a file and not a shipped scenario "
+                        f"(shipped: {', '.join(shipped_scenarios())})", source=ref)
+
+
+def _canonical(key: str) -> str:
+    """The Scenario field a file key sets (``d_min_km`` -> ``d_min_m``)."""
+    for canon, (base, _dim) in UNIT_FIELDS.items():
+        if key == canon or key.startswith(base + "_"):
+            return canon
+    return key
+
+
+def _relative(ref: str, base: Path | None) -> Path:
+    path = Path(ref)
+    if not path.is_absolute() and base is not None and (base / path).is_file():
+        return base / path
+    return path
+
+
+def _scenario_entry(entry, i: int, source: str, base: Path | None) -> ScenarioEntry:
+    where = f"scenarios[{i}]"
+    if isinstance(entry, str):
+        try:
+            path = _relative(entry, base)
+            scenario = load_scenario(path if path.is_file() else entry)
+        except InputError as exc:
+            raise SuiteError(source, where, str(exc)) from None
+        return ScenarioEntry(scenario.name, str(path) if path.is_file() else f"{entry} (shipped)", scenario)
+    if not isinstance(entry, dict):
+        raise SuiteError(source, where, f"must be a scenario name, a file, or a table with base = ..., got {entry!r}")
+    table = dict(entry)
+    ref = table.pop("base", None)
+    label = table.pop("name", None)
+    if not isinstance(ref, str):
+        raise SuiteError(source, where, "a scenario table needs base = \"<shipped name or file>\"")
+    if table and not isinstance(label, str):
+        raise SuiteError(source, where, f"a scenario with overrides needs its own name = \"...\" (base {ref!r})")
+    try:
+        raw, origin = _raw_scenario_table(ref, base)
+        overridden = {_canonical(k) for k in table}
+        merged = {k: v for k, v in raw.items() if _canonical(k) not in overridden}
+        merged.update(table)
+        merged["name"] = label or raw.get("name", Path(ref).stem)
+        scenario = scenario_from_dict(merged, default_name=Path(ref).stem)
+    except InputError as exc:
+        raise SuiteError(source, f"{where} ({label or ref})", str(exc)) from None
+    except (tomllib.TOMLDecodeError, OSError) as exc:
+        raise SuiteError(source, f"{where} ({ref})", f"cannot be read: {exc}") from None
+    changed = ", ".join(f"{k} = {v!r}" for k, v in table.items())
+    return ScenarioEntry(scenario.name, f"{origin} with {changed}" if changed else origin, scenario)
+
+
+# ---------------------------------------------------------------- planners
+
+
+def _planner_entry(entry, i: int, source: str, horizons: tuple) -> PlannerEntry:
+    where = f"planners[{i}]"
+    if isinstance(entry, str):
+        entry = {"name": entry}
+    if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+        raise SuiteError(source, where, f"must be a table with name = \"<planner>\", got {entry!r}")
+    unknown = sorted(set(entry) - PLANNER_KEYS)
+    if unknown:
+        raise SuiteError(source, where, f"unknown key {unknown[0]!r} (keys: {', '.join(sorted(PLANNER_KEYS))})")
+    name = entry["name"]
+    options = entry.get("options", {})
+    if not isinstance(options, dict):
+        raise SuiteError(source, f"{where} ({name}).options", f"must be a table, got {options!r}")
+    try:
+        cls = planner_class(name)
+    except InputError as exc:
+        registered = ", ".join(planner_names())
+        if name in str(exc) and "unknown planner" in str(exc):
+            raise SuiteError(source, where, f"planner {name!r} is not registered here "
+                             f"(registered: {registered}; or give module:Class)") from None
+        raise SuiteError(source, where, str(exc)) from None
+    label = entry.get("label", cls.name or name.rpartition(":")[2])
+    if not isinstance(label, str) or not LABEL.match(label):
+        raise SuiteError(source, f"{where} ({name}).label",
+                         f"must be letters, digits, '.', '_' or '-', got {label!r}")
+    takes = "horizon" in {f.name for f in dataclasses.fields(cls.Options)}
+    if "horizons" in entry:  # this planner's own horizons instead of the suite's
+        if not takes:
+            raise SuiteError(source, f"{where} ({label}).horizons", f"planner {name!r} takes no horizon")
+        if "horizon" in options:
+            raise SuiteError(source, f"{where} ({label}).horizons", "give horizons or options.horizon, not both")
+        horizons = _horizon_list(entry["horizons"], source, f"{where} ({label}).horizons")
+    if "horizon" in options:
+        if not takes:
+            raise SuiteError(source, f"{where} ({label}).options", f"planner {name!r} takes no horizon")
+        _check_horizon(options["horizon"], source, f"{where} ({label}).options.horizon")
+        plan_horizons = (options["horizon"],)
+        options = {k: v for k, v in options.items() if k != "horizon"}
+    elif takes and horizons:
+        plan_horizons = horizons
+    elif takes:  # no horizons in the suite: the planner's default, recorded as such
+        default = next(f for f in dataclasses.fields(cls.Options) if f.name == "horizon").default
+        plan_horizons = (default,)
+    else:
+        plan_horizons = (None,)
+    for h in plan_horizons:  # the planner validates its own options, once, here
+        try:
+            cls(**options) if h is None else cls(**options, horizon=h)
+        except InputError as exc:
+            raise SuiteError(source, f"{where} ({label})", str(exc)) from None
+        except (TypeError, ValueError) as exc:
+            raise SuiteError(source, f"{where} ({label})", f"bad options {options}: {exc}") from None
+    return PlannerEntry(label, name, dict(options), tuple(plan_horizons))
+
+
+def _horizon_list(horizons, source: str, field: str) -> tuple:
+    if not isinstance(horizons, list):
+        raise SuiteError(source, field, f"must be a list of whole numbers, got {horizons!r}")
+    for i, h in enumerate(horizons):
+        _check_horizon(h, source, f"{field}[{i}]")
+    if len(set(horizons)) != len(horizons):
+        raise SuiteError(source, field, f"a horizon is given twice in {horizons}")
+    return tuple(horizons)
+
+
+def _check_horizon(h, source: str, field: str) -> None:
+    if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+        raise SuiteError(source, field, f"a horizon must be a whole number >= 1, got {h!r}")
+
+
+# ---------------------------------------------------------------- the suite
+
+
+def _seeds(value, source: str) -> tuple:
+    if isinstance(value, str):
+        try:
+            if ":" in value:
+                lo, hi = (int(v) for v in value.split(":"))
+                seeds = list(range(lo, hi))
+            else:
+                seeds = [int(v) for v in value.split(",")]
+        except ValueError:
+            raise SuiteError(source, "seeds", f"cannot read {value!r} (use \"0:50\", \"7\", \"1,3,5\" "
+                             "or a list)") from None
+    elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        seeds = list(value)
+    elif isinstance(value, int) and not isinstance(value, bool):
+        seeds = [value]
+    else:
+        raise SuiteError(source, "seeds", f"must be \"lo:hi\" or a list of whole numbers, got {value!r}")
+    if not seeds:
+        raise SuiteError(source, "seeds", f"{value!r} is an empty seed range")
+    if min(seeds) < 0:
+        raise SuiteError(source, "seeds", f"seeds must be >= 0, got {value!r}")
+    if len(set(seeds)) != len(seeds):
+        raise SuiteError(source, "seeds", f"a seed is given twice in {value!r}")
+    return tuple(seeds)
+
+
+def shipped_suites() -> list[str]:
+    """Names of the suites shipped in ``compare/suites``."""
+    folder = resources.files("compare") / "suites"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _read_suite(path_or_name) -> tuple[dict, str, Path | None]:
+    path = Path(path_or_name)
+    if path.is_file():
+        text, source, base = path.read_text(), str(path), path.parent
+    else:
+        shipped = resources.files("compare") / "suites" / f"{path_or_name}.toml"
+        if not shipped.is_file():
+            raise SuiteError(str(path_or_name), "suite",
+                             f"not a file and not a shipped suite (shipped: {', '.join(shipped_suites())})")
+        text, source, base = shipped.read_text(), f"{path_or_name} (shipped)", None
+    try:
+        return tomllib.loads(text), source, base
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(source, "toml", f"syntax error: {exc}") from None
+
+
+def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | None = None,
+               steps: int | None = None) -> Suite:
+    """Load and check a suite; ``planners`` (labels), ``seeds`` and ``steps`` restrict or
+    replace the file's own, and the result is the suite that is run and recorded.
+
+    Every problem is a ``SuiteError`` (an ``InputError``) of one line, raised
+    before anything runs: unknown keys, scenarios or planners (a planner that is
+    not registered here, such as one still being written, included), bad options,
+    a horizon below 1, an empty seed range, a baseline that is not in the suite.
+    """
+    data, source, base = _read_suite(path_or_name)
+    unknown = sorted(set(data) - SUITE_KEYS)
+    if unknown:
+        raise SuiteError(source, unknown[0], f"unknown key (keys: {', '.join(sorted(SUITE_KEYS))})")
+    name = data.get("name", Path(str(path_or_name)).stem)
+    seeds_value = seeds if seeds is not None else data.get("seeds")
+    if seeds_value is None:
+        raise SuiteError(source, "seeds", "is required (e.g. seeds = \"0:50\")")
+    suite_seeds = _seeds(seeds_value, source)
+    suite_steps = steps if steps is not None else data.get("steps")
+    if suite_steps is not None and (isinstance(suite_steps, bool) or not isinstance(suite_steps, int)
+                                    or suite_steps < 1):
+        raise SuiteError(source, "steps", f"must be a whole number >= 1, got {suite_steps!r}")
+    horizons = _horizon_list(data.get("horizons", []), source, "horizons")
+    divergence = _divergence(data, source)
+    noise_scale = data.get("noise_scale", 1.0)
+    if isinstance(noise_scale, bool) or not isinstance(noise_scale, (int, float)) or not (
+            math.isfinite(noise_scale) and noise_scale >= 0):
+        raise SuiteError(source, "noise_scale", f"must be a number >= 0, got {noise_scale!r}")
+
+    scenario_list = data.get("scenarios")
+    if not isinstance(scenario_list, list) or not scenario_list:
+        raise SuiteError(source, "scenarios", "must be a non-empty list of names, files or tables")
+    scenarios = tuple(_scenario_entry(e, i, source, base) for i, e in enumerate(scenario_list))
+    _unique([e.label for e in scenarios], source, "scenarios", "scenario")
+    for e in scenarios:
+        if not LABEL.match(e.label):
+            raise SuiteError(source, "scenarios", f"scenario name {e.label!r} must be letters, digits, "
+                             "'.', '_' or '-' (give name = \"...\")")
+
+    planner_list = data.get("planners")
+    if not isinstance(planner_list, list) or not planner_list:
+        raise SuiteError(source, "planners", "must be a non-empty list ([[planners]] tables)")
+    if planners is not None:  # restrict by name or label before anything is imported
+        wanted = set(planners)
+        labels = [e.get("label", e.get("name")) if isinstance(e, dict) else e for e in planner_list]
+        names = [e.get("name") if isinstance(e, dict) else e for e in planner_list]
+        missing = sorted(w for w in wanted if w not in labels and w not in names)
+        if missing:
+            raise SuiteError(source, "--planners", f"{missing[0]!r} is not in the suite "
+                             f"(its planners: {', '.join(map(str, labels))})")
+        planner_list = [e for e, lab, nm in zip(planner_list, labels, names) if lab in wanted or nm in wanted]
+    entries = tuple(_planner_entry(e, i, source, horizons) for i, e in enumerate(planner_list))
+    _unique([p.label for p in entries], source, "planners", "planner label")
+
+    labels = [p.label for p in entries]
+    baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
+    if baseline not in labels:
+        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners ({', '.join(labels)})")
+    return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
+                 suite_steps, horizons, baseline, divergence, float(noise_scale))
+
+
+def _divergence(data: dict, source: str) -> float:
+    if "divergence_m" in data and "divergence_km" in data:
+        raise SuiteError(source, "divergence_km", "gives divergence_m a second time")
+    key = "divergence_km" if "divergence_km" in data else "divergence_m"
+    value = data.get(key, 1000.0 if key == "divergence_m" else 1.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise SuiteError(source, key, f"must be a positive number, got {value!r}")
+    return float(value) * (1e3 if key == "divergence_km" else 1.0)
+
+
+def _unique(labels: list, source: str, field: str, what: str) -> None:
+    seen = set()
+    for label in labels:
+        if label in seen:
+            raise SuiteError(source, field, f"{what} {label!r} appears twice (give one a different "
+                             f"{'label' if field == 'planners' else 'name'})")
+        seen.add(label)

@@ -1,0 +1,231 @@
+"""MSE-versus-horizon tables of a store: Markdown, CSV or LaTeX (booktabs).
+
+One table per scenario.  Rows are the horizons, in a block per chosen step;
+each planner that takes a horizon is a column group; each cell is the metric
+(with its 95% interval), the ratio of the MSE to the geometry bound, and the
+median plan time (over every step and seed of that planner and horizon).
+Planners without a horizon (greedy first) are reference rows above the
+horizons of each block, their numbers in every column group.  With no planner
+that takes a horizon, the planners are the rows of one column group.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from models import InputError
+
+from .metrics import plan_time_summary, step_metrics
+
+DEFAULT_STEPS = (50, 100, 200)
+# metric -> (value column, interval columns or None, label, unit)
+METRICS = {
+    "mse": ("mse", ("mse_lo", "mse_hi"), "MSE [95% CI]", "m^2"),
+    "rmse": ("rmse", ("rmse_lo", "rmse_hi"), "RMSE [95% CI]", "m"),
+    "median": ("median", None, "median sq. error", "m^2"),
+    "diff": ("diff", ("diff_lo", "diff_hi"), "MSE - baseline [95% CI]", "m^2"),
+    "filter": ("mse_filter", None, "filter trace", "m^2"),
+    "nees": ("nees", ("nees_lo", "nees_hi"), "NEES [95% band]", ""),
+    "divergence": ("divergence_rate", None, "divergence rate", ""),
+}
+
+
+@dataclass
+class Cell:
+    value: float
+    lo: float = math.nan
+    hi: float = math.nan
+    ratio: float = math.nan  # MSE / geometry bound
+    plan_ms: float = math.nan
+
+
+@dataclass
+class Row:
+    step: int
+    label: str  # a horizon, or the name of a reference planner
+    reference: bool
+    cells: dict  # group -> Cell (or missing)
+
+
+@dataclass
+class Table:
+    scenario: str
+    groups: list  # column group names ("" when the planners are the rows)
+    rows: list
+
+
+def _horizon_planners(suite: dict):
+    takes = [p["label"] for p in suite["planners"] if p["horizons"] != [None]]
+    refs = [p["label"] for p in suite["planners"] if p["horizons"] == [None]]
+    refs.sort(key=lambda label: label != "greedy")  # greedy first, the rest in suite order
+    return takes, refs
+
+
+def choose_steps(runs: pd.DataFrame, steps: list[int] | None) -> list[int]:
+    last = int(runs.groupby("scenario")["step"].max().min())
+    if steps is None:
+        chosen = [k for k in DEFAULT_STEPS if k <= last]
+        return chosen or [last]
+    for k in steps:
+        if k < 0 or k > last:
+            raise InputError(f"--steps: step {k} is outside the runs (steps 0..{last})")
+    return list(steps)
+
+
+def build_tables(suite: dict, runs: pd.DataFrame, steps: list[int] | None = None,
+                 metric: str = "mse") -> list[Table]:
+    if metric not in METRICS:
+        raise InputError(f"--metric: unknown metric {metric!r} (one of: {', '.join(METRICS)})")
+    if runs.empty:
+        raise InputError("no finished runs in this store")
+    steps = choose_steps(runs, steps)
+    d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
+    m = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"])
+    m["rmse_lo"], m["rmse_hi"] = np.sqrt(m["mse_lo"].clip(lower=0)), np.sqrt(m["mse_hi"])
+    m = m[m["step"].isin(steps)]
+    times = plan_time_summary(runs)
+    value, interval, _, _ = METRICS[metric]
+    takes, refs = _horizon_planners(suite)
+    groups = takes or [""]
+    tables = []
+    for s in suite["scenarios"]:
+        scen = s["label"]
+        ms = m[m["scenario"] == scen]
+        cells = {}
+        for r in ms.itertuples(index=False):
+            t = times[(times["scenario"] == scen) & (times["planner"] == r.planner)
+                      & (times["horizon"].isna() if pd.isna(r.horizon) else times["horizon"] == r.horizon)]
+            plan_ms = float(t["plan_time_median_s"].iloc[0]) * 1e3 if len(t) else math.nan
+            rd = r._asdict()
+            lo, hi = (rd[interval[0]], rd[interval[1]]) if interval else (math.nan, math.nan)
+            h = None if pd.isna(r.horizon) else int(r.horizon)
+            cells[(r.planner, h, r.step)] = Cell(float(rd[value]), float(lo), float(hi),
+                                                 float(r.mse_over_bound), plan_ms)
+        horizons = sorted({h for p in suite["planners"] if p["label"] in takes for h in p["horizons"]})
+        rows = []
+        for k in steps:
+            for ref in refs:
+                cell = cells.get((ref, None, k))
+                rows.append(Row(k, ref, True, {g: cell for g in groups} if cell else {}))
+            if takes:
+                for h in horizons:
+                    rows.append(Row(k, str(h), False,
+                                    {g: cells[(g, h, k)] for g in takes if (g, h, k) in cells}))
+        tables.append(Table(scen, groups, rows))
+    return tables
+
+
+# ---------------------------------------------------------------- numbers as text
+
+
+def _num(v: float, latex: bool = False) -> str:
+    if v is None or not math.isfinite(v):
+        return "--" if latex else "-"
+    a = abs(v)
+    if a != 0 and (a >= 1e7 or a < 1e-3):
+        mant, exp = f"{v:.3e}".split("e")
+        mant = mant.rstrip("0").rstrip(".")
+        return f"${mant}\\times10^{{{int(exp)}}}$" if latex else f"{mant}e{int(exp)}"
+    if a >= 1e4:
+        return f"{v:.0f}"
+    return f"{v:.4g}"
+
+
+def _cell_texts(cell: Cell | None, latex: bool = False) -> list[str]:
+    if cell is None:
+        return ["", "", ""]
+    main = _num(cell.value, latex)
+    if math.isfinite(cell.lo) and math.isfinite(cell.hi):
+        main += f" [{_num(cell.lo, latex)}, {_num(cell.hi, latex)}]"
+    return [main, _num(cell.ratio, latex), f"{cell.plan_ms:.3g}" if math.isfinite(cell.plan_ms) else ""]
+
+
+def _row_label(row: Row, takes: bool) -> str:
+    return f"{row.label} (ref.)" if row.reference and takes else row.label
+
+
+def format_markdown(tables: list[Table], metric: str = "mse") -> str:
+    _, _, label, unit = METRICS[metric]
+    unit = f" ({unit})" if unit else ""
+    out = []
+    for t in tables:
+        takes = t.groups != [""]
+        out.append(f"### {t.scenario}: {label}{unit}, MSE/bound, median plan time (ms)\n")
+        head = ["k", "H" if takes else "planner"]
+        for g in t.groups:
+            prefix = f"{g} " if g else ""
+            head += [f"{prefix}{label}", f"{prefix}MSE/bound", f"{prefix}plan ms"]
+        out.append("| " + " | ".join(head) + " |")
+        out.append("|" + "|".join(["---:"] * len(head)) + "|")
+        for row in t.rows:
+            cells = [str(row.step), _row_label(row, takes)]
+            for g in t.groups:
+                cells += _cell_texts(row.cells.get(g))
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def format_csv(tables: list[Table], metric: str = "mse") -> str:
+    """One wide table of every scenario, numbers in full precision."""
+    value = METRICS[metric][0]
+    records = []
+    for t in tables:
+        for row in t.rows:
+            rec = {"scenario": t.scenario, "step": row.step,
+                   "horizon": "" if row.reference else row.label,
+                   "reference": row.label if row.reference else ""}
+            for g in t.groups:
+                cell = row.cells.get(g)
+                p = f"{g}:" if g else ""
+                for name, v in ((value, "value"), (f"{value}_lo", "lo"), (f"{value}_hi", "hi"),
+                                ("mse_over_bound", "ratio"), ("plan_time_median_ms", "plan_ms")):
+                    rec[p + name] = "" if cell is None else repr(float(getattr(cell, v)))
+            records.append(rec)
+    frame = pd.DataFrame(records)
+    buf = io.StringIO()
+    frame.to_csv(buf, index=False, lineterminator="\n")
+    return buf.getvalue()
+
+
+def _tex(text: str) -> str:
+    return text.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("&", r"\&").replace("%", r"\%")
+
+
+def format_latex(tables: list[Table], metric: str = "mse") -> str:
+    """One booktabs ``table`` per scenario (needs ``\\usepackage{booktabs}``)."""
+    _, _, label, unit = METRICS[metric]
+    tex_unit = {"m^2": r" (m$^2$)", "m": " (m)", "": ""}[unit]
+    tex_label = _tex(label)
+    out = []
+    for t in tables:
+        takes = t.groups != [""]
+        out += [r"\begin{table}[t]", r"\centering",
+                rf"\caption{{{_tex(t.scenario)}: {tex_label}{tex_unit}, ratio of the MSE to the geometry "
+                r"bound, and median plan time (ms)}",
+                r"\begin{tabular}{ll" + "rrr" * len(t.groups) + "}", r"\toprule"]
+        if takes:
+            out.append(" & & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_tex(g)}}}" for g in t.groups) + r" \\")
+            out.append(" ".join(rf"\cmidrule(lr){{{3 + 3 * i}-{5 + 3 * i}}}" for i in range(len(t.groups))))
+        head = ["$k$", "$H$" if takes else "planner"] + [f"{tex_label}", "MSE/bound", "ms"] * len(t.groups)
+        out.append(" & ".join(head) + r" \\")
+        out.append(r"\midrule")
+        previous = None
+        for row in t.rows:
+            if previous is not None and row.step != previous:
+                out.append(r"\midrule")
+            cells = [str(row.step) if row.step != previous else "", _tex(_row_label(row, takes))]
+            previous = row.step
+            for g in t.groups:
+                cells += _cell_texts(row.cells.get(g), latex=True)
+            out.append(" & ".join(cells) + r" \\")
+        out += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
+    return "\n".join(out)
+
+
+FORMATS = {"md": format_markdown, "csv": format_csv, "latex": format_latex}

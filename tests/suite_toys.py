@@ -1,0 +1,46 @@
+"""Toy planners for the suite tests (``suite_toys:Class``; this folder must be on the path).
+
+They are cheap and independent of which real planners are registered.
+"""
+
+from dataclasses import dataclass
+
+from planners import Plan
+from planners.greedy import GreedyPlanner
+
+
+class LookaheadToy(GreedyPlanner):
+    """Greedy's heading turned by ``0.05 (H - 1)`` rad: a planner with a horizon whose
+    results differ from one horizon to the next."""
+
+    name = "lookahead-toy"
+    description = "greedy, turned by 0.05 (H - 1) rad (tests only)"
+
+    @dataclass(frozen=True)
+    class Options:
+        horizon: int = 3
+        gradient: str = "fd"
+        fail_seed: int = -1  # reset raises on this seed
+
+    def reset(self, scenario, seed: int = 0) -> None:
+        if seed == self.options.fail_seed:
+            raise RuntimeError(f"toy failure on seed {seed}")
+        super().reset(scenario, seed)
+
+    def plan(self, request) -> Plan:
+        plan = super().plan(request)
+        return Plan(plan.headings_rad + 0.05 * (self.options.horizon - 1), plan.status, plan.objective,
+                    iterations=1)
+
+
+class SlowToy(GreedyPlanner):
+    """Greedy that sleeps a little each step: runs long enough to be interrupted."""
+
+    name = "slow-toy"
+    description = "greedy with a 4 ms sleep per step (tests only)"
+
+    def plan(self, request) -> Plan:
+        import time
+
+        time.sleep(0.004)
+        return super().plan(request)

@@ -1,0 +1,364 @@
+"""The comparison suite: `aoa-compare run`, `table` and `plot` end to end, the
+results store (atomic, resumable, refuses a changed suite), the executors
+(serial, processes, Dask) agreeing to the bit, and bad input."""
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from compare.cli import main
+from compare.suite import SuiteError, load_suite, shipped_suites
+
+TESTS = Path(__file__).parent
+TOY = "suite_toys:LookaheadToy"  # a planner with a horizon, whatever is registered
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+
+
+def write_suite(folder: Path, name="tiny", seeds='"0:3"', steps=12, horizons="[1, 3]",
+                scenarios='["paper-a", "paper-c"]', planners=("greedy", TOY), extra="") -> Path:
+    blocks = "\n".join(f'[[planners]]\nname = "{p}"\n' for p in planners)
+    path = folder / f"{name}.toml"
+    path.write_text(f'name = "{name}"\nscenarios = {scenarios}\nseeds = {seeds}\nsteps = {steps}\n'
+                    f"horizons = {horizons}\n{extra}\n{blocks}")
+    return path
+
+
+def read_rows(path: Path) -> list[dict]:
+    return list(csv.DictReader(path.open()))
+
+
+def without_time(rows: list[dict]) -> list[dict]:
+    """plan_time_s is wall time: everything else must agree to the bit."""
+    return [{k: v for k, v in r.items() if k != "plan_time_s"} for r in rows]
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny suite, run serially once: (suite file, results folder)."""
+    folder = tmp_path_factory.mktemp("tiny")
+    suite = write_suite(folder)
+    out = folder / "serial"
+    assert main(["run", str(suite), "--out", str(out)]) == 0
+    return suite, out
+
+
+# ---------------------------------------------------------------- end to end
+
+
+def test_run_writes_the_store(tiny):
+    suite, out = tiny
+    rows = read_rows(out / "runs.csv")
+    assert len(rows) == 2 * (1 + 2) * 3 * 13  # scenarios x (greedy + 2 horizons) x seeds x (steps + 1)
+    assert list(rows[0])[:5] == ["scenario", "planner", "horizon", "seed", "step"]
+    for column in ("sq_err", "mse_filter", "crlb", "bound", "plan_time_s", "intervened", "min_clearance_m", "nees"):
+        assert column in rows[0]
+    assert {r["horizon"] for r in rows if r["planner"] == "greedy"} == {""}
+    assert {r["horizon"] for r in rows if r["planner"] == "lookahead-toy"} == {"1", "3"}
+    assert len(list((out / "runs").glob("*.csv"))) == 18
+    manifest = json.loads((out / "suite.json").read_text())
+    assert manifest["suite"]["seeds"] == [0, 1, 2]
+    for package in ("python", "numpy", "casadi", "cvxpy", "clarabel"):
+        assert manifest["versions"][package]
+    # the per-run files and runs.csv hold the same numbers, exactly
+    one = read_rows(out / "runs" / "paper-c__lookahead-toy__H3__s2.csv")
+    assert [r for r in rows if r["scenario"] == "paper-c" and r["horizon"] == "3" and r["seed"] == "2"] == one
+
+
+def test_table_rows_per_horizon_columns_per_planner_numbers_from_runs_csv(tiny, capsys):
+    _, out = tiny
+    assert main(["table", str(out), "--steps", "5,12", "--format", "csv"]) == 0
+    table = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert [(r["scenario"], r["step"], r["reference"] or r["horizon"]) for r in table] == [
+        (s, k, row) for s in ("paper-a", "paper-c") for k in ("5", "12") for row in ("greedy", "1", "3")]
+    assert [c for c in table[0] if c.endswith(":mse")] == ["lookahead-toy:mse"]
+
+    runs = read_rows(out / "runs.csv")
+
+    def direct(scenario, planner, horizon, step):
+        sel = [r for r in runs if (r["scenario"], r["planner"], r["horizon"]) == (scenario, planner, horizon)]
+        sq = np.array([float(r["sq_err"]) for r in sel if r["step"] == step])
+        bound = np.mean([float(r["bound"]) for r in sel if r["step"] == step])
+        times = [float(r["plan_time_s"]) for r in sel if r["plan_time_s"]]
+        half = stats.t.ppf(0.975, len(sq) - 1) * statistics.stdev(sq) / math.sqrt(len(sq))
+        return sq.mean(), max(sq.mean() - half, 0.0), sq.mean() + half, sq.mean() / bound, \
+            statistics.median(times) * 1e3
+
+    for r in table:
+        planner, horizon = ("greedy", "") if r["reference"] else ("lookahead-toy", r["horizon"])
+        want = direct(r["scenario"], planner, horizon, r["step"])
+        got = [float(r[f"lookahead-toy:{c}"]) for c in ("mse", "mse_lo", "mse_hi", "mse_over_bound",
+                                                         "plan_time_median_ms")]
+        assert got == pytest.approx(want, rel=1e-9)
+
+
+def test_table_markdown_and_latex(tiny, capsys):
+    _, out = tiny
+    assert main(["table", str(out)]) == 0  # default steps: those of 50, 100, 200 that exist, else the last
+    md = capsys.readouterr().out
+    assert "### paper-a" in md and "### paper-c" in md
+    lines = [ln for ln in md.splitlines() if ln.startswith("| 12 |")]
+    assert [ln.split(" | ")[1] for ln in lines] == ["greedy (ref.)", "1", "3"] * 2
+    assert main(["table", str(out), "--format", "latex", "--metric", "diff", "--steps", "12"]) == 0
+    tex = capsys.readouterr().out
+    for word in (r"\toprule", r"\midrule", r"\bottomrule", r"\cmidrule(lr){3-5}", r"\multicolumn{3}{c}{lookahead-toy}"):
+        assert word in tex
+    assert tex.count(r"\begin{tabular}") == 2
+    # the baseline's paired difference to itself is exactly zero
+    assert "12 & greedy (ref.) & 0 [0, 0]" in tex
+
+
+def test_metrics_csv_and_nees(tiny):
+    import pandas as pd
+
+    from compare import simulate
+    from models import load_scenario
+    from planners import make_planner
+
+    _, out = tiny
+    m = pd.read_csv(out / "metrics.csv")
+    assert len(m) == 2 * 3 * 13
+    greedy = m[m["planner"] == "greedy"]
+    assert (greedy["diff"] == 0).all()
+    assert (m["nees_lo"] < 2).all() and (m["nees_hi"] > 2).all()  # the chi-square band holds E[NEES] = 2
+    run = simulate(load_scenario("paper-a"), make_planner("greedy"), seed=1, steps=12)
+    e = run.estimate[:, [0, 2]] - run.truth[:, [0, 2]]
+    want = [float(ei @ np.linalg.inv(P[np.ix_([0, 2], [0, 2])]) @ ei) for ei, P in zip(e, run.covariance)]
+    rows = [r for r in read_rows(out / "runs.csv") if r["scenario"] == "paper-a" and r["planner"] == "greedy"
+            and r["seed"] == "1"]
+    assert [float(r["nees"]) for r in rows] == pytest.approx(want, rel=1e-9)
+
+
+def test_plot_writes_the_figures(tiny, capsys):
+    _, out = tiny
+    assert main(["plot", str(out), "--steps", "6,12", "--pdf"]) == 0
+    figures = {p.name for p in (out / "figures").iterdir()}
+    for s in ("paper-a", "paper-c"):
+        for name in (f"trajectory_{s}_greedy", f"trajectory_{s}_lookahead-toy_H_3", f"mse_{s}",
+                     f"mse_vs_horizon_{s}"):
+            assert f"{name}.png" in figures and f"{name}.pdf" in figures, sorted(figures)
+    assert "plan_time.png" in figures
+    assert (out / "figures" / "mse_paper-a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "warning" not in capsys.readouterr().err  # seed 0 re-simulated reproduces the stored run
+
+
+# ---------------------------------------------------------------- executors agree to the bit
+
+
+def test_processes_give_the_same_runs_csv(tiny, tmp_path):
+    suite, serial = tiny
+    out = tmp_path / "jobs2"
+    assert main(["run", str(suite), "--out", str(out), "--jobs", "2"]) == 0
+    assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
+
+
+def test_dask_local_cluster_gives_the_same_runs_csv(tiny, tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    suite, serial = tiny
+    out = tmp_path / "dask"
+    monkeypatch.setenv("PYTHONPATH", ENV["PYTHONPATH"])  # the workers import suite_toys
+    assert main(["run", str(suite), "--out", str(out), "--scheduler", "local", "--jobs", "2"]) == 0
+    assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
+
+
+# ---------------------------------------------------------------- resume
+
+
+def test_killed_suite_resumes_to_the_same_runs_csv(tmp_path, capsys):
+    suite = write_suite(tmp_path, name="slow", seeds='"0:6"', steps=30, horizons="[]",
+                        scenarios='["paper-a"]', planners=("suite_toys:SlowToy", "greedy"))
+    whole = tmp_path / "whole"
+    assert main(["run", str(suite), "--out", str(whole)]) == 0
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "compare", "run", str(suite), "--out", str(out)],
+                            env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def finished():
+        return len(list((out / "runs").glob("*.csv"))) if (out / "runs").is_dir() else 0
+
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and finished() < 2:
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list((out / "runs").glob("*.csv")))
+    assert 2 <= done < 12, "the suite was not stopped mid-way"
+    assert not (out / "runs.csv").exists()
+    capsys.readouterr()
+    assert main(["run", str(suite), "--out", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert f"12 runs ({12 - done} new, {done} already in" in report
+    rows = read_rows(out / "runs.csv")
+    assert without_time(rows) == without_time(read_rows(whole / "runs.csv"))
+    keys = [(r["planner"], r["seed"], r["step"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 12 * 31  # no run twice
+    # and once more: nothing left to do, nothing counted again
+    assert main(["run", str(suite), "--out", str(out)]) == 0
+    assert "(0 new, 12 already in" in capsys.readouterr().out
+    assert without_time(read_rows(out / "runs.csv")) == without_time(rows)
+
+
+def test_changed_suite_is_refused(tiny, tmp_path, capsys):
+    suite, _ = tiny
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out), "--steps", "4", "--seeds", "0:2"]) == 0
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*"))
+    capsys.readouterr()
+    assert main(["run", str(suite), "--out", str(out), "--steps", "4", "--seeds", "0:3"]) == 2
+    err = one_error_line(capsys)
+    assert "different suite" in err and "seeds" in err
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*")) == before
+
+
+def test_failed_run_is_recorded_and_the_suite_goes_on(tmp_path, capsys):
+    suite = write_suite(tmp_path, seeds='"0:3"', steps=5, horizons="[2]", scenarios='["paper-a"]',
+                        planners=("greedy",), extra="")
+    text = suite.read_text() + f'[[planners]]\nname = "{TOY}"\noptions = {{ fail_seed = 1 }}\n'
+    suite.write_text(text)
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "paper-a__lookahead-toy__H2__s1 failed: RuntimeError: toy failure on seed 1" in err
+    failures = read_rows(out / "failures.csv")
+    assert [(f["planner"], f["horizon"], f["seed"]) for f in failures] == [("lookahead-toy", "2", "1")]
+    info = json.loads((out / "runs" / "paper-a__lookahead-toy__H2__s1.failed.json").read_text())
+    assert "Traceback" in info["traceback"]
+    rows = read_rows(out / "runs.csv")
+    assert {(r["planner"], r["seed"]) for r in rows} == {("greedy", "0"), ("greedy", "1"), ("greedy", "2"),
+                                                        ("lookahead-toy", "0"), ("lookahead-toy", "2")}
+    assert main(["run", str(suite), "--out", str(out)]) == 1  # recorded: not run again
+    assert "(0 new, 6 already in" in capsys.readouterr().out
+    assert main(["table", str(out), "--format", "csv"]) == 0  # the tables use the runs that finished
+
+
+# ---------------------------------------------------------------- suites and bad input
+
+
+def test_scenario_overrides_and_labels(tmp_path):
+    path = write_suite(tmp_path, scenarios='[{ name = "slow-a", base = "paper-a", speed_kmh = 72.0 }, "paper-c"]',
+                       planners=("greedy", TOY))
+    text = path.read_text() + f'[[planners]]\nname = "{TOY}"\nlabel = "toy-exact"\noptions = {{ gradient = "exact", horizon = 4 }}\n'
+    path.write_text(text)
+    suite = load_suite(path)
+    assert [e.label for e in suite.scenarios] == ["slow-a", "paper-c"]
+    assert suite.scenario("slow-a").speed_mps == pytest.approx(20.0)
+    assert suite.scenario("slow-a").d_min_m == 500.0
+    assert [(p.label, p.horizons) for p in suite.planners] == [
+        ("greedy", (None,)), ("lookahead-toy", (1, 3)), ("toy-exact", (4,))]
+    keys = [s.key for s in suite.runs()]
+    assert len(keys) == len(set(keys)) == 2 * 4 * 3
+    assert "slow-a__toy-exact__H4__s2" in keys
+
+
+def test_shipped_suites_load_or_name_the_missing_planner():
+    assert {"quick", "paper", "horizon"} <= set(shipped_suites())
+    quick = load_suite("quick")
+    assert quick.baseline == "greedy" and quick.steps == 40
+    for name in ("paper", "horizon"):
+        try:
+            suite = load_suite(name)
+        except SuiteError as exc:  # a planner of the suite that is not registered here (yet)
+            assert "is not registered here" in str(exc), exc
+        else:
+            assert suite.horizons
+    paper = load_suite("paper", planners=["greedy"])
+    assert len(paper.runs()) == 4 * 100 and [s.label for s in paper.scenarios] == [
+        "paper-a", "paper-b", "paper-c", "paper-d"]
+
+
+def test_quick_suite_runs(tmp_path):
+    out = tmp_path / "quick"
+    assert main(["run", "quick", "--out", str(out), "--steps", "5", "--seeds", "0:2"]) == 0
+    assert (out / "runs.csv").is_file()
+
+
+BAD = {
+    "unknown scenario": ('["paper-a", "no-such-scenario"]', {}, "no-such-scenario"),
+    "unknown planner": ('["paper-a"]', {"planners": ("greedy", "no-such-planner")}, "'no-such-planner' is not registered"),
+    "horizon 0": ('["paper-a"]', {"horizons": "[1, 0]"}, "horizons[1]: a horizon must be a whole number >= 1, got 0"),
+    "empty seeds": ('["paper-a"]', {"seeds": '"5:5"'}, "empty seed range"),
+    "bad option": ('["paper-a"]', {"planners": ("greedy", f"{TOY}\"\noptions = {{ colour = \"red\" }}\n#")},
+                   "unknown option 'colour'"),
+    "unknown key": ('["paper-a"]', {"extra": "colour = 3"}, "colour: unknown key"),
+    "bad override": ('[{ name = "x", base = "paper-a", speed_mps = -1.0 }]', {}, "speed_mps"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_suite_is_one_line_status_2_nothing_written(case, tmp_path, capsys):
+    scenarios, kw, words = BAD[case]
+    suite = write_suite(tmp_path, scenarios=scenarios, **kw)
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)]) == 2
+    err = one_error_line(capsys)
+    assert words in err and str(suite) in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--jobs", "0"], "--jobs"),
+    (["--planners", "lattice-nope"], "--planners"),
+    (["--seeds", "3:1"], "empty seed range"),
+    (["--steps", "0"], "--steps"),
+])
+def test_bad_run_arguments(tiny, argv, words, tmp_path, capsys):
+    suite, _ = tiny
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)] + argv) == 2
+    assert words in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_unknown_suite_and_unwritable_out(tiny, tmp_path, capsys):
+    assert main(["run", "no-such-suite", "--out", str(tmp_path / "o")]) == 2
+    assert "not a file and not a shipped suite" in one_error_line(capsys)
+    suite, _ = tiny
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["run", str(suite), "--out", str(blocker / "sub")]) == 2
+    assert "--out" in one_error_line(capsys)
+    assert blocker.read_text() == ""
+    assert not (tmp_path / "o").exists()
+
+
+def test_table_and_plot_of_a_folder_without_results(tmp_path, capsys):
+    for command in (["table", str(tmp_path)], ["plot", str(tmp_path)], ["table", str(tmp_path / "none")]):
+        assert main(command) == 2
+        assert "no suite.json" in one_error_line(capsys)
+
+
+def test_table_bad_steps(tiny, capsys):
+    _, out = tiny
+    assert main(["table", str(out), "--steps", "13"]) == 2
+    assert "--steps" in one_error_line(capsys)
+
+
+def test_a_second_run_on_the_same_folder_is_refused(tiny, tmp_path):
+    from models import InputError
+    from compare.store import Store
+
+    suite = load_suite(tiny[0])
+    a, b = Store(tmp_path), Store(tmp_path)
+    a.open(suite.resolved(), {})
+    try:
+        with pytest.raises(InputError, match="another aoa-compare run"):
+            b.open(suite.resolved(), {})
+    finally:
+        a.close()
