@@ -183,12 +183,34 @@ def safe_candidates(positions_m, previous_rad, offsets, center_m, scenario):
     return flown.reshape(n, m), nxt.reshape(n, m, 2)
 
 
-def _joint(candidates: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Rows ``idx`` of the joint lattice: platform i takes candidate digit i of ``idx``
-    in base M.  ``candidates`` is (N, M, ...); returns (len(idx), N, ...)."""
+def _digits(index, m: int, n: int) -> np.ndarray:
+    """The candidate of each platform in joint row ``index`` (base M, platform 0 most significant)."""
+    return (np.asarray(index)[..., None] // (m ** np.arange(n - 1, -1, -1))) % m
+
+
+def _joint_blocks(candidates: np.ndarray):
+    """The joint lattice of ``candidates`` (N, M, 2) in blocks of at most ``CHUNK``
+    rows: yields ``(first row, positions (B, N, 2))``, rows ordered as ``_digits``.
+
+    The trailing platforms' combinations are laid out once by broadcasting; a
+    block only rewrites the leading platforms (the buffer is reused: use each
+    block before asking for the next).
+    """
     n, m = candidates.shape[:2]
-    digits = (idx[:, None] // (m ** np.arange(n - 1, -1, -1))) % m
-    return candidates[np.arange(n), digits]
+    lead = 0
+    while m ** (n - lead) > CHUNK:
+        lead += 1
+    tail = n - lead
+    out = np.empty((m,) * tail + (n, 2))
+    for i in range(tail):
+        shape = [1] * tail + [2]
+        shape[i] = m
+        out[..., lead + i, :] = candidates[lead + i].reshape(shape)
+    flat = out.reshape(-1, n, 2)
+    for block in range(m**lead):
+        for i, digit in enumerate(_digits(block, m, lead) if lead else ()):
+            flat[:, i, :] = candidates[i, digit]
+        yield block * m**tail, flat
 
 
 def _best(costs: np.ndarray) -> int:
@@ -314,9 +336,10 @@ class LatticePlanner(Planner):
         if second is None:
             best, objective, evaluations = self._search_one(request.cost, predicted, next1)
             grid_size = evaluations
-            idx = np.array([best])
-            headings = _joint(headings1, idx)[0]
-            planned = _joint(next1, idx)[None, 0]
+            digits = _digits(best, len(first), s.n_platforms)
+            platforms = np.arange(s.n_platforms)
+            headings = headings1[platforms, digits]
+            planned = next1[platforms, digits][None]
         else:
             best, best2, objective, evaluations, grid_size, headings, planned = self._search_two(
                 request, predicted, headings1, next1, second)
@@ -335,9 +358,8 @@ class LatticePlanner(Planner):
         n, m = candidates.shape[:2]
         total = m**n
         best, best_cost = 0, np.inf
-        for lo in range(0, total, CHUNK):
-            idx = np.arange(lo, min(lo + CHUNK, total))
-            J = cost.greedy_costs(belief, _joint(candidates, idx))
+        for lo, batch in _joint_blocks(candidates):
+            J = cost.greedy_costs(belief, batch)
             i = _best(J)
             if J[i] < best_cost:
                 best, best_cost = lo + i, float(J[i])
@@ -353,20 +375,17 @@ class LatticePlanner(Planner):
         headings2, next2 = headings2.reshape(n, m1, m2), next2.reshape(n, m1, m2, 2)
         x2 = cost.F @ predicted.x
         total1, total2 = m1**n, m2**n
-        idx2 = np.arange(total2)
-        digits2 = (idx2[:, None] // (m2 ** np.arange(n - 1, -1, -1))) % m2  # (M2^N, N)
+        digits2 = _digits(np.arange(total2), m2, n)  # (M2^N, N)
         platforms = np.arange(n)
         best = (np.inf, 0, 0)
         evaluations = total1
-        for lo in range(0, total1, CHUNK):
-            idx1 = np.arange(lo, min(lo + CHUNK, total1))
-            p1 = _joint(next1, idx1)  # (B, N, 2)
+        for lo, p1 in _joint_blocks(next1):  # p1: (B, N, 2) joint first steps
             P1 = cost.next_covariance(NUMPY, predicted.P, predicted.position, p1[..., 0], p1[..., 1])  # P_{k+2|k+1}
             if self.options.stage == "sum":
                 J1 = cost.greedy_costs(predicted, p1)
             else:
-                J1 = np.broadcast_to(cost.threat_term(NUMPY, p1[..., 0], p1[..., 1]), idx1.shape)
-            digits1 = (idx1[:, None] // (m1 ** np.arange(n - 1, -1, -1))) % m1
+                J1 = np.broadcast_to(cost.threat_term(NUMPY, p1[..., 0], p1[..., 1]), p1.shape[:1])
+            digits1 = _digits(lo + np.arange(len(p1)), m1, n)
             for b in np.argsort(J1, kind="stable"):  # the most promising first steps first
                 if not J1[b] < best[0]:
                     break  # the second step only adds (tr_pos and the penalties are >= 0): exact pruning
@@ -377,7 +396,7 @@ class LatticePlanner(Planner):
                 if J1[b] + J2[j] < best[0]:
                     best = (float(J1[b] + J2[j]), lo + int(b), j)
         objective, i1, i2 = best
-        a = (i1 // (m1 ** np.arange(n - 1, -1, -1))) % m1
+        a = _digits(i1, m1, n)
         c = digits2[i2]
         headings = headings1[platforms, a]
         planned = np.stack([next1[platforms, a], next2[platforms, a, c]])
