@@ -11,6 +11,7 @@ finished (``plan_time_s`` aside: it is wall time).
 from __future__ import annotations
 
 import os
+import signal
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -63,14 +64,19 @@ def run_serial(tasks) -> Iterator[Outcome]:
         yield execute(task)
 
 
+def _ignore_interrupts() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
+
+
 def run_processes(tasks, jobs: int) -> Iterator[Outcome]:
     """On ``jobs`` local worker processes; outcomes in the order they finish.
 
-    At most ``2 * jobs`` runs are in flight, so an interrupt loses little and
-    the pool never holds the whole suite.
+    At most ``2 * jobs`` runs are in flight, so the pool never holds the whole
+    suite; on an interrupt the queued ones are cancelled and the running ones
+    (one per worker) are waited for, their results dropped.
     """
     tasks = iter(tasks)
-    pool = ProcessPoolExecutor(max_workers=jobs)
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts)
     pending = set()
     try:
         for task in tasks:

@@ -33,33 +33,41 @@ def run_rows(run, horizon: int | None = None) -> list[dict]:
     least over platforms, to the true target and to ``x_{k|k-1}``; ``nees`` is
     the position NEES of ``x_{k|k}`` (``position_nees``).
     """
-    true_c = run.clearance_true_m().min(axis=1)
-    est_c = run.clearance_est_m().min(axis=1)
-    sq_err, mse, nees, K = run.sq_err, run.mse_filter, position_nees(run), run.steps
+    true_c = run.clearance_true_m().min(axis=1).tolist()
+    est_c = run.clearance_est_m().min(axis=1).tolist()
+    K = run.steps
+    # plain Python numbers (tolist) make the rows cheap; repr is the same as numpy's
+    sq_err, mse, nees = run.sq_err.tolist(), run.mse_filter.tolist(), position_nees(run).tolist()
+    crlb, bound, plan_time = run.crlb.tolist(), run.bound.tolist(), run.plan_time_s.tolist()
+    intervened = (run.rotated | run.clamped | run.recovered).sum(axis=1).tolist()
+    violated = run.violated.sum(axis=1).tolist()
+    h = "" if horizon is None else horizon
     rows = []
     for k in range(K + 1):
         planned = k < K
         rows.append({
             "scenario": run.scenario_name, "planner": run.planner_name,
-            "horizon": "" if horizon is None else horizon, "seed": run.seed, "step": k,
-            "sq_err": sq_err[k], "mse_filter": mse[k], "crlb": run.crlb[k], "bound": run.bound[k],
-            "plan_time_s": run.plan_time_s[k] if planned else "",
+            "horizon": h, "seed": run.seed, "step": k,
+            "sq_err": sq_err[k], "mse_filter": mse[k], "crlb": crlb[k], "bound": bound[k],
+            "plan_time_s": plan_time[k] if planned else "",
             "status": run.statuses[k] if planned else "",
-            "intervened": int((run.rotated[k] | run.clamped[k] | run.recovered[k]).sum()) if planned else "",
-            "violated": int(run.violated[k].sum()) if planned else "",
+            "intervened": intervened[k] if planned else "",
+            "violated": violated[k] if planned else "",
             "min_clearance_m": true_c[k], "min_clearance_est_m": est_c[k], "nees": nees[k],
         })
     return rows
 
 
+def _text(v):
+    return repr(float(v)) if isinstance(v, (float, np.floating)) else v
+
+
 def csv_text(rows: list[dict]) -> str:
     """The rows as CSV text with a header, floats in full precision (``repr``)."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: repr(float(v)) if isinstance(v, (float, np.floating)) else v
-                         for k, v in row.items()})
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    writer.writerows([[_text(row.get(c, "")) for c in COLUMNS] for row in rows])
     return buf.getvalue()
 
 

@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from . import executors
 from .metrics import step_metrics
+from .results import write_atomic
 from .store import Store, package_versions
 from .suite import Suite
 
@@ -22,7 +23,6 @@ class Report:
     failed: int  # failed in this call
     failed_total: int
     seconds: float
-    complete: bool
 
 
 def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
@@ -64,11 +64,9 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         runs = store.assemble(specs)
         d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
         metrics = step_metrics(runs, d_min, suite.baseline, suite.divergence_m)
-        from .results import write_atomic
-
         write_atomic(store.root / "metrics.csv", metrics.to_csv(index=False, lineterminator="\n"))
         failed_total = len(store.failed() - store.done())
         return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
-                      time.perf_counter() - start, True)
+                      time.perf_counter() - start)
     finally:
         store.close()

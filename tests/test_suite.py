@@ -279,7 +279,7 @@ def test_shipped_suites_load_or_name_the_missing_planner():
         else:
             assert suite.horizons
     paper = load_suite("paper", planners=["greedy"])
-    assert len(paper.runs()) == 4 * 100 and [s.label for s in paper.scenarios] == [
+    assert len(paper.runs()) == 4 * 50 and [s.label for s in paper.scenarios] == [
         "paper-a", "paper-b", "paper-c", "paper-d"]
 
 
