@@ -97,12 +97,17 @@ class OrbitPlanner(Planner):
     with the platforms, at the angular speed ``v / R`` a platform holds on the
     circle.  Guidance is carrot chasing: each platform heads for a point on a
     circle around the estimate that leads its slot by ``LOOKAHEAD_RAD`` (clipped
-    to lead the platform itself by 10 to 150 degrees).  Far out this points it
-    at its slot's side of the target; on the circle it follows the circle.  A
-    platform ahead of its slot chases a point on a wider circle (up to ``2 R``
-    when a whole slot ahead), which slows its angular rate until the others
-    catch up; one behind chases the ``R`` circle from inside it, which is
-    faster.  Threats are ignored; clearance is the safety layer's.
+    to lead the platform itself by 10 to 150 degrees).  Far out the chased
+    circle has ``FAR_FRACTION`` of the platform's range, so it spirals in
+    towards its slot's side of the target; on the circle it follows the circle.
+    A platform ahead of its slot chases a point on a wider circle (up to
+    ``2 R`` when a whole slot ahead), which slows its angular rate until the
+    others catch up; one behind chases the ``R`` circle from inside it, which
+    is faster.  The chords cut inside ``R``, so in practice the platforms ride
+    between d_min and R, the safety layer holding them off d_min.  Threats are
+    ignored; clearance is the safety layer's.  On ``paper-a`` the three
+    platforms start bunched on one side and are about 120 degrees apart after
+    some 150-200 steps.
     """
 
     name = "orbit"
@@ -261,15 +266,14 @@ class LatticePlanner(Planner):
     first step's bearings leave (``P_{k+2|k+1}``, H at ``x_{k+1|k}``; the second
     step's H at ``x_{k+2|k}``), as the NLP planner rolls it.  ``stage="sum"``
     adds the two steps' ``tr_pos``, ``"terminal"`` keeps the second only; the
-    threat penalty of both positions is always added.  That is at most ``M1^N``
-    first evaluations plus ``M1^N M2^N`` second ones (0.6 M for N = 3 at the
-    defaults).  First steps are taken cheapest first, and one whose own cost
-    already reaches the best total is skipped with all the rest (the second step
-    only adds): exact pruning, so the count reported is what was evaluated.
+    threat penalty of both positions is always added.  That is ``M1^N`` first
+    evaluations plus ``M1^N M2^N`` second ones: 0.6 M for N = 3 at the defaults,
+    about a second a step on this project's machine (``grid_deg=10``: 92 k,
+    about 0.2 s).
 
     Cost: horizon 1 at the default 5 degrees is 17^3 = 4913 evaluations for N = 3
-    (about 2 ms a step on this project's machine); 1 degree is 81^3 = 531441
-    (about 0.2 s).  A lattice larger than ``max_evaluations`` is refused.
+    (about 3 ms a step on this project's machine); 1 degree is 81^3 = 531441
+    (about 0.15 s).  A lattice larger than ``max_evaluations`` is refused.
     ``Plan.objective`` is the best objective (m^2), ``planned_positions_m`` the
     best sequence, ``diagnostics["evaluations"]`` the number of cost
     evaluations and ``diagnostics["grid_size"]`` the number of joint sequences
@@ -334,18 +338,14 @@ class LatticePlanner(Planner):
         headings1, next1 = safe_candidates(request.positions_m, request.headings_rad, first,
                                            predicted.position, s)
         if second is None:
-            best, objective, evaluations = self._search_one(request.cost, predicted, next1)
-            grid_size = evaluations
-            digits = _digits(best, len(first), s.n_platforms)
-            platforms = np.arange(s.n_platforms)
-            headings = headings1[platforms, digits]
-            planned = next1[platforms, digits][None]
+            objective, evaluations, grid_size, headings, planned = self._search_one(
+                request.cost, predicted, headings1, next1)
         else:
-            best, best2, objective, evaluations, grid_size, headings, planned = self._search_two(
+            objective, evaluations, grid_size, headings, planned = self._search_two(
                 request, predicted, headings1, next1, second)
         status = OK if np.isfinite(objective) else FALLBACK
         if status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
-            headings = headings1[:, int(np.argmin(np.abs(first)))]
+            headings, planned = headings1[:, int(np.argmin(np.abs(first)))], None
         return Plan(headings, status, float(objective), planned, iterations=1,
                     solve_time_s=time.perf_counter() - start,
                     diagnostics={"evaluations": int(evaluations), "grid_size": int(grid_size),
@@ -353,19 +353,22 @@ class LatticePlanner(Planner):
                                  "grid_step_deg": float(np.degrees(first[1] - first[0]))})
 
     @staticmethod
-    def _search_one(cost, belief, candidates):
-        """Best joint row of the lattice ``candidates`` (N, M, 2) under ``greedy_costs``."""
-        n, m = candidates.shape[:2]
-        total = m**n
+    def _search_one(cost, belief, headings1, next1):
+        """The best joint row of the lattice (next positions ``next1``, N x M x 2)
+        under ``greedy_costs`` from ``belief``: (objective, evaluations, grid size,
+        headings, planned positions)."""
+        n, m = headings1.shape
         best, best_cost = 0, np.inf
-        for lo, batch in _joint_blocks(candidates):
+        for lo, batch in _joint_blocks(next1):
             J = cost.greedy_costs(belief, batch)
             i = _best(J)
             if J[i] < best_cost:
                 best, best_cost = lo + i, float(J[i])
-        return best, best_cost, total
+        a, platforms = _digits(best, m, n), np.arange(n)
+        return best_cost, m**n, m**n, headings1[platforms, a], next1[platforms, a][None]
 
     def _search_two(self, request, predicted, headings1, next1, second):
+        """The best two-step sequence; returns what ``_search_one`` does."""
         s, cost = request.scenario, request.cost
         n, m1 = headings1.shape
         m2 = len(second)
@@ -378,7 +381,6 @@ class LatticePlanner(Planner):
         digits2 = _digits(np.arange(total2), m2, n)  # (M2^N, N)
         platforms = np.arange(n)
         best = (np.inf, 0, 0)
-        evaluations = total1
         for lo, p1 in _joint_blocks(next1):  # p1: (B, N, 2) joint first steps
             P1 = cost.next_covariance(NUMPY, predicted.P, predicted.position, p1[..., 0], p1[..., 1])  # P_{k+2|k+1}
             if self.options.stage == "sum":
@@ -386,21 +388,18 @@ class LatticePlanner(Planner):
             else:
                 J1 = np.broadcast_to(cost.threat_term(NUMPY, p1[..., 0], p1[..., 1]), p1.shape[:1])
             digits1 = _digits(lo + np.arange(len(p1)), m1, n)
-            for b in np.argsort(J1, kind="stable"):  # the most promising first steps first
-                if not J1[b] < best[0]:
-                    break  # the second step only adds (tr_pos and the penalties are >= 0): exact pruning
+            for b in range(len(p1)):
                 p2 = next2[platforms, digits1[b]][platforms, digits2]  # (M2^N, N, 2)
                 J2 = cost.greedy_costs(Belief(x2, P1[b]), p2)
-                evaluations += total2
                 j = _best(J2)
                 if J1[b] + J2[j] < best[0]:
-                    best = (float(J1[b] + J2[j]), lo + int(b), j)
+                    best = (float(J1[b] + J2[j]), lo + b, j)
         objective, i1, i2 = best
         a = _digits(i1, m1, n)
         c = digits2[i2]
         headings = headings1[platforms, a]
         planned = np.stack([next1[platforms, a], next2[platforms, a, c]])
-        return i1, i2, objective, evaluations, total1 * total2, headings, planned
+        return objective, total1 + total1 * total2, total1 * total2, headings, planned
 
 
 # ---------------------------------------------------------------- random

@@ -237,7 +237,7 @@ def test_lattice_horizon_two_is_the_best_two_step_sequence(stage):
         d = plan.diagnostics
         # every first step is evaluated (its covariance update); "terminal" scores it without greedy_costs
         scored = counting.count + (27 if stage == "terminal" else 0)
-        assert d["grid_size"] == 729 and d["evaluations"] == scored <= 27 + 729
+        assert d["grid_size"] == 729 and d["evaluations"] == scored == 27 + 729
 
 
 @pytest.mark.parametrize("options", [
@@ -442,7 +442,9 @@ def plugin_env(tmp_path):
     removed = subprocess.run([str(python), "-m", "pip", "uninstall", "-y", PLUGIN_DIST],
                              capture_output=True, text=True)
     assert removed.returncode == 0, removed.stdout + removed.stderr
-    listed = subprocess.run([str(python), "-m", "compare", "planners"], capture_output=True, text=True, cwd=work)
+    listed = subprocess.run([str(python), "-c", "from importlib.metadata import entry_points; "
+                             "print([ep.name for ep in entry_points(group='aoa_pathopt.planners')])"],
+                            capture_output=True, text=True, cwd=work, check=True)
     assert "probe-spiral" not in listed.stdout
 
 
