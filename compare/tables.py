@@ -42,6 +42,7 @@ class Cell:
     hi: float = math.nan
     ratio: float = math.nan  # MSE / geometry bound
     plan_ms: float = math.nan
+    n: int = 0  # seeds that finished
 
 
 @dataclass
@@ -57,6 +58,7 @@ class Table:
     scenario: str
     groups: list  # column group names ("" when the planners are the rows)
     rows: list
+    seeds: int  # seeds of the suite; a cell with fewer (failed runs) says so
 
 
 def _horizon_planners(suite: dict):
@@ -105,7 +107,7 @@ def build_tables(suite: dict, runs: pd.DataFrame, steps: list[int] | None = None
             lo, hi = (rd[interval[0]], rd[interval[1]]) if interval else (math.nan, math.nan)
             h = None if pd.isna(r.horizon) else int(r.horizon)
             cells[(r.planner, h, r.step)] = Cell(float(rd[value]), float(lo), float(hi),
-                                                 float(r.mse_over_bound), plan_ms)
+                                                 float(r.mse_over_bound), plan_ms, int(r.n))
         horizons = sorted({h for p in suite["planners"] if p["label"] in takes for h in p["horizons"]})
         rows = []
         for k in steps:
@@ -116,7 +118,7 @@ def build_tables(suite: dict, runs: pd.DataFrame, steps: list[int] | None = None
                 for h in horizons:
                     rows.append(Row(k, str(h), False,
                                     {g: cells[(g, h, k)] for g in takes if (g, h, k) in cells}))
-        tables.append(Table(scen, groups, rows))
+        tables.append(Table(scen, groups, rows, len(suite["seeds"])))
     return tables
 
 
@@ -127,7 +129,7 @@ def _num(v: float, latex: bool = False) -> str:
     if v is None or not math.isfinite(v):
         return "--" if latex else "-"
     a = abs(v)
-    if a != 0 and (a >= 1e7 or a < 1e-3):
+    if a != 0 and (a >= 1e5 or a < 1e-3):
         mant, exp = f"{v:.3e}".split("e")
         mant = mant.rstrip("0").rstrip(".")
         return f"${mant}\\times10^{{{int(exp)}}}$" if latex else f"{mant}e{int(exp)}"
@@ -136,12 +138,14 @@ def _num(v: float, latex: bool = False) -> str:
     return f"{v:.4g}"
 
 
-def _cell_texts(cell: Cell | None, latex: bool = False) -> list[str]:
+def _cell_texts(cell: Cell | None, seeds: int, latex: bool = False) -> list[str]:
     if cell is None:
         return ["", "", ""]
     main = _num(cell.value, latex)
     if math.isfinite(cell.lo) and math.isfinite(cell.hi):
         main += f" [{_num(cell.lo, latex)}, {_num(cell.hi, latex)}]"
+    if cell.n < seeds:
+        main += f" (n={cell.n})"
     return [main, _num(cell.ratio, latex), f"{cell.plan_ms:.3g}" if math.isfinite(cell.plan_ms) else ""]
 
 
@@ -155,7 +159,7 @@ def format_markdown(tables: list[Table], metric: str = "mse") -> str:
     out = []
     for t in tables:
         takes = t.groups != [""]
-        out.append(f"### {t.scenario}: {label}{unit}, MSE/bound, median plan time (ms)\n")
+        out.append(f"### {t.scenario}: {label}{unit}, MSE/bound, median plan time (ms); {t.seeds} seeds\n")
         head = ["k", "H" if takes else "planner"]
         for g in t.groups:
             prefix = f"{g} " if g else ""
@@ -165,7 +169,7 @@ def format_markdown(tables: list[Table], metric: str = "mse") -> str:
         for row in t.rows:
             cells = [str(row.step), _row_label(row, takes)]
             for g in t.groups:
-                cells += _cell_texts(row.cells.get(g))
+                cells += _cell_texts(row.cells.get(g), t.seeds)
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     return "\n".join(out)
@@ -186,6 +190,7 @@ def format_csv(tables: list[Table], metric: str = "mse") -> str:
                 for name, v in ((value, "value"), (f"{value}_lo", "lo"), (f"{value}_hi", "hi"),
                                 ("mse_over_bound", "ratio"), ("plan_time_median_ms", "plan_ms")):
                     rec[p + name] = "" if cell is None else repr(float(getattr(cell, v)))
+                rec[p + "n"] = "" if cell is None else cell.n
             records.append(rec)
     frame = pd.DataFrame(records)
     buf = io.StringIO()
@@ -207,7 +212,7 @@ def format_latex(tables: list[Table], metric: str = "mse") -> str:
         takes = t.groups != [""]
         out += [r"\begin{table}[t]", r"\centering",
                 rf"\caption{{{_tex(t.scenario)}: {tex_label}{tex_unit}, ratio of the MSE to the geometry "
-                r"bound, and median plan time (ms)}",
+                rf"bound, and median plan time (ms); {t.seeds} seeds}}",
                 r"\begin{tabular}{ll" + "rrr" * len(t.groups) + "}", r"\toprule"]
         if takes:
             out.append(" & & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_tex(g)}}}" for g in t.groups) + r" \\")
@@ -222,7 +227,7 @@ def format_latex(tables: list[Table], metric: str = "mse") -> str:
             cells = [str(row.step) if row.step != previous else "", _tex(_row_label(row, takes))]
             previous = row.step
             for g in t.groups:
-                cells += _cell_texts(row.cells.get(g), latex=True)
+                cells += _cell_texts(row.cells.get(g), t.seeds, latex=True)
             out.append(" & ".join(cells) + r" \\")
         out += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(out)

@@ -148,15 +148,27 @@ def test_metrics_csv_and_nees(tiny):
 
 def test_plot_writes_the_figures(tiny, capsys):
     _, out = tiny
-    assert main(["plot", str(out), "--steps", "6,12", "--pdf"]) == 0
+    assert main(["plot", str(out), "--steps", "6,12"]) == 0
     figures = {p.name for p in (out / "figures").iterdir()}
     for s in ("paper-a", "paper-c"):
         for name in (f"trajectory_{s}_greedy", f"trajectory_{s}_lookahead-toy_H_3", f"mse_{s}",
                      f"mse_vs_horizon_{s}"):
-            assert f"{name}.png" in figures and f"{name}.pdf" in figures, sorted(figures)
+            assert f"{name}.png" in figures, sorted(figures)
     assert "plan_time.png" in figures
     assert (out / "figures" / "mse_paper-a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "warning" not in capsys.readouterr().err  # seed 0 re-simulated reproduces the stored run
+
+
+def test_plot_pdf_on_request(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from compare.plots import _save
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 2])
+    paths = _save(fig, tmp_path, "f", pdf=True)
+    assert [p.name for p in paths] == ["f.png", "f.pdf"]
+    assert (tmp_path / "f.pdf").read_bytes()[:5] == b"%PDF-"
 
 
 # ---------------------------------------------------------------- executors agree to the bit
@@ -245,7 +257,8 @@ def test_failed_run_is_recorded_and_the_suite_goes_on(tmp_path, capsys):
                                                         ("lookahead-toy", "0"), ("lookahead-toy", "2")}
     assert main(["run", str(suite), "--out", str(out)]) == 1  # recorded: not run again
     assert "(0 new, 6 already in" in capsys.readouterr().out
-    assert main(["table", str(out), "--format", "csv"]) == 0  # the tables use the runs that finished
+    assert main(["table", str(out)]) == 0  # the tables use the runs that finished, and say so
+    assert "(n=2)" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------- suites and bad input
