@@ -389,22 +389,38 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
         raise SuiteError(source, "planners", "must be a non-empty list ([[planners]] tables)")
     if planners is not None:  # restrict by name or label before anything is imported
         wanted = set(planners)
-        labels = [e.get("label", e.get("name")) if isinstance(e, dict) else e for e in planner_list]
-        names = [e.get("name") if isinstance(e, dict) else e for e in planner_list]
-        missing = sorted(w for w in wanted if w not in labels and w not in names)
+        known = [_names_of(e) for e in planner_list]
+        missing = sorted(w for w in wanted if not any(w in k for k in known))
         if missing:
             raise SuiteError(source, "--planners", f"{missing[0]!r} is not in the suite "
-                             f"(its planners: {', '.join(map(str, labels))})")
-        planner_list = [e for e, lab, nm in zip(planner_list, labels, names) if lab in wanted or nm in wanted]
+                             f"(its planners: {', '.join(sorted({n for k in known for n in k}))})")
+        planner_list = [e for e, k in zip(planner_list, known) if wanted & k]
     entries = tuple(_planner_entry(e, i, source, horizons) for i, e in enumerate(planner_list))
     _unique([p.label for p in entries], source, "planners", "planner label")
 
     labels = [p.label for p in entries]
     baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
     if baseline not in labels:
-        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners ({', '.join(labels)})")
+        hint = " (keep it in --planners)" if planners is not None else ""
+        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners "
+                         f"({', '.join(labels)}){hint}")
     return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
                  suite_steps, horizons, baseline, divergence, float(noise_scale))
+
+
+def _names_of(entry) -> set:
+    """What ``--planners`` may call a suite's planner entry: its name, its label, and the
+    name its class gives itself (found only if it loads; an entry that does not is
+    left for ``_planner_entry`` to report, should it be kept)."""
+    if not isinstance(entry, dict):
+        return {str(entry)}
+    names = {str(entry.get("name")), str(entry.get("label", entry.get("name")))}
+    if "label" not in entry and ":" in str(entry.get("name")):
+        try:
+            names.add(planner_class(entry["name"]).name)
+        except InputError:
+            pass
+    return names
 
 
 def _divergence(data: dict, source: str) -> float:
