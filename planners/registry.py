@@ -20,6 +20,7 @@ BUILTIN = {
     "lattice": "planners.baselines:LatticePlanner",
     "random": "planners.baselines:RandomPlanner",
     "nlp": "planners.nlp:NLPPlanner",
+    "convex": "planners.convex:ConvexPlanner",
 }
 
 
