@@ -94,8 +94,13 @@ class Store:
     def open(self, resolved: dict, versions: dict) -> bool:
         """Lock DIR, then record the suite (a new store) or check it (resume).
         Returns True if the store already held this suite."""
-        self._acquire()
         manifest = self.root / "suite.json"
+        others = sorted(p.name for p in self.root.iterdir()
+                        if p.name != ".lock" and not (p.name.startswith(".") and p.name.endswith(".tmp")))
+        if others and not manifest.exists():  # never write over what is not a suite's (simulate's runs.csv)
+            raise InputError(f"--out {self.root}: not empty and not a suite's folder (holds {others[0]}); "
+                             "use a new or empty folder")
+        self._acquire()
         if manifest.exists():
             try:
                 stored = json.loads(manifest.read_text())
@@ -105,8 +110,6 @@ class Store:
             self.runs_dir.mkdir(exist_ok=True)
             self._clean_temporaries()
             return True
-        if self.runs_dir.exists() and any(self.runs_dir.iterdir()):
-            raise InputError(f"--out {self.root}: holds runs but no suite.json; use a new --out")
         self.runs_dir.mkdir(exist_ok=True)
         write_atomic(manifest, json.dumps({"suite": resolved, "versions": versions}, indent=1) + "\n")
         return False

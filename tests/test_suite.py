@@ -351,6 +351,17 @@ def test_unknown_suite_and_unwritable_out(tiny, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_folder_that_is_not_a_suites_is_left_alone(tiny, tmp_path, capsys):
+    suite, _ = tiny
+    out = tmp_path / "simulated"
+    out.mkdir()
+    (out / "runs.csv").write_text("written by aoa-compare simulate\n")
+    assert main(["run", str(suite), "--out", str(out)]) == 2
+    assert "not empty and not a suite's folder (holds runs.csv)" in one_error_line(capsys)
+    assert (out / "runs.csv").read_text() == "written by aoa-compare simulate\n"
+    assert sorted(p.name for p in out.iterdir()) == ["runs.csv"]
+
+
 def test_table_and_plot_of_a_folder_without_results(tmp_path, capsys):
     for command in (["table", str(tmp_path)], ["plot", str(tmp_path)], ["table", str(tmp_path / "none")]):
         assert main(command) == 2
