@@ -63,7 +63,8 @@ class NLPOptions:
     stage: str = "sum"  # "sum" over the horizon or "terminal" (last step only)
     solver: str = "ipopt"  # "ipopt", or "sqp" (CasADi sqpmethod + qrqp: real-time iterations)
     max_iter: int | None = None  # default 100 for ipopt, 1 (one real-time iteration) for sqp
-    max_time_s: float = 0.2  # wall-time cap of one solve
+    max_time_s: float | None = None  # IPOPT's wall-time cap of one solve; off by default: a time
+    # cap makes a run depend on the machine's load, and a seed must fix a run exactly
     inflate_clearance: bool = False  # keep the legs between waypoints outside d_min too
     hard_threats: bool = False  # threats as keep-out circles of radius sqrt(kappa) instead of eq. 26
     slack_weight: float = 100.0  # exact (L1) penalty on the clearance slack, scaled objective units
@@ -76,7 +77,7 @@ class NLPOptions:
             (self.solver in ("ipopt", "sqp"), f"solver must be 'ipopt' or 'sqp', got {self.solver!r}"),
             (self.max_iter is None or (isinstance(self.max_iter, int) and self.max_iter >= 1),
              f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
-            (self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
+            (self.max_time_s is None or self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
             (self.slack_weight > 0, f"slack_weight must be positive, got {self.slack_weight!r}"),
         ]
         for ok, message in checks:
@@ -177,9 +178,10 @@ class _Problem:
     def _solver_options(options: NLPOptions) -> dict:
         common = {"print_time": False, "error_on_fail": False}
         if options.solver == "ipopt":
+            cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
             return {**common, "ipopt": {
-                "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
-                "max_wall_time": options.max_time_s, "tol": 1e-6, "acceptable_tol": 1e-4,
+                **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
+                "tol": 1e-6, "acceptable_tol": 1e-4,
                 "mu_strategy": "adaptive", "mu_init": 1e-4,
                 # a warm start from the shifted plan, primal and dual, pushed as little as possible
                 "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
@@ -187,6 +189,7 @@ class _Problem:
             }}
         # qpOASES: 2.4 ms a step at N = 3, H = 10 here, against 20 ms for qrqp and 4 ms for OSQP
         # (which solves too loosely for the clearance rows)
+        # sqpmethod takes no time cap: its iteration count (1 for a real-time iteration) bounds it
         return {**common, "qpsol": "qpoases", "max_iter": options.max_iter or 1,
                 "print_header": False, "print_iteration": False, "print_status": False,
                 "convexify_strategy": "regularize",
