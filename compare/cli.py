@@ -155,6 +155,10 @@ def cmd_bench(args) -> int:
 
     if args.planner == "nlp":
         bench_nlp(counts=[int(v) for v in (args.platforms or "1,3").split(",")])
+    elif args.planner == "convex":
+        from .bench import bench_convex
+
+        bench_convex(counts=[int(v) for v in (args.platforms or "1,3").split(",")])
     else:
         bench_planner(args.planner, counts=[int(v) for v in (args.platforms or "1,3,10").split(",")])
     return 0

@@ -6,6 +6,7 @@ the same horizon problem on the same cost model."""
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,14 +171,16 @@ class _Subproblem:
             lmis = []
         else:
             self.T = [cp.Variable((2, 2), symmetric=True, name=f"T{j}") for j in range(H)]
-            p["S"] = [cp.Parameter((2, 4), name=f"S{j}") for j in range(H)]
-            p["C"] = [cp.Parameter((4, 4), name=f"C{j}") for j in range(H)]
-            p["B"] = cp.Parameter((16 * H, n), name="B")  # the information's increments, stacked
+            # stacked over the stages: S_j, C_j are rows 2j.., 4j.. and B_j rows 16j..
+            p["S"] = cp.Parameter((2 * H, 4), name="S")
+            p["C"] = cp.Parameter((4 * H, 4), name="C")
+            p["B"] = cp.Parameter((16 * H, n), name="B")
             Bd = p["B"] @ d
             lmis = []
             for j in range(H):
-                Y = p["C"][j] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
-                lmis.append(cp.bmat([[self.T[j], p["S"][j]], [p["S"][j].T, Y]]) >> 0)
+                S = p["S"][2 * j:2 * j + 2]
+                Y = p["C"][4 * j:4 * j + 4] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
+                lmis.append(cp.bmat([[self.T[j], S], [S.T, Y]]) >> 0)
             model = sum(cp.trace(T) for T in self.T)
             if scenario.threats and not options.hard_threats:
                 p["grad"] = cp.Parameter(n, name="threat_grad")
@@ -190,10 +193,19 @@ class _Subproblem:
         turn_of = np.eye(n) - np.eye(n, k=-N)  # (turn_of @ d)_j = d_j - d_{j-1}
         phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
         turn = p["turn0"] + turn_of @ d
+        # |p_j(psi0 + d) - (p_j0 + Jp d)| <= (v T / 2) sum_{i<=j} d_i^2, so the half-plane
+        # tightened by that bound keeps the exact positions outside the circle too
+        step_m = scenario.speed_mps * scenario.dt_s
+        cumulative = np.kron(np.tril(np.ones((H, H))), np.eye(N))  # (j, n) <- (i <= j, n)
+        bend = cumulative @ cp.square(d) * (0.5 * step_m)
+        d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)
         constraints = [turn <= phi, turn >= -phi, d <= p["radius"], d >= -p["radius"],
-                       p["A_clear"] @ d + p["b_clear"] + slack >= 1.0, *lmis]
+                       p["A_clear"] @ d + p["b_clear"] + slack - bend / d_min >= 1.0, *lmis]
         if K:
-            constraints.append(p["A_threat"] @ d + p["b_threat"] + threat_slack >= 1.0)
+            rho = np.array([np.sqrt(t.kappa_m2) * (1.0 + CONSTRAINT_MARGIN) for t in scenario.threats])
+            bend_threat = np.repeat(cumulative, K, axis=0) * np.tile(0.5 * step_m / rho, n)[:, None]
+            constraints.append(p["A_threat"] @ d + p["b_threat"] + threat_slack
+                               - bend_threat @ cp.square(d) >= 1.0)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
     def compile(self) -> float:
@@ -205,7 +217,7 @@ class _Subproblem:
             parameter.value = np.zeros(parameter.shape)
         start = time.perf_counter()
         try:
-            self.problem.get_problem_data(self.solver, enforce_dpp=True)
+            self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
         except (cp.error.SolverError, cp.error.DCPError, cp.error.DPPError) as exc:
             raise InputError(f"planner convex: solver {self.solver!r} cannot solve the {self.model!r} "
                              f"subproblem: {' '.join(str(exc).split())}") from None
@@ -216,25 +228,33 @@ class _Subproblem:
 
     def set(self, values: dict) -> None:
         for name, value in values.items():
-            target = self.params[name]
-            if isinstance(target, list):
-                for parameter, v in zip(target, value):
-                    parameter.value = v
-            else:
-                target.value = value
+            self.params[name].value = value
 
     def solve(self):
-        """Solve with the current parameter values: ``(status, d, value, solver_time_s)``,
-        status being CVXPY's (or "error: ..." when the solver raised)."""
+        """Solve with the current parameter values: ``(status, d, value, cvxpy_s, solver_s)``,
+        status being CVXPY's (or "error: ..." when the solver raised).
+
+        ``problem.solve`` in its three documented steps, timed apart: CVXPY applies the
+        parameter values to its cached compilation (``get_problem_data``), the solver
+        runs (``solve_via_data``, the solver's setup included), CVXPY unpacks the result.
+        """
         import cvxpy as cp
 
+        start = time.perf_counter()
+        solver_s = 0.0
         try:
-            self.problem.solve(solver=self.solver, enforce_dpp=True)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # an inaccurate solution is counted, not printed
+                data, chain, inverse = self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
+                tic = time.perf_counter()
+                solution = chain.solve_via_data(self.problem, data, warm_start=True)
+                solver_s = time.perf_counter() - tic
+                self.problem.unpack_results(solution, chain, inverse)
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
-            return f"error: {exc}", None, float("nan"), 0.0
-        stats = self.problem.solver_stats
-        solver_time = float(stats.solve_time or 0.0) if stats is not None else 0.0
-        return self.problem.status, self.d.value, self.problem.value, solver_time
+            return f"error: {' '.join(str(exc).split())}", None, float("nan"), \
+                time.perf_counter() - start - solver_s, solver_s
+        return (self.problem.status, self.d.value, self.problem.value,
+                time.perf_counter() - start - solver_s, solver_s)
 
 
 class _Problem:
@@ -350,11 +370,11 @@ class ConvexPlanner(Planner):
                 break
             tac = time.perf_counter()
             problem.sub.set(values)
-            solver_status, d, value, solver_time = problem.sub.solve()
             toc = time.perf_counter()
+            solver_status, d, value, cvxpy_s, solver_s = problem.sub.solve()
             times["linearise_s"] += tac - tic
-            times["cvxpy_s"] += toc - tac - solver_time
-            times["solver_s"] += solver_time
+            times["cvxpy_s"] += toc - tac + cvxpy_s
+            times["solver_s"] += solver_s
             status = SOLVER_STATUS.get(solver_status, FALLBACK)
             if status == FALLBACK or d is None or not np.all(np.isfinite(d)):
                 break
@@ -489,7 +509,7 @@ class ConvexPlanner(Planner):
         else:
             _, m, dm, threat_grad, threat_hess = out[:5]
             S, C, B = self._information(request, params, m.reshape(H, 3), dm.reshape(H, 3, n))
-            values.update(S=S, C=C, B=B.reshape(16 * H, n))
+            values.update(S=S.reshape(2 * H, 4), C=C.reshape(4 * H, 4), B=B.reshape(16 * H, n))
             model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
             if "grad" in self._problem.sub.params:
                 values["grad"], values["R"] = threat_grad.ravel(), _psd_factor(threat_hess)
@@ -523,5 +543,8 @@ class ConvexPlanner(Planner):
 
 def _psd_factor(hess: np.ndarray) -> np.ndarray:
     """``R`` with ``R' R`` the symmetric ``hess`` with its negative eigenvalues set to zero."""
-    eigenvalues, vectors = np.linalg.eigh(0.5 * (hess + hess.T))
+    import scipy.linalg
+
+    # scipy's LAPACK: numpy's eigh takes milliseconds here when the two cores are busy
+    eigenvalues, vectors = scipy.linalg.eigh(0.5 * (hess + hess.T), check_finite=False)
     return np.sqrt(np.maximum(eigenvalues, 0.0))[:, None] * vectors.T
