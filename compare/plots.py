@@ -119,19 +119,25 @@ def mse_evolution_figure(metrics, scenario: str, planners: list):
     fig, ax = plt.subplots(figsize=(7.2, 4.6))
     m = metrics[metrics["scenario"] == scenario]
     bound_drawn = False
+    floor = np.inf
     for p in planners:
         horizons = [None] if p["horizons"] == [None] else _shown_horizons(p["horizons"])
-        for h in horizons:
+        for j, h in enumerate(horizons):
             s = m[(m["planner"] == p["label"]) & (m["horizon"].isna() if h is None else m["horizon"] == h)]
             if s.empty:
                 continue
-            line, = ax.semilogy(s["step"], s["mse"], lw=1.4, label=_series_label(p["label"], h))
-            lo = np.maximum(s["mse_lo"].to_numpy(float), s["mse"].to_numpy(float) * 1e-3)
-            ax.fill_between(s["step"], lo, s["mse_hi"], color=line.get_color(), alpha=0.15, lw=0)
+            line, = ax.semilogy(s["step"], s["mse"], lw=1.4, label=_series_label(p["label"], h),
+                                color=_colour(planners, p["label"]), alpha=1.0 - 0.6 * j / max(len(horizons), 2))
+            # a band whose lower end reaches 0 runs off the bottom of the log axis
+            lo = np.maximum(s["mse_lo"].to_numpy(float), s["mse"].to_numpy(float) * 1e-6)
+            ax.fill_between(s["step"], lo, s["mse_hi"], color=line.get_color(), alpha=0.12, lw=0)
             ax.semilogy(s["step"], s["crlb"], "--", lw=0.7, color=line.get_color())
+            floor = min(floor, float(s["mse"].min()), float(s["crlb"].min()), float(s["bound"].min()))
             if not bound_drawn:
                 ax.semilogy(s["step"], s["bound"], "k:", lw=1.3, label="geometry bound")
                 bound_drawn = True
+    if np.isfinite(floor) and floor > 0:
+        ax.set_ylim(bottom=floor / 3)
     ax.plot([], [], "--", color="gray", lw=0.7, label="posterior CRLB (each)")
     ax.set_xlabel("waypoint update k")
     ax.set_ylabel(r"position MSE (m$^2$)")
@@ -142,31 +148,37 @@ def mse_evolution_figure(metrics, scenario: str, planners: list):
     return fig
 
 
+def _colour(planners: list, label: str) -> str:
+    """One colour per planner, by its place in the suite, the same in every figure."""
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return colours[[p["label"] for p in planners].index(label) % len(colours)]
+
+
 def mse_vs_horizon_figure(metrics, scenario: str, planners: list, steps: list):
-    """MSE against H at the chosen steps, with 95% intervals; planners without a
-    horizon as horizontal reference lines with their band."""
+    """MSE against H at the chosen steps, with 95% intervals (a colour per planner, a
+    line style per step); planners without a horizon as horizontal reference lines."""
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     m = metrics[(metrics["scenario"] == scenario) & metrics["step"].isin(steps)]
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    styles = ["-", "--", "-.", ":"]
+    styles, markers = ["-", "--", ":", "-."], ["o", "s", "^", "D"]
     takes = [p for p in planners if p["horizons"] != [None]]
     refs = [p for p in planners if p["horizons"] == [None]]
     for j, k in enumerate(steps):
-        c = colours[j % len(colours)]
         for i, p in enumerate(takes):
             s = m[(m["planner"] == p["label"]) & (m["step"] == k)].sort_values("horizon")
-            h = s["horizon"].to_numpy(float)
-            ax.errorbar(h, s["mse"], yerr=[s["mse"] - s["mse_lo"].clip(lower=s["mse"] * 1e-3),
-                                           s["mse_hi"] - s["mse"]],
-                        fmt="o" + styles[i % len(styles)], color=c, ms=4, capsize=3, lw=1.2,
-                        label=f"{p['label']}, k={k}")
-        for i, p in enumerate(refs):
-            s = m[(m["planner"] == p["label"]) & (m["step"] == k)]
             if s.empty:
                 continue
-            ax.axhline(float(s["mse"].iloc[0]), color=c, lw=0.9, ls=styles[(i + 1) % len(styles)],
-                       label=f"{p['label']}, k={k}")
+            h = s["horizon"].to_numpy(float) + 0.06 * (i - (len(takes) - 1) / 2)  # dodge the bars
+            low = s["mse"] - np.maximum(s["mse_lo"], s["mse"] * 1e-3)
+            ax.errorbar(h, s["mse"], yerr=[low, s["mse_hi"] - s["mse"]], color=_colour(planners, p["label"]),
+                        ls=styles[j % len(styles)], marker=markers[j % len(markers)], ms=4, capsize=3, lw=1.2,
+                        label=f"{p['label']}, k={k}")
+        for p in refs:
+            s = m[(m["planner"] == p["label"]) & (m["step"] == k)]
+            if not s.empty:
+                ax.axhline(float(s["mse"].iloc[0]), color=_colour(planners, p["label"]), lw=0.9,
+                           ls=styles[j % len(styles)], alpha=0.8, label=f"{p['label']}, k={k}")
     ax.set_yscale("log")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("horizon H (steps)")
     ax.set_ylabel(r"position MSE (m$^2$)")
     ax.set_title(f"{scenario}: MSE versus horizon (95% CI)")
@@ -179,10 +191,9 @@ def plan_time_figure(times, planners: list):
     """Median plan time per step against H (bars to p95 and max), over every scenario;
     planners without a horizon as horizontal lines."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, p in enumerate(planners):
+    for p in planners:
         t = times[times["planner"] == p["label"]]
-        c = colours[i % len(colours)]
+        c = _colour(planners, p["label"])
         if t.empty:
             continue
         if p["horizons"] == [None]:
@@ -198,6 +209,7 @@ def plan_time_figure(times, planners: list):
         ax.plot(h, g["plan_time_max_s"].to_numpy() * 1e3, "v:", ms=3, lw=0.8, color=line.get_color(),
                 label=f"{p['label']} max")
     ax.set_yscale("log")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("horizon H (steps)")
     ax.set_ylabel("plan time per step (ms)")
     ax.set_title("plan time versus horizon (median over scenarios)")
