@@ -192,10 +192,16 @@ def cmd_run(args) -> int:
             import distributed  # noqa: F401
         except ImportError:
             raise InputError("--scheduler needs Dask: pip install 'aoa-pathopt[dask]'") from None
+    created = not Path(args.out).exists()
     out = ensure_folder(args.out)
     try:
         report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
                            retry_failed=args.retry_failed)
+    except InputError:
+        if created and not any(p.name != ".lock" for p in out.iterdir()):  # nothing half-written
+            (out / ".lock").unlink(missing_ok=True)
+            out.rmdir()
+        raise
     except KeyboardInterrupt:
         print(f"aoa-compare: interrupted; finished runs are kept in {out}: run the same command "
               "again to resume", file=sys.stderr)

@@ -14,6 +14,7 @@ import os
 import signal
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -94,39 +95,44 @@ def run_processes(tasks, jobs: int) -> Iterator[Outcome]:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_dask(tasks, scheduler: str, jobs: int | None) -> Iterator[Outcome]:
-    """On a Dask distributed cluster: ``scheduler`` is an address (tcp://host:port)
-    or ``local`` for a ``distributed.LocalCluster`` on the loopback interface with
-    ``jobs`` single-threaded worker processes.  The workers need this package."""
+@contextmanager
+def dask_client(scheduler: str, jobs: int | None):
+    """A Dask client: ``scheduler`` is an address (tcp://host:port) or ``local`` for a
+    ``distributed.LocalCluster`` on the loopback interface with ``jobs`` single-threaded
+    worker processes.  The workers need this package (and the suite's planners)."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError:
         raise InputError("--scheduler needs Dask: pip install 'aoa-pathopt[dask]'") from None
-    tasks = list(tasks)
-    cluster = None
+    if scheduler == "local":
+        with LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                          host="127.0.0.1", dashboard_address=None) as cluster, Client(cluster) as client:
+            yield client
+        return
     try:
-        if scheduler == "local":
-            cluster = LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, host="127.0.0.1", dashboard_address=None)
-            client = Client(cluster)
-        else:
-            try:
-                client = Client(scheduler, timeout=10)
-            except (OSError, ValueError, TimeoutError) as exc:
-                raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            futures = [client.submit(execute, task, key=f"aoa-{task.spec.key}", pure=False)
-                       for task in tasks]
-            for future in as_completed(futures):
-                try:
-                    yield future.result()
-                except Exception as exc:  # noqa: BLE001 - a worker died on this run (KilledWorker)
-                    spec = next(t.spec for t in tasks if f"aoa-{t.spec.key}" == future.key)
-                    yield Outcome(spec.key, None, {"key": spec.key,
-                                                   "error": f"{type(exc).__name__}: {exc}".splitlines()[0],
-                                                   "traceback": ""})
-        finally:
-            client.close()
+        client = Client(scheduler, timeout=10)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    try:
+        yield client
     finally:
-        if cluster is not None:
-            cluster.close()
+        client.close()
+
+
+def run_dask(tasks, client) -> Iterator[Outcome]:
+    """On a Dask cluster; outcomes in the order they finish.  A run that kills its
+    worker every time (Dask gives up: ``KilledWorker``) is recorded as failed."""
+    from distributed import as_completed
+
+    tasks = {f"aoa-{t.spec.key}": t for t in tasks}
+    futures = [client.submit(execute, task, key=key, pure=False) for key, task in tasks.items()]
+    try:
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died on this run
+                key = tasks[future.key].spec.key
+                yield Outcome(key, None, {"key": key, "error": f"{type(exc).__name__}: {exc}".splitlines()[0],
+                                          "traceback": ""})
+    finally:
+        client.cancel(futures)

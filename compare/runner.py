@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 from tqdm import tqdm
@@ -31,6 +32,12 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
     runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a terminal."""
     store = Store(out)
     start = time.perf_counter()
+    with ExitStack() as stack:  # connect to a cluster before anything is written
+        client = stack.enter_context(executors.dask_client(scheduler, jobs)) if scheduler else None
+        return _run(suite, store, start, jobs, client, retry_failed, progress)
+
+
+def _run(suite, store, start, jobs, client, retry_failed, progress) -> Report:
     try:
         store.open(suite.resolved(), package_versions())
         specs = suite.runs()
@@ -38,8 +45,8 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         skip = done | (set() if retry_failed else failed)
         todo = [s for s in specs if s.key not in skip]
         tasks = (executors.Task(s, suite.scenario(s.scenario_label)) for s in todo)
-        if scheduler is not None:
-            outcomes = executors.run_dask(tasks, scheduler, jobs)
+        if client is not None:
+            outcomes = executors.run_dask(tasks, client)
         elif jobs > 1 and len(todo) > 1:
             outcomes = executors.run_processes(tasks, jobs)
         else:

@@ -190,6 +190,17 @@ def test_dask_local_cluster_gives_the_same_runs_csv(tiny, tmp_path, monkeypatch)
     assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
 
 
+def test_dask_scheduler_address(tiny, tmp_path, monkeypatch, capsys):
+    distributed = pytest.importorskip("distributed")
+    suite, serial = tiny
+    monkeypatch.setenv("PYTHONPATH", ENV["PYTHONPATH"])
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        out = tmp_path / "address"
+        assert main(["run", str(suite), "--out", str(out), "--scheduler", cluster.scheduler_address]) == 0
+    assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
+
+
 # ---------------------------------------------------------------- resume
 
 
