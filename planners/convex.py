@@ -247,7 +247,9 @@ class _Subproblem:
                 warnings.simplefilter("ignore")  # an inaccurate solution is counted, not printed
                 data, chain, inverse = self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
                 tic = time.perf_counter()
-                solution = chain.solve_via_data(self.problem, data, warm_start=True)
+                # a fresh solver each time: reusing Clarabel's through update() makes the last
+                # digits depend on the previous subproblem, and a seed must fix a run exactly
+                solution = chain.solve_via_data(self.problem, data, warm_start=False)
                 solver_s = time.perf_counter() - tic
                 self.problem.unpack_results(solution, chain, inverse)
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:

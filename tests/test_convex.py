@@ -1,0 +1,204 @@
+"""The convexified receding-horizon planner: converged, it reaches the NLP planner's
+cost; its subproblem is DPP and compiled once; it keeps its constraints in closed
+loop; it accepts only steps that lower the exact cost; and it survives a failing solver."""
+
+import numpy as np
+import pytest
+
+from compare import simulate
+from compare.bench import replayed_requests
+from models import InputError, load_scenario
+from models.bearings import wrap_angle
+from models.ops import NUMPY
+from models.safety import step_positions
+from planners import FALLBACK, INACCURATE, OK, make_planner
+from planners.convex import SOLVER_STATUS
+from planners.testing import check_run
+
+CONVERGED = {"iterations": 50}  # SCP iterations until the predicted decrease vanishes
+
+
+@pytest.fixture(scope="module")
+def paper_a():
+    return load_scenario("paper-a")
+
+
+@pytest.fixture(scope="module")
+def requests_a(paper_a):
+    return replayed_requests("greedy", paper_a, steps=100)
+
+
+def exact_cost(request, positions):
+    """The horizon cost of planned positions (H, N, 2): the shared cost model's
+    predicted MSE summed over the steps plus eq. 26, m^2 (what both planners minimise)."""
+    steps = [(p[:, 0], p[:, 1]) for p in positions]
+    cost = request.cost
+    stages = cost.horizon_stages(NUMPY, request.posterior.P, request.posterior.x, steps)
+    return sum(stages) + sum(cost.threat_term(NUMPY, px, py) for px, py in steps)
+
+
+@pytest.mark.parametrize("model, every", [("qp", 1), ("sdp", 4)])
+@pytest.mark.parametrize("horizon", [1, 5])
+def test_converged_cost_within_1_percent_of_nlp(paper_a, requests_a, horizon, model, every):
+    """Median over the 100 replayed requests (the sdp model, slower to converge, on every 4th)."""
+    nlp = make_planner("nlp", horizon=horizon)
+    convex = make_planner("convex", horizon=horizon, model=model, **CONVERGED)
+    nlp.reset(paper_a)
+    convex.reset(paper_a)
+    relative = []
+    for request in requests_a[::every]:
+        a, b = nlp.plan(request), convex.plan(request)
+        assert a.status == OK and b.status in (OK, INACCURATE)  # sdp: "almost solved" on the first step
+        relative.append(exact_cost(request, b.planned_positions_m) / exact_cost(request, a.planned_positions_m) - 1)
+    assert abs(np.median(relative)) <= 0.01
+    assert np.percentile(relative, 90) <= 0.01
+
+
+def test_sdp_model_is_the_exact_cost_without_process_noise():
+    """With Q = 0 (paper-b: stationary target, no threat) the Schur-complement model at
+    the nominal plan is the cost itself; with process noise (paper-c) it is close."""
+    for name, rtol in [("paper-b", 1e-9), ("paper-c", 1e-2)]:
+        scenario = load_scenario(name)
+        planner = make_planner("convex", horizon=5, model="sdp")
+        planner.reset(scenario)
+        for request in replayed_requests("greedy", scenario, steps=40)[5::10]:
+            params, centers = planner._parameters(request), planner._centers(request)
+            nominal = planner._evaluate(planner._nominal(request)[0], params, centers, request)
+            values, model0 = planner._linearise(nominal, params, centers, request, 0.1)
+            model0 -= planner.options.slack_weight * np.maximum(1.0 - values["b_clear"], 0.0).sum()
+            exact = exact_cost(request, nominal.positions) / params[-2]  # the planner's scale
+            assert model0 == pytest.approx(exact, rel=rtol)
+
+
+@pytest.mark.parametrize("model", ["qp", "sdp"])
+def test_subproblem_is_dpp_and_a_resolve_does_not_recompile(paper_a, requests_a, model, monkeypatch):
+    from cvxpy.reductions.solvers.solving_chain import SolvingChain
+
+    planner = make_planner("convex", horizon=5, model=model, iterations=2)
+    planner.reset(paper_a)
+    problem = planner._problem.sub.problem
+    assert problem.is_dpp()
+    assert planner.setup_times["compile_s"] < 0.5
+    compiled = problem._cache.param_prog  # CVXPY's cached map from parameters to solver data
+    assert compiled is not None
+    compilations = []
+    original = SolvingChain.apply
+    monkeypatch.setattr(SolvingChain, "apply", lambda self, *a, **k: compilations.append(1) or original(self, *a, **k))
+    plans = [planner.plan(request) for request in requests_a[:10]]
+    assert sum(p.iterations for p in plans) >= 10 and all(p.status in (OK, INACCURATE) for p in plans)
+    assert not compilations, "a re-solve went through CVXPY's reduction chain again"
+    assert problem._cache.param_prog is compiled
+
+
+@pytest.mark.parametrize("options", [{"model": "qp"}, {"model": "sdp", "iterations": 1},
+                                     {"model": "qp", "iterations": 1, "horizon": 10}])
+def test_closed_loop_constraints(paper_a, options):
+    run = simulate(paper_a, make_planner("convex", **options), seed=0, steps=200)
+    check_run(run, paper_a)  # speed exact, turn rate within phi, every clearance breach reported
+    slack = np.array([d.get("slack_used", False) for d in run.diagnostics])
+    ok = np.array([s == OK for s in run.statuses])
+    clearance = run.clearance_est_m()[1:].min(axis=1)
+    assert np.all((clearance >= paper_a.d_min_m - 1e-3) | slack)
+    intervened = (run.rotated | run.clamped | run.recovered).any(axis=1)
+    assert not np.any(intervened & ok & ~slack)  # the plan itself keeps turn rate and clearance
+    assert slack.mean() < 0.05
+    assert ok.mean() > 0.95
+
+
+def test_headings_and_planned_positions_follow_the_exact_kinematics(paper_a, requests_a):
+    planner = make_planner("convex", horizon=4)
+    planner.reset(paper_a)
+    for request in requests_a[:20]:
+        plan = planner.plan(request)
+        first = step_positions(request.positions_m, plan.headings_rad, paper_a.speed_mps, paper_a.dt_s)
+        np.testing.assert_allclose(plan.planned_positions_m[0], first, atol=1e-9)
+        legs = np.linalg.norm(np.diff(plan.planned_positions_m, axis=0), axis=-1)
+        np.testing.assert_allclose(legs, paper_a.speed_mps * paper_a.dt_s, rtol=1e-12)
+        turn = wrap_angle(plan.headings_rad - request.headings_rad)
+        assert np.all(np.abs(turn) <= paper_a.max_turn_rad)
+
+
+def test_a_step_is_accepted_only_if_the_exact_cost_decreases(paper_a, requests_a, monkeypatch):
+    """With the model's gradient reversed every proposed step goes uphill: all are
+    rejected, the trust region shrinks and the nominal plan is returned."""
+    planner = make_planner("convex", horizon=3, iterations=4)
+    planner.reset(paper_a)
+    planner.plan(requests_a[0])
+    original = planner._linearise
+
+    def uphill(*args):
+        values, model0 = original(*args)
+        return {**values, "grad": -values["grad"]}, model0
+
+    monkeypatch.setattr(planner, "_linearise", uphill)
+    request = requests_a[1]
+    params, centers = planner._parameters(request), planner._centers(request)
+    nominal = planner._evaluate(planner._nominal(request)[0], params, centers, request)
+    plan = planner.plan(request)
+    assert plan.diagnostics["accepted"] == 0 and plan.diagnostics["rejected"] >= 1
+    assert plan.diagnostics["radius_rad"] < planner.options.trust_region_rad
+    assert plan.objective == nominal.merit
+    np.testing.assert_allclose(plan.planned_positions_m, nominal.positions)
+
+
+def _failing(*args, **kwargs):
+    return "error: forced failure", None, float("nan"), 0.0, 0.0
+
+
+def test_a_failing_solver_falls_back(paper_a, requests_a, monkeypatch):
+    planner = make_planner("convex", horizon=4)
+    planner.reset(paper_a)
+    monkeypatch.setattr(planner._problem.sub, "solve", _failing)
+    first = planner.plan(requests_a[0])
+    assert first.status == FALLBACK and first.diagnostics["fallback"] == "greedy heading"
+    monkeypatch.undo()
+    planned = planner.plan(requests_a[1])
+    assert planned.status == OK
+    monkeypatch.setattr(planner._problem.sub, "solve", _failing)
+    second = planner.plan(requests_a[2])
+    assert second.status == FALLBACK and second.diagnostics["fallback"] == "shifted previous plan"
+    legs = np.diff(planned.planned_positions_m, axis=0)
+    np.testing.assert_allclose(wrap_angle(second.headings_rad - np.arctan2(legs[0, :, 1], legs[0, :, 0])), 0.0,
+                               atol=1e-9)  # the second heading of the previous plan (within the turn limit here)
+    run = simulate(paper_a, planner, seed=0, steps=10)  # a whole run of failures never crashes
+    assert run.statuses.count(FALLBACK) == 10
+    check_run(run, paper_a)
+
+
+def test_almost_solved_is_accepted_and_counted(paper_a, requests_a, monkeypatch):
+    planner = make_planner("convex", horizon=3, iterations=1)
+    planner.reset(paper_a)
+    sub = planner._problem.sub
+    original = sub.solve
+    monkeypatch.setattr(sub, "solve", lambda: ("optimal_inaccurate", *original()[1:]))
+    plan = planner.plan(requests_a[0])
+    assert plan.status == INACCURATE and plan.diagnostics["inaccurate"] == 1
+    assert SOLVER_STATUS == {"optimal": OK, "optimal_inaccurate": INACCURATE}
+
+
+def test_hard_threats_keep_out(paper_a):
+    run = simulate(paper_a, make_planner("convex", horizon=3, hard_threats=True), seed=0, steps=120)
+    threat = paper_a.threats[0]
+    assert np.linalg.norm(run.positions - threat.center_m, axis=-1).min() >= np.sqrt(threat.kappa_m2) * 0.999
+
+
+def test_another_conic_solver_by_name(paper_a, requests_a):
+    planner = make_planner("convex", horizon=3, model="sdp", solver="scs", iterations=2)
+    planner.reset(paper_a)
+    plans = [planner.plan(request) for request in requests_a[:3]]
+    assert all(p.status in (OK, INACCURATE) for p in plans)
+
+
+@pytest.mark.parametrize("bad, words", [
+    ({"horizon": 0}, "horizon"), ({"model": "lp"}, "model"), ({"iterations": 0}, "iterations"),
+    ({"trust_region_rad": 0.0}, "trust_region_rad"), ({"solver": "nosuchsolver"}, "not installed"),
+    ({"slack_weight": -1.0}, "slack_weight"),
+])
+def test_bad_options(bad, words):
+    with pytest.raises(InputError, match=f"planner convex: .*{words}"):
+        make_planner("convex", **bad)
+
+
+def test_a_solver_without_psd_cones_is_refused_for_the_sdp_model(paper_a):
+    with pytest.raises(InputError, match="cannot solve the 'sdp' subproblem"):
+        make_planner("convex", model="sdp", solver="OSQP").reset(paper_a)
