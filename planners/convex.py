@@ -337,7 +337,6 @@ class ConvexPlanner(Planner):
         self._greedy = GreedyPlanner()
         self._greedy.reset(scenario, seed)
         s = scenario
-        self._step_m = s.speed_mps * s.dt_s
         self._phi = s.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
         self._d_min = s.d_min_m * (1.0 + CONSTRAINT_MARGIN)
         threats = s.threats if o.hard_threats else ()
@@ -386,8 +385,8 @@ class ConvexPlanner(Planner):
             if predicted < CONVERGED:  # converged: the nominal plan is optimal in its trust region
                 break
             try:
-                candidate = self._evaluate(self._clamp(request.headings_rad, current.psi + d.reshape(current.psi.shape)),
-                                           params, centers, request)
+                psi = self._clamp(request.headings_rad, current.psi + d.reshape(current.psi.shape))
+                candidate = self._evaluate(psi, params, centers, request)
                 actual = current.merit - candidate.merit
             except RuntimeError:
                 actual = -np.inf
@@ -502,7 +501,8 @@ class ConvexPlanner(Planner):
         model0 = o.slack_weight * np.maximum(1.0 - b, 0.0).sum()
         if self._threats:
             planes = [self._half_planes(positions, jac, c, rho) for c, rho in self._threats]
-            planes = [np.stack(x, axis=1).reshape(-1, *x[0].shape[1:]) for x in zip(*planes)]  # rows (step, platform, threat)
+            # rows ordered (step, platform, threat), as the subproblem's bend_threat
+            planes = [np.stack(x, axis=1).reshape(-1, *x[0].shape[1:]) for x in zip(*planes)]
             values["A_threat"], values["b_threat"] = planes
             model0 += o.slack_weight * np.maximum(1.0 - planes[1], 0.0).sum()
         if o.model == "qp":
