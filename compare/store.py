@@ -6,6 +6,7 @@ Layout of DIR::
     runs/<key>.csv    one finished run: its tidy rows (``compare.results.COLUMNS``)
     runs/<key>.failed.json   a run whose planner raised: the error and traceback
     runs.csv          the tidy long table of every finished run, in the suite's order
+                      (the run files' rows, byte for byte)
     failures.csv      the failed runs (may be empty)
     metrics.csv       per (scenario, planner, horizon, step): ``compare.metrics.step_metrics``
 
@@ -17,6 +18,7 @@ no run can be counted twice.  ``.lock`` keeps two processes off one folder.
 from __future__ import annotations
 
 import fcntl
+import io
 import json
 import os
 import platform
@@ -171,9 +173,18 @@ class Store:
         """runs.csv (and failures.csv) from the run files, in the suite's order: the
         same bytes whichever executor wrote them and in whatever order."""
         done = self.done()
-        frames = [read_run_csv(self.run_path(s.key)) for s in specs if s.key in done]
-        runs = pd.concat(frames, ignore_index=True) if frames else read_run_csv_empty()
-        write_atomic(self.root / "runs.csv", runs.to_csv(index=False, lineterminator="\n"))
+        header = ",".join(COLUMNS) + "\n"
+        bodies = []
+        for s in specs:
+            if s.key in done:
+                text = self.run_path(s.key).read_text()
+                if not text.startswith(header):
+                    raise InputError(f"{self.run_path(s.key)}: not a run of this version (its columns differ); "
+                                     "use a new --out")
+                bodies.append(text[len(header):])
+        text = header + "".join(bodies)  # the run files' own bytes, in the suite's order
+        write_atomic(self.root / "runs.csv", text)
+        runs = read_run_csv(io.StringIO(text))  # parsed once, every float exactly
         failed = self.failed()
         rows = []
         for s in specs:
@@ -185,10 +196,6 @@ class Store:
         failures["horizon"] = failures["horizon"].astype("Int64")
         write_atomic(self.root / "failures.csv", failures.to_csv(index=False, lineterminator="\n"))
         return runs
-
-
-def read_run_csv_empty() -> pd.DataFrame:
-    return pd.DataFrame({c: pd.Series(dtype=DTYPES.get(c, "float64")) for c in COLUMNS})
 
 
 def _lookup(data, path: str):
