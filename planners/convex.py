@@ -5,6 +5,7 @@ the same horizon problem on the same cost model."""
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
 from dataclasses import dataclass
@@ -34,6 +35,16 @@ SOLVER_STATUS = {
 }
 MIN_RADIUS_RAD = 1e-4  # a trust region this small ends the iterations of a step
 CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is about 1) ends them too
+
+
+@contextlib.contextmanager
+def _quiet_cvxpy():
+    """Silence what CVXPY says about things this planner handles: an inaccurate solution
+    (counted as ``inaccurate``) and its own reads of the sparse parameters' values."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+        warnings.filterwarnings("ignore", message="Reading from a sparse CVXPY expression", category=RuntimeWarning)
+        yield
 
 
 @dataclass(frozen=True)
@@ -75,10 +86,11 @@ class _Linearisation:
     column-major), objective scale, threat scale (those of ``planners.nlp``).
     ``cost(psi, params) -> (J, positions)`` is the exact scaled objective (the
     predicted MSE summed over the horizon, plus eq. 26 when threats are soft) and
-    the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` adds what the
+    the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` gives what the
     model needs at a nominal plan: for ``qp`` the gradient and Hessian of J, for
-    ``sdp`` the position information of each stage (``position_information``) and
-    the threat term's gradient and Hessian; both the Jacobian of the positions.
+    ``sdp`` the position information of each stage (``position_information``), its
+    Jacobian, and the soft threat term's gradient and Hessian; last, for both, the
+    Jacobian of the positions.
     """
 
     def __init__(self, scenario, cost, options: ConvexOptions):
@@ -116,7 +128,7 @@ class _Linearisation:
         jac_pos = ca.jacobian(positions, psi)
         if options.model == "qp":
             hess, grad = ca.hessian(J, psi)
-            outputs = [J, grad, hess, positions, jac_pos]
+            outputs = [grad, hess, jac_pos]
         else:
             information, x = [], x_post
             for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
@@ -124,7 +136,7 @@ class _Linearisation:
                 information.extend(position_information(ops, x[0], x[2], sx, sy, cost.sigma_rad, cost.gamma))
             m = ca.vertcat(*information)  # (Mxx, Mxy, Myy) of each stage, 3H
             threat_hess, threat_grad = ca.hessian(threat, psi)
-            outputs = [J, m, ca.jacobian(m, psi), threat_grad, threat_hess, positions, jac_pos]
+            outputs = [m, ca.jacobian(m, psi), threat_grad, threat_hess, jac_pos]
         self.linearise = ca.Function("convex_linearise", [psi, params], outputs)
 
 
@@ -133,9 +145,11 @@ class _Subproblem:
 
     Variables: the heading increments ``d`` (H*N, row-major (step, platform)) and the
     clearance (and hard-threat) slacks.  The turn-rate bounds are linear in the
-    headings, the trust region is a box on ``d``, each clearance (threat) circle is
-    replaced by its tangent half-plane at the radial projection of the nominal point,
-    with the positions linear in ``d``: ``a' (p0 + Jp d - c) / rho >= 1 - s``.
+    headings, the trust region is a box on ``d``, each clearance (threat) circle of
+    radius ``rho`` around ``c`` is replaced by its tangent half-plane at the radial
+    projection ``a`` of the nominal point, with the positions linear in ``d``, tightened
+    by the bound on what that linearisation leaves out, so that the exact positions
+    keep it too: ``(a' (p0 + Jp d - c) - (v T / 2) sum_{i<=j} d_i^2) / rho >= 1 - s``.
     """
 
     def __init__(self, scenario, options: ConvexOptions):
@@ -144,23 +158,24 @@ class _Subproblem:
         H, N = options.horizon, scenario.n_platforms
         K = len(scenario.threats) if options.hard_threats else 0
         n = H * N
-        self.H, self.N, self.K, self.model = H, N, K, options.model
-        self.solver = options.solver.upper()
+        self.model, self.solver = options.model, options.solver.upper()
 
         # --- decision variables
         self.d = d = cp.Variable(n, name="d")
-        self.slack = slack = cp.Variable(n, nonneg=True, name="slack")
+        slack = cp.Variable(n, nonneg=True, name="slack")
         threat_slack = cp.Variable(n * K, nonneg=True, name="threat_slack") if K else None
 
-        # --- parameters
+        # --- parameters; position j of platform n depends on its headings i <= j only
+        cumulative = np.kron(np.tril(np.ones((H, H))), np.eye(N))  # (j, n) <- (i <= j, n)
+        self.sparsity = {"A_clear": np.nonzero(cumulative), "A_threat": np.nonzero(np.repeat(cumulative, K, axis=0))}
         p = self.params = {
             "turn0": cp.Parameter(n, name="turn0"),  # turn of the nominal plan, psi0_j - psi0_{j-1}
             "radius": cp.Parameter(nonneg=True, name="radius"),
-            "A_clear": cp.Parameter((n, n), name="A_clear"),
+            "A_clear": cp.Parameter((n, n), sparsity=self.sparsity["A_clear"], name="A_clear"),
             "b_clear": cp.Parameter(n, name="b_clear"),
         }
         if K:
-            p["A_threat"] = cp.Parameter((n * K, n), name="A_threat")
+            p["A_threat"] = cp.Parameter((n * K, n), sparsity=self.sparsity["A_threat"], name="A_threat")
             p["b_threat"] = cp.Parameter(n * K, name="b_threat")
 
         # --- objective: the convex model of the cost about the nominal plan
@@ -170,18 +185,20 @@ class _Subproblem:
             model = p["grad"] @ d + 0.5 * cp.sum_squares(p["R"] @ d)
             lmis = []
         else:
-            self.T = [cp.Variable((2, 2), symmetric=True, name=f"T{j}") for j in range(H)]
+            T = [cp.Variable((2, 2), symmetric=True, name=f"T{j}") for j in range(H)]
             # stacked over the stages: S_j, C_j are rows 2j.., 4j.. and B_j rows 16j..
             p["S"] = cp.Parameter((2 * H, 4), name="S")
             p["C"] = cp.Parameter((4 * H, 4), name="C")
-            p["B"] = cp.Parameter((16 * H, n), name="B")
+            # stage j's information depends on the headings of steps i <= j only
+            self.sparsity["B"] = np.nonzero(np.kron(np.tril(np.ones((H, H))), np.ones((16, N))))
+            p["B"] = cp.Parameter((16 * H, n), sparsity=self.sparsity["B"], name="B")
             Bd = p["B"] @ d
             lmis = []
             for j in range(H):
                 S = p["S"][2 * j:2 * j + 2]
                 Y = p["C"][4 * j:4 * j + 4] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
-                lmis.append(cp.bmat([[self.T[j], S], [S.T, Y]]) >> 0)
-            model = sum(cp.trace(T) for T in self.T)
+                lmis.append(cp.bmat([[T[j], S], [S.T, Y]]) >> 0)
+            model = sum(cp.trace(T_j) for T_j in T)
             if scenario.threats and not options.hard_threats:
                 p["grad"] = cp.Parameter(n, name="threat_grad")
                 p["R"] = cp.Parameter((n, n), name="threat_R")
@@ -196,7 +213,6 @@ class _Subproblem:
         # |p_j(psi0 + d) - (p_j0 + Jp d)| <= (v T / 2) sum_{i<=j} d_i^2, so the half-plane
         # tightened by that bound keeps the exact positions outside the circle too
         step_m = scenario.speed_mps * scenario.dt_s
-        cumulative = np.kron(np.tril(np.ones((H, H))), np.eye(N))  # (j, n) <- (i <= j, n)
         bend = cumulative @ cp.square(d) * (0.5 * step_m)
         d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)
         constraints = [turn <= phi, turn >= -phi, d <= p["radius"], d >= -p["radius"],
@@ -213,11 +229,11 @@ class _Subproblem:
         data, so each solve only applies new values); returns the seconds it took."""
         import cvxpy as cp
 
-        for parameter in self.problem.parameters():
-            parameter.value = np.zeros(parameter.shape)
+        self.set({name: np.zeros(parameter.shape) for name, parameter in self.params.items()})
         start = time.perf_counter()
         try:
-            self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
+            with _quiet_cvxpy():
+                self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
         except (cp.error.SolverError, cp.error.DCPError, cp.error.DPPError) as exc:
             raise InputError(f"planner convex: solver {self.solver!r} cannot solve the {self.model!r} "
                              f"subproblem: {' '.join(str(exc).split())}") from None
@@ -227,8 +243,15 @@ class _Subproblem:
         return self.problem.is_dpp()
 
     def set(self, values: dict) -> None:
+        import scipy.sparse
+
         for name, value in values.items():
-            self.params[name].value = value
+            if name in self.sparsity:  # the entries of the pattern only
+                rows, cols = self.sparsity[name]
+                self.params[name].value_sparse = scipy.sparse.coo_array(
+                    (value[rows, cols], (rows, cols)), shape=value.shape)
+            else:
+                self.params[name].value = value
 
     def solve(self):
         """Solve with the current parameter values: ``(status, d, value, cvxpy_s, solver_s)``,
@@ -243,8 +266,7 @@ class _Subproblem:
         start = time.perf_counter()
         solver_s = 0.0
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # an inaccurate solution is counted, not printed
+            with _quiet_cvxpy():
                 data, chain, inverse = self.problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
                 tic = time.perf_counter()
                 # a fresh solver each time: reusing Clarabel's through update() makes the last
@@ -272,7 +294,8 @@ class _Problem:
 
 @dataclass
 class _Nominal:
-    """A plan's exact values: headings (H, N), scaled merit, positions (H, N, 2), violation."""
+    """A plan's exact values: headings (H, N), scaled merit, positions (H, N, 2), and its
+    largest clearance (or hard-threat) violation relative to the radius."""
 
     psi: np.ndarray
     merit: float
@@ -292,8 +315,10 @@ class ConvexPlanner(Planner):
     linear in the heading increments, the turn-rate bounds (linear in the
     headings), a box trust region on the increments, each clearance circle as the
     half-plane tangent to it at the nominal point (an inner approximation of its
-    outside) with an L1 slack (``slack_used`` in the diagnostics when the plan ends
-    inside), and hard threats the same way.  The objective:
+    outside), tightened by a bound on what the linearised kinematics leave out so
+    that the exact positions keep it too, with an L1 slack (``slack_used`` in the
+    diagnostics when the plan ends inside), and hard threats the same way.  The
+    objective:
 
     * ``model="qp"``: the gradient and the exact Hessian (CasADi) of the cost in
       the headings, its negative eigenvalues clipped to zero;
@@ -506,10 +531,10 @@ class ConvexPlanner(Planner):
             values["A_threat"], values["b_threat"] = planes
             model0 += o.slack_weight * np.maximum(1.0 - planes[1], 0.0).sum()
         if o.model == "qp":
-            _, grad, hess = out[:3]
+            grad, hess = out[:2]
             values["grad"], values["R"] = grad.ravel(), _psd_factor(hess)
         else:
-            _, m, dm, threat_grad, threat_hess = out[:5]
+            m, dm, threat_grad, threat_hess = out[:4]
             S, C, B = self._information(request, params, m.reshape(H, 3), dm.reshape(H, 3, n))
             values.update(S=S.reshape(2 * H, 4), C=C.reshape(4 * H, 4), B=B.reshape(16 * H, n))
             model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
