@@ -239,9 +239,6 @@ class _Subproblem:
                              f"subproblem: {' '.join(str(exc).split())}") from None
         return time.perf_counter() - start
 
-    def is_dpp(self) -> bool:
-        return self.problem.is_dpp()
-
     def set(self, values: dict) -> None:
         import scipy.sparse
 
