@@ -31,6 +31,7 @@ a pure function of its ``RunSpec``; nothing else decides its result.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import tomllib
@@ -71,6 +72,7 @@ class PlannerEntry:
     name: str  # a registered name or module:Class
     options: dict  # without `horizon` unless the entry fixes it
     horizons: tuple  # (None,) for a planner that takes no horizon
+    defaults: dict = dataclasses.field(default_factory=dict)  # every option as resolved, `horizon` aside
 
     @property
     def takes_horizon(self) -> bool:
@@ -140,7 +142,7 @@ class Suite:
             "scenarios": [{"label": e.label, "source": e.source, "scenario": scenario_to_dict(e.scenario)}
                           for e in self.scenarios],
             "planners": [{"label": p.label, "name": p.name, "options": p.options,
-                          "horizons": list(p.horizons)} for p in self.planners],
+                          "horizons": list(p.horizons), "resolved_options": p.defaults} for p in self.planners],
         }
 
 
@@ -270,12 +272,15 @@ def _planner_entry(entry, i: int, source: str, horizons: tuple) -> PlannerEntry:
         plan_horizons = (None,)
     for h in plan_horizons:  # the planner validates its own options, once, here
         try:
-            cls(**options) if h is None else cls(**options, horizon=h)
+            planner = cls(**options) if h is None else cls(**options, horizon=h)
         except InputError as exc:
             raise SuiteError(source, f"{where} ({label})", str(exc)) from None
         except (TypeError, ValueError) as exc:
             raise SuiteError(source, f"{where} ({label})", f"bad options {options}: {exc}") from None
-    return PlannerEntry(label, name, dict(options), tuple(plan_horizons))
+    # the defaults too: a changed default makes a different suite, and a store refuses it
+    defaults = {k: v for k, v in dataclasses.asdict(planner.options).items() if k != "horizon"}
+    defaults = json.loads(json.dumps(defaults, default=repr))
+    return PlannerEntry(label, name, dict(options), tuple(plan_horizons), defaults)
 
 
 def _horizon_list(horizons, source: str, field: str) -> tuple:

@@ -5,7 +5,8 @@ each planner that takes a horizon is a column group; each cell is the metric
 (with its 95% interval), the ratio of the MSE to the geometry bound, and the
 median plan time (over every step and seed of that planner and horizon).
 Planners without a horizon (greedy first) are reference rows above the
-horizons of each block, their numbers in every column group.  With no planner
+horizons of each block, their numbers in the first column group (in every
+group of the CSV, so that each group's columns stand alone).  With no planner
 that takes a horizon, the planners are the rows of one column group.
 """
 
@@ -153,6 +154,11 @@ def _row_label(row: Row, takes: bool) -> str:
     return f"{row.label} (ref.)" if row.reference and takes else row.label
 
 
+def _shown(row: Row, groups: list, g: str):
+    """A reference row's cell is printed once, in the first group."""
+    return row.cells.get(g) if not row.reference or g == groups[0] else None
+
+
 def format_markdown(tables: list[Table], metric: str = "mse") -> str:
     _, _, label, unit = METRICS[metric]
     unit = f" ({unit})" if unit else ""
@@ -169,7 +175,7 @@ def format_markdown(tables: list[Table], metric: str = "mse") -> str:
         for row in t.rows:
             cells = [str(row.step), _row_label(row, takes)]
             for g in t.groups:
-                cells += _cell_texts(row.cells.get(g), t.seeds)
+                cells += _cell_texts(_shown(row, t.groups, g), t.seeds)
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     return "\n".join(out)
@@ -227,7 +233,7 @@ def format_latex(tables: list[Table], metric: str = "mse") -> str:
             cells = [str(row.step) if row.step != previous else "", _tex(_row_label(row, takes))]
             previous = row.step
             for g in t.groups:
-                cells += _cell_texts(row.cells.get(g), t.seeds, latex=True)
+                cells += _cell_texts(_shown(row, t.groups, g), t.seeds, latex=True)
             out.append(" & ".join(cells) + r" \\")
         out += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(out)
