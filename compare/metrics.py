@@ -16,11 +16,12 @@ import pandas as pd
 from scipy import special  # lighter to import than scipy.stats
 
 from models.safety import CLEARANCE_RTOL
+from planners import FAILED, FALLBACK
 
 GROUP = ["scenario", "planner", "horizon"]
 CELL = GROUP + ["step"]
 LEVEL = 0.95
-BAD_STATUSES = ("fallback", "failed")  # planners.base.FALLBACK, FAILED
+BAD_STATUSES = (FALLBACK, FAILED)  # the planner's own method failed, or no usable plan at all
 
 
 def t_half_width(sd, n):
