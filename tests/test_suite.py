@@ -397,3 +397,38 @@ def test_a_second_run_on_the_same_folder_is_refused(tiny, tmp_path):
             b.open(suite.resolved(), {})
     finally:
         a.close()
+
+
+def test_step_metrics_on_hand_made_rows():
+    """Every metric of one cell, against numbers worked out by hand."""
+    import pandas as pd
+
+    from compare.metrics import step_metrics
+
+    def rows(planner, horizon, sq, status, clear_true, clear_est):
+        return [{"scenario": "s", "planner": planner, "horizon": horizon, "seed": seed, "step": 0,
+                 "sq_err": e, "mse_filter": 2.0 * e, "crlb": 1.0, "bound": 0.5, "plan_time_s": 1e-3 * (seed + 1),
+                 "status": st, "intervened": seed, "violated": 0, "min_clearance_m": ct,
+                 "min_clearance_est_m": ce, "nees": float(seed)}
+                for seed, (e, st, ct, ce) in enumerate(zip(sq, status, clear_true, clear_est))]
+
+    df = pd.DataFrame(rows("base", None, [1.0, 2.0, 3.0, 4.0], ["ok"] * 4, [600.0] * 4, [600.0] * 4)
+                      + rows("p", 2, [2.0, 2.0, 5.0, 3e6], ["ok", "fallback", "failed", "ok"],
+                             [400.0, 600.0, 600.0, 600.0], [500.0, 499.0, 600.0, 600.0]))
+    df["horizon"] = df["horizon"].astype("Int64")
+    m = step_metrics(df, {"s": 500.0}, "base", divergence_m=1000.0).set_index("planner")
+    p = m.loc["p"]
+    sq = np.array([2.0, 2.0, 5.0, 3e6])
+    half = stats.t.ppf(0.975, 3) * sq.std(ddof=1) / 2
+    assert p["n"] == 4 and p["mse"] == pytest.approx(sq.mean()) and p["median"] == 3.5
+    assert p["mse_hi"] == pytest.approx(sq.mean() + half) and p["mse_lo"] == 0.0  # clipped at 0
+    d = sq - np.array([1.0, 2.0, 3.0, 4.0])
+    assert p["diff"] == pytest.approx(d.mean())
+    assert p["diff_hi"] - p["diff"] == pytest.approx(stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2)
+    assert p["mse_over_bound"] == pytest.approx(sq.mean() / 0.5) and p["mse_over_crlb"] == pytest.approx(sq.mean())
+    assert p["divergence_rate"] == 0.25  # one error above 1 km
+    assert p["violation_rate_true"] == 0.25 and p["violation_rate_est"] == 0.25  # 500.0 is on the circle: kept
+    assert p["fallback_rate"] == 0.5 and p["intervened"] == 1.5 and p["nees"] == 1.5
+    assert (p["nees_lo"], p["nees_hi"]) == pytest.approx((stats.chi2.ppf(0.025, 8) / 4, stats.chi2.ppf(0.975, 8) / 4))
+    assert p["plan_time_median_s"] == pytest.approx(2.5e-3) and p["plan_time_max_s"] == pytest.approx(4e-3)
+    assert m.loc["base", "diff"] == 0.0 and m.loc["base", "diff_lo"] == 0.0
