@@ -80,6 +80,7 @@ def cmd_simulate(args) -> int:
     seeds = parse_seeds(args.seeds)
     options = parse_options(args.option)
     planner = make_planner(args.planner, **options)  # fail on a bad name before running
+    planner.reset(scenario)  # and on options the scenario cannot take (before --out exists)
     out = None if args.out is None else _prepare_out(args.out)
     runs = []
     for seed in tqdm(seeds, desc=f"{scenario.name}/{planner.name}", unit="run",
@@ -255,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("planners", help="list the registered planners").set_defaults(func=cmd_planners)
     bench = sub.add_parser("bench", help="time one planning step")
     bench.add_argument("planner", help="a registered planner name")
-    bench.add_argument("--platforms", default=None, help="platform counts, comma-separated (default 1,3,10; nlp 1,3)")
+    bench.add_argument("--platforms", default=None, help="platform counts, comma-separated (default 1,3,10; nlp and convex 1,3)")
     bench.set_defaults(func=cmd_bench)
     run = sub.add_parser("run", help="run a comparison suite into a resumable results folder")
     run.add_argument("suite", help="a suite file or the name of a shipped one (quick, paper, horizon)")

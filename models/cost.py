@@ -78,6 +78,18 @@ class CostModel:
                 values.append(ops.log(ops.entry(P, 0, 0) * ops.entry(P, 2, 2) - ops.entry(P, 0, 2) ** 2))
         return values
 
+    def plan_threat_excess(self, ops, steps):
+        """Eq. 26 (times the weight) summed over a plan's steps ``(px, py)``, less its
+        far-field value of 1 per threat, platform and step: the same gradient, and
+        near 0 away from the threats, so that a scaled objective stays near 1."""
+        floor = self.threat_weight_m2 * len(self.threats) * self.n_platforms * len(steps)
+        return sum(self.threat_term(ops, px, py) for px, py in steps) - floor
+
+    def predicted_mse(self, posterior) -> float:
+        """``tr_pos P_{k+1|k}`` (m^2) from the posterior belief: the planners' objective scale."""
+        P = self.F @ posterior.P @ self.F.T + self.Q
+        return max(float(P[0, 0] + P[2, 2]), 1e-12)
+
     # ------------------------------------------------------------ numpy entry points
 
     def greedy_costs(self, prior, positions_m) -> np.ndarray:

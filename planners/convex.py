@@ -120,8 +120,7 @@ class _Linearisation:
         tracking = ca.sum1(ca.vertcat(*cost.horizon_stages(ops, P_post, x_post, steps, "mse")))
         threat = ca.SX(0)
         if scenario.threats and not options.hard_threats:
-            floor = cost.threat_weight_m2 * len(scenario.threats) * N * H  # eq. 26 is >= 1 each
-            threat = (sum(cost.threat_term(ops, sx, sy) for sx, sy in steps) - floor) / threat_scale
+            threat = cost.plan_threat_excess(ops, steps) / threat_scale
         J = tracking / scale + threat
         self.cost = ca.Function("convex_cost", [psi, params], [J, positions])
 
@@ -439,9 +438,7 @@ class ConvexPlanner(Planner):
 
     def _parameters(self, request: PlanRequest) -> np.ndarray:
         """Parameters of the CasADi Functions; the scales make the objective about 1 (as nlp)."""
-        cost = request.cost
-        P_pred = cost.F @ request.posterior.P @ cost.F.T + cost.Q  # P_{k+1|k}
-        mse_scale = max(float(P_pred[0, 0] + P_pred[2, 2]), 1e-12)
+        mse_scale = request.cost.predicted_mse(request.posterior)
         return np.concatenate([request.positions_m.ravel(), request.posterior.x,
                                request.posterior.P.ravel(order="F"), [self.options.horizon * mse_scale, mse_scale]])
 

@@ -61,7 +61,7 @@ class NLPOptions:
     horizon: int = 5  # headings planned ahead, H
     objective: str = "mse"  # "mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)
     stage: str = "sum"  # "sum" over the horizon or "terminal" (last step only)
-    solver: str = "ipopt"  # "ipopt", or "sqp" (CasADi sqpmethod + qrqp: real-time iterations)
+    solver: str = "ipopt"  # "ipopt", or "sqp" (CasADi sqpmethod + qpOASES: real-time iterations)
     max_iter: int | None = None  # default 100 for ipopt, 1 (one real-time iteration) for sqp
     max_time_s: float | None = None  # IPOPT's wall-time cap of one solve; off by default: a time
     # cap makes a run depend on the machine's load, and a seed must fix a run exactly
@@ -129,10 +129,7 @@ class _Problem:
         tracking = ca.sum1(ca.vertcat(*stages)) if options.stage == "sum" else stages[-1]
         objective = tracking / scale
         if scenario.threats and not options.hard_threats:
-            # eq. 26 is at least 1 per threat and platform; its far-field constant
-            # (which moves no optimum) is taken out so the scaled objective stays near 1
-            floor = cost.threat_weight_m2 * len(scenario.threats) * N * H
-            objective += (sum(cost.threat_term(ops, sx, sy) for sx, sy in steps) - floor) / threat_scale
+            objective += cost.plan_threat_excess(ops, steps) / threat_scale
         objective += options.slack_weight * (ca.sum1(slack) + ca.sum1(threat_slack))
 
         # --- constraints: turn rate (linear), clearance and hard threats (with slack)
@@ -259,9 +256,7 @@ class NLPPlanner(Planner):
 
     def _parameters(self, request: PlanRequest) -> np.ndarray:
         """Parameters of the NLP; the scales make the objective about 1 whatever the MSE."""
-        cost = request.cost
-        P_pred = cost.F @ request.posterior.P @ cost.F.T + cost.Q  # P_{k+1|k}
-        mse_scale = max(float(P_pred[0, 0] + P_pred[2, 2]), 1e-12)
+        mse_scale = request.cost.predicted_mse(request.posterior)
         stages = self.options.horizon if self.options.stage == "sum" else 1
         scale = stages * (mse_scale if self.options.objective == "mse" else 1.0)
         return np.concatenate([request.positions_m.ravel(), request.headings_rad, request.posterior.x,
