@@ -5,8 +5,9 @@ each planner that takes a horizon is a column group; each cell is the metric
 (with its 95% interval), the ratio of the MSE to the geometry bound, and the
 median plan time (over every step and seed of that planner and horizon).
 Planners without a horizon (greedy first) are reference rows above the
-horizons of each block, their numbers in the first column group (in every
-group of the CSV, so that each group's columns stand alone).  With no planner
+horizons of each block, their numbers in a column group of their own
+("reference"; in the CSV in every group, so that each group's columns stand
+alone).  With no planner
 that takes a horizon, the planners are the rows of one column group.
 """
 
@@ -154,9 +155,23 @@ def _row_label(row: Row, takes: bool) -> str:
     return f"{row.label} (ref.)" if row.reference and takes else row.label
 
 
-def _shown(row: Row, groups: list, g: str):
-    """A reference row's cell is printed once, in the first group."""
-    return row.cells.get(g) if not row.reference or g == groups[0] else None
+REFERENCE = "reference"  # the printed column group of the planners without a horizon
+
+
+def _printed_groups(t: Table) -> list:
+    """Column groups as printed: the reference planners get a group of their own,
+    so no reference number stands under a horizon planner's name."""
+    takes = t.groups != [""]
+    has_refs = any(row.reference for row in t.rows)
+    return ([REFERENCE] if takes and has_refs else []) + t.groups
+
+
+def _shown(row: Row, t: Table, g: str):
+    """The cell of ``row`` printed in group ``g``: a reference row's only in ``REFERENCE``."""
+    if g == REFERENCE:
+        return row.cells.get(t.groups[0]) if row.reference else None
+    takes = t.groups != [""]
+    return None if (row.reference and takes) else row.cells.get(g)
 
 
 def format_markdown(tables: list[Table], metric: str = "mse") -> str:
@@ -166,16 +181,17 @@ def format_markdown(tables: list[Table], metric: str = "mse") -> str:
     for t in tables:
         takes = t.groups != [""]
         out.append(f"### {t.scenario}: {label}{unit}, MSE/bound, median plan time (ms); {t.seeds} seeds\n")
+        groups = _printed_groups(t)
         head = ["k", "H" if takes else "planner"]
-        for g in t.groups:
+        for g in groups:
             prefix = f"{g} " if g else ""
             head += [f"{prefix}{label}", f"{prefix}MSE/bound", f"{prefix}plan ms"]
         out.append("| " + " | ".join(head) + " |")
         out.append("|" + "|".join(["---:"] * len(head)) + "|")
         for row in t.rows:
             cells = [str(row.step), _row_label(row, takes)]
-            for g in t.groups:
-                cells += _cell_texts(_shown(row, t.groups, g), t.seeds)
+            for g in groups:
+                cells += _cell_texts(_shown(row, t, g), t.seeds)
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     return "\n".join(out)
@@ -216,14 +232,15 @@ def format_latex(tables: list[Table], metric: str = "mse") -> str:
     out = []
     for t in tables:
         takes = t.groups != [""]
+        groups = _printed_groups(t)
         out += [r"\begin{table}[t]", r"\centering",
                 rf"\caption{{{_tex(t.scenario)}: {tex_label}{tex_unit}, ratio of the MSE to the geometry "
                 rf"bound, and median plan time (ms); {t.seeds} seeds}}",
-                r"\begin{tabular}{ll" + "rrr" * len(t.groups) + "}", r"\toprule"]
+                r"\begin{tabular}{ll" + "rrr" * len(groups) + "}", r"\toprule"]
         if takes:
-            out.append(" & & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_tex(g)}}}" for g in t.groups) + r" \\")
-            out.append(" ".join(rf"\cmidrule(lr){{{3 + 3 * i}-{5 + 3 * i}}}" for i in range(len(t.groups))))
-        head = ["$k$", "$H$" if takes else "planner"] + [f"{tex_label}", "MSE/bound", "ms"] * len(t.groups)
+            out.append(" & & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_tex(g)}}}" for g in groups) + r" \\")
+            out.append(" ".join(rf"\cmidrule(lr){{{3 + 3 * i}-{5 + 3 * i}}}" for i in range(len(groups))))
+        head = ["$k$", "$H$" if takes else "planner"] + [f"{tex_label}", "MSE/bound", "ms"] * len(groups)
         out.append(" & ".join(head) + r" \\")
         out.append(r"\midrule")
         previous = None
@@ -232,8 +249,8 @@ def format_latex(tables: list[Table], metric: str = "mse") -> str:
                 out.append(r"\midrule")
             cells = [str(row.step) if row.step != previous else "", _tex(_row_label(row, takes))]
             previous = row.step
-            for g in t.groups:
-                cells += _cell_texts(_shown(row, t.groups, g), t.seeds, latex=True)
+            for g in groups:
+                cells += _cell_texts(_shown(row, t, g), t.seeds, latex=True)
             out.append(" & ".join(cells) + r" \\")
         out += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(out)
