@@ -3,14 +3,17 @@
 Written over an array namespace (``models.ops``), so the same code runs on
 NumPy arrays and on CasADi symbols.  Two forms of the update of eq. 8d:
 
-* ``joseph_update``: the EKF's, with the gain of eq. 8f (it needs K for the
-  mean) in Joseph form (robust to rounding);
-* ``information_update``: the planners' and bounds', in information form.
+* ``joseph_update``: the EKF's and the posterior CRLB's, with the gain of
+  eq. 8f (the EKF needs K for the mean) in Joseph form (robust to rounding);
+* ``information_update``: the planners', in information form.
   Bearings inform only the position, so the update is fixed by the 2x2
   position information ``M = H^T R^-1 H`` (eqs. 7, 9); this keeps the
   CasADi expressions small (the NLP's exact Hessian is three times cheaper
-  than through the Joseph form).  ``predicted_position_mse`` is its trace
-  in closed form for a NumPy batch of candidate positions.
+  than through the Joseph form).  It subtracts nearly equal numbers when an
+  update shrinks P by orders of magnitude (about 1e-10 relative for a
+  factor 5e5), harmless for an objective, which is why the filter and the
+  bound keep the Joseph form.  ``predicted_position_mse`` is its trace in
+  closed form for a NumPy batch of candidate positions.
 
 Tests pin the three to each other and to FilterPy.
 """
@@ -88,8 +91,8 @@ def information_update(ops, P, mxx, mxy, myy):
 def one_step_covariance(ops, P_prior, target_xy, px, py, F, Q, sigma_rad, gamma):
     """``P_{k|k-1} -> P_{k+1|k}`` (eqs. 8b, 8d, 8f) for bearings taken from ``px, py``.
 
-    H and R are evaluated at ``target_xy`` (the filter's prior mean in the
-    planners, the true position in the CRLB).
+    H and R are evaluated at ``target_xy`` (in the planners, the predicted
+    target position).  Information form: the planners' map.
     """
     tx, ty = target_xy
     information = position_information(ops, tx, ty, px, py, sigma_rad, gamma)
