@@ -16,6 +16,7 @@ from planners import make_planner, planner_class, planner_names
 from . import plots
 from .results import csv_text, run_rows, write_atomic
 from .simulate import simulate
+from .store import ensure_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -56,23 +57,6 @@ def parse_options(pairs: list[str]) -> dict:
     return options
 
 
-def _prepare_out(out: str) -> Path:
-    path = Path(out)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
-    if not path.is_dir():
-        raise InputError(f"--out {out}: not a folder")
-    probe = path / ".aoa-write-test"
-    try:
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise InputError(f"--out {out}: not writable ({exc.strerror})") from None
-    return path
-
-
 def cmd_simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.steps is not None and args.steps < 1:
@@ -81,7 +65,7 @@ def cmd_simulate(args) -> int:
     options = parse_options(args.option)
     planner = make_planner(args.planner, **options)  # fail on a bad name before running
     planner.reset(scenario)  # and on options the scenario cannot take (before --out exists)
-    out = None if args.out is None else _prepare_out(args.out)
+    out = None if args.out is None else ensure_folder(args.out)
     runs = []
     for seed in tqdm(seeds, desc=f"{scenario.name}/{planner.name}", unit="run",
                      disable=not sys.stderr.isatty()):

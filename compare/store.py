@@ -20,7 +20,6 @@ from __future__ import annotations
 import fcntl
 import io
 import json
-import os
 import platform
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -232,8 +231,12 @@ def ensure_folder(out: str) -> Path:
         raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     if not path.is_dir():
         raise InputError(f"--out {out}: not a folder")
-    if not os.access(path, os.W_OK | os.X_OK):
+    probe = path / ".aoa-write-test"  # os.access says yes to root even on a read-only mount
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
         if not existed:
             path.rmdir()
-        raise InputError(f"--out {out}: not writable")
+        raise InputError(f"--out {out}: not writable ({exc.strerror})") from None
     return path
