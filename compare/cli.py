@@ -17,6 +17,7 @@ from . import plots
 from .results import csv_text, run_rows, write_atomic
 from .simulate import simulate
 from .store import ensure_folder
+from .suite import seed_list
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,11 +30,7 @@ class _Parser(argparse.ArgumentParser):
 def parse_seeds(text: str) -> list[int]:
     """``"0:50"`` (a half-open range), ``"7"`` or ``"1,3,5"`` -> a list of seeds."""
     try:
-        if ":" in text:
-            lo, hi = (int(v) for v in text.split(":"))
-            seeds = list(range(lo, hi))
-        else:
-            seeds = [int(v) for v in text.split(",")]
+        seeds = seed_list(text)
     except ValueError:
         raise InputError(f"--seeds: cannot read {text!r} (use 0:50, 7 or 1,3,5)") from None
     if not seeds:

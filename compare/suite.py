@@ -301,14 +301,18 @@ def _check_horizon(h, source: str, field: str) -> None:
 # ---------------------------------------------------------------- the suite
 
 
+def seed_list(text: str) -> list[int]:
+    """``"0:50"`` (a half-open range), ``"7"`` or ``"1,3,5"`` -> seeds; ``ValueError`` if unreadable."""
+    if ":" in text:
+        lo, hi = (int(v) for v in text.split(":"))
+        return list(range(lo, hi))
+    return [int(v) for v in text.split(",")]
+
+
 def _seeds(value, source: str) -> tuple:
     if isinstance(value, str):
         try:
-            if ":" in value:
-                lo, hi = (int(v) for v in value.split(":"))
-                seeds = list(range(lo, hi))
-            else:
-                seeds = [int(v) for v in value.split(",")]
+            seeds = seed_list(value)
         except ValueError:
             raise SuiteError(source, "seeds", f"cannot read {value!r} (use \"0:50\", \"7\", \"1,3,5\" "
                              "or a list)") from None

@@ -18,16 +18,6 @@ from planners.testing import check_run
 CONVERGED = {"iterations": 50}  # SCP iterations until the predicted decrease vanishes
 
 
-@pytest.fixture(scope="module")
-def paper_a():
-    return load_scenario("paper-a")
-
-
-@pytest.fixture(scope="module")
-def requests_a(paper_a):
-    return replayed_requests("greedy", paper_a, steps=100)
-
-
 def exact_cost(request, positions):
     """The horizon cost of planned positions (H, N, 2): the shared cost model's
     predicted MSE summed over the steps plus eq. 26, m^2 (what both planners minimise)."""

@@ -6,23 +6,12 @@ import numpy as np
 import pytest
 
 from compare import simulate
-from compare.bench import replayed_requests
 from models import load_scenario
 from models.bearings import wrap_angle
 from models.ops import NUMPY
 from models.safety import step_positions
 from planners import FALLBACK, OK, make_planner
 from planners.testing import check_run
-
-
-@pytest.fixture(scope="module")
-def paper_a():
-    return load_scenario("paper-a")
-
-
-@pytest.fixture(scope="module")
-def requests_a(paper_a):
-    return replayed_requests("greedy", paper_a, steps=100)
 
 
 def _positions(request, psi):
