@@ -25,37 +25,39 @@ def position_nees(run) -> np.ndarray:
     return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[:, :, None])[:, :, 0])
 
 
-def run_rows(run, horizon: int | None = None) -> list[dict]:
-    """One row per measurement time k = 0..K of ``run``, with the columns of ``COLUMNS``.
+def run_columns(run, horizon: int | None = None) -> dict[str, list]:
+    """The columns of ``COLUMNS`` for ``run``, one entry per measurement time k = 0..K,
+    as plain Python values.
 
     Row k carries the error of ``x_{k|k}`` and the plan made at step k (the
     last row has no plan: its plan fields are empty).  Clearances are the
     least over platforms, to the true target and to ``x_{k|k-1}``; ``nees`` is
     the position NEES of ``x_{k|k}`` (``position_nees``).
     """
-    true_c = run.clearance_true_m().min(axis=1).tolist()
-    est_c = run.clearance_est_m().min(axis=1).tolist()
     K = run.steps
-    # plain Python numbers (tolist) make the rows cheap; repr is the same as numpy's
-    sq_err, mse, nees = run.sq_err.tolist(), run.mse_filter.tolist(), position_nees(run).tolist()
-    crlb, bound, plan_time = run.crlb.tolist(), run.bound.tolist(), run.plan_time_s.tolist()
-    intervened = (run.rotated | run.clamped | run.recovered).sum(axis=1).tolist()
-    violated = run.violated.sum(axis=1).tolist()
-    h = "" if horizon is None else horizon
-    rows = []
-    for k in range(K + 1):
-        planned = k < K
-        rows.append({
-            "scenario": run.scenario_name, "planner": run.planner_name,
-            "horizon": h, "seed": run.seed, "step": k,
-            "sq_err": sq_err[k], "mse_filter": mse[k], "crlb": crlb[k], "bound": bound[k],
-            "plan_time_s": plan_time[k] if planned else "",
-            "status": run.statuses[k] if planned else "",
-            "intervened": intervened[k] if planned else "",
-            "violated": violated[k] if planned else "",
-            "min_clearance_m": true_c[k], "min_clearance_est_m": est_c[k], "nees": nees[k],
-        })
-    return rows
+    rows = K + 1
+    # plain Python numbers (tolist) are cheap to format; repr is the same as numpy's
+    return {
+        "scenario": [run.scenario_name] * rows, "planner": [run.planner_name] * rows,
+        "horizon": ["" if horizon is None else horizon] * rows, "seed": [run.seed] * rows,
+        "step": list(range(rows)),
+        "sq_err": run.sq_err.tolist(), "mse_filter": run.mse_filter.tolist(),
+        "crlb": run.crlb.tolist(), "bound": run.bound.tolist(),
+        "plan_time_s": run.plan_time_s.tolist() + [""],
+        "status": list(run.statuses) + [""],
+        "intervened": (run.rotated | run.clamped | run.recovered).sum(axis=1).tolist() + [""],
+        "violated": run.violated.sum(axis=1).tolist() + [""],
+        "min_clearance_m": run.clearance_true_m().min(axis=1).tolist(),
+        "min_clearance_est_m": run.clearance_est_m().min(axis=1).tolist(),
+        "nees": position_nees(run).tolist(),
+    }
+
+
+def run_rows(run, horizon: int | None = None) -> list[dict]:
+    """One row (a dict keyed by ``COLUMNS``) per measurement time k = 0..K of ``run``
+    (see ``run_columns``)."""
+    columns = run_columns(run, horizon)
+    return [dict(zip(COLUMNS, values)) for values in zip(*(columns[c] for c in COLUMNS))]
 
 
 def _text(v):
@@ -69,6 +71,33 @@ def csv_text(rows: list[dict]) -> str:
     writer.writerow(COLUMNS)
     writer.writerows([[_text(row.get(c, "")) for c in COLUMNS] for row in rows])
     return buf.getvalue()
+
+
+def _field(value) -> str:
+    """One CSV field as ``csv_text`` writes it: floats by ``repr``, text quoted where needed."""
+    text = repr(value) if isinstance(value, float) else str(value)
+    if "," in text or '"' in text or "\n" in text or "\r" in text:
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _column_text(values: list) -> list[str]:
+    first = values[0]
+    if all(v is first for v in values):  # a constant column: formatted once
+        return [_field(first)] * len(values)
+    if all(type(v) is float for v in values[:-1]):  # repr never needs quotes
+        return [repr(v) for v in values[:-1]] + [_field(values[-1])]
+    return [_field(v) for v in values]
+
+
+def runs_csv_text(runs, horizon: int | None = None) -> str:
+    """``csv_text`` of the rows of ``runs`` (``run_rows``), the same bytes, formatted
+    column by column (the store writes one such text per run)."""
+    lines = [",".join(COLUMNS)]
+    for run in runs:
+        columns = run_columns(run, horizon)
+        lines.extend(map(",".join, zip(*(_column_text(columns[c]) for c in COLUMNS))))
+    return "\n".join(lines) + "\n"
 
 
 def _umask() -> int:

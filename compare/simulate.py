@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from models import EKF, CostModel
+from models import EKF, Belief, CostModel
 from models.bearings import bearings
 from models.bounds import geometry_bound, posterior_crlb
 from models.covariance import measurement_model
-from models.motion import sample_process_noise, transition_matrix
+from models.motion import propagate, sample_process_noise, transition_matrix
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
 from planners import FAILED, PlanRequest
@@ -79,20 +80,32 @@ def _noise_streams(seed: int):
     return np.random.default_rng(truth_seq), np.random.default_rng(meas_seq)
 
 
-def _measure(rng, scenario, target_xy, positions, noise_scale):
-    """Eq. 5: bearings with the range-dependent noise of eq. 7 at the true range."""
-    _, r_var = measurement_model(NUMPY, target_xy, positions[:, 0], positions[:, 1],
-                                 scenario.bearing_sigma_rad, scenario.noise_exponent)
-    noise = rng.standard_normal(len(positions)) * np.sqrt(r_var)
-    return bearings(target_xy, positions) + noise_scale * noise
+def _draws(scenario, seeds, K: int):
+    """Every random number of the runs, drawn up front per seed: the truth's process
+    noise (S, K, 4) and the bearings' standard normals (S, K+1, N).  A stream drawn
+    in one block gives the same numbers as drawn step by step."""
+    process, normals = [], []
+    for seed in seeds:
+        truth_rng, meas_rng = _noise_streams(seed)
+        process.append(sample_process_noise(truth_rng, scenario.dt_s, scenario.target_accel_var, steps=K))
+        normals.append(meas_rng.standard_normal((K + 1, scenario.n_platforms)))
+    return np.stack(process), np.stack(normals)
 
 
-def _checked_headings(plan, previous):
-    """The plan's headings, or the previous ones (and FAILED) if they are unusable."""
-    h = np.asarray(plan.headings_rad, dtype=float)
-    if h.shape != previous.shape or not np.all(np.isfinite(h)):
-        return previous, FAILED
-    return h, plan.status
+def _measure(scenario, target_xy, positions, normals, noise_scale):
+    """Eq. 5: bearings (S, N) with the range-dependent noise of eq. 7 at the true range."""
+    _, r_var = measurement_model(NUMPY, (target_xy[:, :1], target_xy[:, 1:]), positions[..., 0],
+                                 positions[..., 1], scenario.bearing_sigma_rad, scenario.noise_exponent)
+    return bearings(target_xy, positions) + noise_scale * (normals * np.sqrt(r_var))
+
+
+@dataclass
+class RunFailure:
+    """A run of a batch whose planner raised: the error and its traceback."""
+
+    seed: int
+    error: BaseException
+    traceback: str
 
 
 def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
@@ -101,54 +114,143 @@ def simulate(scenario, planner, seed: int = 0, steps: int | None = None,
     ``scenario.steps``) steps; a seed fixes the run exactly.
 
     ``noise_scale`` multiplies the bearing noise (0 gives noise-free bearings);
-    the truth's process noise is that of the scenario.
+    the truth's process noise is that of the scenario.  What the planner
+    raises is raised here.
     """
+    (result,) = simulate_batch(scenario, [planner], [seed], steps, noise_scale)
+    if isinstance(result, RunFailure):
+        raise result.error
+    return result
+
+
+class _Lockstep:
+    """The state of S runs of one scenario advanced together, one array per quantity
+    with the runs on the first axis (the loop's arithmetic is done once for all)."""
+
+    def __init__(self, scenario, seeds, K: int):
+        n, S = scenario.n_platforms, len(seeds)
+        self.seeds = seeds
+        self.out = {name: np.zeros((S,) + shape) for name, shape in [
+            ("positions", (K + 1, n, 2)), ("headings", (K + 1, n)), ("truth", (K + 1, 4)),
+            ("estimate", (K + 1, 4)), ("covariance", (K + 1, 4, 4)), ("prior_mean", (K + 1, 4)),
+            ("plan_time_s", (K,)), ("objective", (K,)),
+        ]}
+        self.flags = {name: np.zeros((S, K, n), dtype=bool)
+                      for name in ("rotated", "clamped", "recovered", "violated")}
+        self.statuses = [[] for _ in range(S)]
+        self.diagnostics = [[] for _ in range(S)]
+
+    def record(self, k, x, positions, headings, prior, posterior):
+        out = self.out
+        out["truth"][:, k], out["positions"][:, k], out["headings"][:, k] = x, positions, headings
+        out["prior_mean"][:, k] = prior.x
+        out["estimate"][:, k], out["covariance"][:, k] = posterior.x, posterior.P
+
+    def record_safety(self, k, safety):
+        for name, flag in self.flags.items():
+            flag[:, k] = getattr(safety, name)
+
+    def runs(self, scenario, planners, seeds, failures) -> list:
+        out = self.out
+        crlb = posterior_crlb(scenario, out["truth"], out["positions"])
+        bound = geometry_bound(scenario, out["truth"])
+        results = []
+        for i, (planner, seed) in enumerate(zip(planners, seeds)):
+            if i in failures:
+                results.append(failures[i])
+                continue
+            results.append(Run(
+                scenario.name, getattr(planner, "name", type(planner).__name__), seed,
+                statuses=self.statuses[i], diagnostics=self.diagnostics[i],
+                **{name: a[i] for name, a in out.items()}, **{name: f[i] for name, f in self.flags.items()},
+                crlb=crlb[i], bound=bound[i]))
+        return results
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)  # its rows go to the planners without a copy
+    return a
+
+
+def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost, state, failures):
+    """Ask each live run's planner for its headings at step k; (S, N) wanted headings.
+
+    Arrays handed to the planners are read-only views of the batch.  A plan
+    whose headings are unusable (wrong shape, not finite) keeps the previous
+    headings, with status FAILED.  A planner that raises fails its run
+    (recorded in ``failures``); the run's platforms then hold their headings
+    and its results are dropped.
+    """
+    wanted = np.array(headings)
+    usable = np.ones(len(planners), dtype=bool)
+    for i, planner in enumerate(planners):
+        if i in failures:
+            continue
+        request = PlanRequest(k, Belief(prior.x[i], prior.P[i]), Belief(posterior.x[i], posterior.P[i]),
+                              positions[i], headings[i], scenario, cost)
+        try:
+            start = time.perf_counter()
+            plan = planner.plan(request)
+            state.out["plan_time_s"][i, k] = time.perf_counter() - start
+        except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
+            failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
+            continue
+        usable[i] = np.shape(plan.headings_rad) == headings[i].shape
+        if usable[i]:
+            wanted[i] = plan.headings_rad
+        state.statuses[i].append(plan.status)
+        state.diagnostics[i].append(plan.diagnostics)
+        state.out["objective"][i, k] = plan.objective
+    usable &= np.isfinite(wanted).all(axis=-1)
+    for i in np.flatnonzero(~usable):
+        if i not in failures:
+            wanted[i] = headings[i]
+            state.statuses[i][-1] = FAILED
+    return wanted
+
+
+def simulate_batch(scenario, planners, seeds, steps: int | None = None,
+                   noise_scale: float = 1.0) -> list:
+    """Runs of ``planners[i]`` with ``seeds[i]`` on ``scenario``, advanced in lockstep:
+    the filter, the safety layer, the truth and the bounds are computed once per
+    step for all of them, the planners are asked one by one.
+
+    Each run is exactly ``simulate(scenario, planners[i], seeds[i])``, to the bit,
+    whatever else is in the batch.  Returns a ``Run`` per seed, or a
+    ``RunFailure`` where the planner raised (the other runs go on).
+    """
+    planners, seeds = list(planners), [int(s) for s in seeds]
+    if len(planners) != len(seeds):
+        raise ValueError("simulate_batch: one planner per seed")
     K = scenario.steps if steps is None else int(steps)
-    n = scenario.n_platforms
-    truth_rng, meas_rng = _noise_streams(seed)
+    S = len(seeds)
     ekf, cost = EKF(scenario), CostModel(scenario)
     F_true = transition_matrix(scenario.dt_s)
-    planner.reset(scenario, seed=seed)
+    process, normals = _draws(scenario, seeds, K)
+    state = _Lockstep(scenario, seeds, K)
+    failures = {}
+    for i, (planner, seed) in enumerate(zip(planners, seeds)):
+        try:
+            planner.reset(scenario, seed=seed)
+        except Exception as exc:  # noqa: BLE001
+            failures[i] = RunFailure(seed, exc, traceback.format_exc())
 
-    out = {name: np.zeros(shape) for name, shape in [
-        ("positions", (K + 1, n, 2)), ("headings", (K + 1, n)), ("truth", (K + 1, 4)),
-        ("estimate", (K + 1, 4)), ("covariance", (K + 1, 4, 4)), ("prior_mean", (K + 1, 4)),
-        ("plan_time_s", (K,)), ("objective", (K,)),
-    ]}
-    flags = {name: np.zeros((K, n), dtype=bool) for name in ("rotated", "clamped", "recovered", "violated")}
-    statuses, diagnostics = [], []
-
-    x = np.array(scenario.target_state0, dtype=float)
-    positions = np.array(scenario.platform_positions0, dtype=float)
-    headings = np.array(scenario.platform_headings0, dtype=float)
-    prior = ekf.initial
+    x = np.repeat(np.asarray(scenario.target_state0, dtype=float)[None], S, axis=0)
+    positions = _frozen(np.repeat(np.asarray(scenario.platform_positions0, dtype=float)[None], S, axis=0))
+    headings = _frozen(np.repeat(np.asarray(scenario.platform_headings0, dtype=float)[None], S, axis=0))
+    prior = Belief(np.repeat(ekf.initial.x[None], S, axis=0), np.repeat(ekf.initial.P[None], S, axis=0))
     for k in range(K + 1):
-        out["truth"][k], out["positions"][k], out["headings"][k] = x, positions, headings
-        out["prior_mean"][k] = prior.x
-        z = _measure(meas_rng, scenario, (x[0], x[2]), positions, noise_scale)
+        z = _measure(scenario, x[:, [0, 2]], positions, normals[:, k], noise_scale)
         posterior = ekf.update(prior, z, positions)
-        out["estimate"][k], out["covariance"][k] = posterior.x, posterior.P
+        state.record(k, x, positions, headings, prior, posterior)
         if k == K:
             break
         predicted = ekf.predict(posterior)
-        request = PlanRequest(k, prior, posterior, positions, headings, scenario, cost)
-        start = time.perf_counter()
-        plan = planner.plan(request)
-        out["plan_time_s"][k] = time.perf_counter() - start
-        wanted, status = _checked_headings(plan, headings)
-        statuses.append(status)
-        diagnostics.append(plan.diagnostics)
-        out["objective"][k] = plan.objective
+        wanted = _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost, state, failures)
         safety = apply_safety(positions, headings, wanted, predicted.position, scenario)
-        for name in flags:
-            flags[name][k] = getattr(safety, name)
-        positions = step_positions(positions, safety.headings, scenario.speed_mps, scenario.dt_s)
-        headings = safety.headings
-        x = F_true @ x + sample_process_noise(truth_rng, scenario.dt_s, scenario.target_accel_var)
+        state.record_safety(k, safety)
+        positions = _frozen(step_positions(positions, safety.headings, scenario.speed_mps, scenario.dt_s))
+        headings = _frozen(safety.headings)
+        x = propagate(F_true, x) + process[:, k]
         prior = predicted
-
-    run = Run(scenario.name, getattr(planner, "name", type(planner).__name__), seed,
-              statuses=statuses, diagnostics=diagnostics, **out, **flags)
-    run.crlb = posterior_crlb(scenario, run.truth, run.positions)
-    run.bound = geometry_bound(scenario, run.truth)
-    return run
+    return state.runs(scenario, planners, seeds, failures)

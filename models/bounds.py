@@ -46,19 +46,23 @@ def posterior_crlb(scenario, truth, positions_m) -> np.ndarray:
 
     The Riccati recursion of the true system (F, Q from ``target_accel_var``)
     started at ``ekf_cov0``, with H and R evaluated at the true target position
-    ``truth`` (K+1, 4) and the realised platform positions (K+1, N, 2): the
-    bound along this realisation, with the information that the noise level
-    itself carries about range left out (the filter does not use it).
+    ``truth`` (..., K+1, 4) and the realised platform positions (..., K+1, N, 2):
+    the bound along this realisation, with the information that the noise level
+    itself carries about range left out (the filter does not use it).  Leading
+    axes are a batch of runs (one recursion for all of them).
     """
+    truth, positions_m = np.asarray(truth, dtype=float), np.asarray(positions_m, dtype=float)
     F = transition_matrix(scenario.dt_s)
     Q = process_noise(scenario.dt_s, scenario.target_accel_var)
-    P = np.array(scenario.ekf_cov0, dtype=float)
-    out = np.empty(len(truth))
-    for k, (x, p) in enumerate(zip(truth, positions_m)):
-        H, r_var = measurement_model(NUMPY, (x[0], x[2]), p[:, 0], p[:, 1],
+    batch = truth.shape[:-2]
+    P = np.array(np.broadcast_to(scenario.ekf_cov0, batch + (4, 4)), dtype=float)
+    out = np.empty(truth.shape[:-1])
+    for k in range(truth.shape[-2]):
+        x, p = truth[..., k, :], positions_m[..., k, :, :]
+        H, r_var = measurement_model(NUMPY, (x[..., 0:1], x[..., 2:3]), p[..., 0], p[..., 1],
                                      scenario.bearing_sigma_rad, scenario.noise_exponent)
         P, _ = joseph_update(NUMPY, P, H, r_var)
-        out[k] = position_mse(NUMPY, P)
+        out[..., k] = position_mse(NUMPY, P)
         P = predict_covariance(NUMPY, P, F, Q)
     return out
 
@@ -77,14 +81,14 @@ def geometry_bound(scenario, truth) -> np.ndarray:
     2x2 information matrix ``tr(J^-1) >= 4 / tr(J)``.  Process noise only
     removes information, so the bound holds for tracking too.
     """
-    truth = np.asarray(truth, dtype=float)
-    steps = np.arange(len(truth))
+    truth = np.asarray(truth, dtype=float)  # (..., K+1, 4): leading axes a batch of runs
+    steps = np.arange(truth.shape[-2])
     p0 = scenario.platform_positions0
-    initial = np.linalg.norm(truth[:, None, [0, 2]] - p0[None, :, :], axis=-1)  # (K+1, N)
+    initial = np.linalg.norm(truth[..., :, None, [0, 2]] - p0, axis=-1)  # (..., K+1, N)
     reach = (steps * scenario.speed_mps * scenario.dt_s)[:, None]
-    floor = np.minimum(scenario.d_min_m, initial[:1])  # a platform may start inside the circle
+    floor = np.minimum(scenario.d_min_m, initial[..., :1, :])  # a platform may start inside the circle
     ranges = np.maximum(floor, initial - reach)
-    info = bearing_information(ranges, scenario.bearing_sigma_rad, scenario.noise_exponent).sum(axis=1)
+    info = bearing_information(ranges, scenario.bearing_sigma_rad, scenario.noise_exponent).sum(axis=-1)
     J0 = np.linalg.inv(scenario.ekf_cov0)
     prior_info = J0[0, 0] + J0[2, 2]
-    return 4.0 / (prior_info + np.cumsum(info))
+    return 4.0 / (prior_info + np.cumsum(info, axis=-1))

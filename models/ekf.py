@@ -9,27 +9,41 @@ import numpy as np
 from .bearings import bearings as bearing_model
 from .bearings import wrap_angle
 from .covariance import joseph_update, measurement_model, predict_covariance
-from .motion import POSITION_INDEX, process_noise, transition_matrix
+from .motion import POSITION_INDEX, process_noise, propagate, transition_matrix
 from .ops import NUMPY
+
+
+def read_only(value) -> np.ndarray:
+    """``value`` as a read-only float array: a copy, unless it already is one whose
+    memory nobody can write (a read-only array, or a view of one), which is shared."""
+    if type(value) is np.ndarray and value.dtype.char == "d" and not value.flags.writeable:
+        base = value.base  # NumPy points a view's base at the array that owns the memory
+        if base is None or (type(base) is np.ndarray and not base.flags.writeable):
+            return value
+    arr = np.array(value, dtype=float)
+    arr.setflags(write=False)
+    return arr
 
 
 @dataclass(frozen=True, eq=False)
 class Belief:
-    """A Gaussian belief: mean ``x`` (4,) as ``[x, xdot, y, ydot]`` and covariance ``P`` (4, 4)."""
+    """A Gaussian belief: mean ``x`` (4,) as ``[x, xdot, y, ydot]`` and covariance ``P`` (4, 4).
+
+    A batch of beliefs (the closed loop runs seeds in lockstep) has leading
+    axes: ``x`` (..., 4), ``P`` (..., 4, 4); the filter's methods take either.
+    """
 
     x: np.ndarray
     P: np.ndarray
 
     def __post_init__(self):
-        for name in ("x", "P"):
-            arr = np.array(getattr(self, name), dtype=float)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "x", read_only(self.x))
+        object.__setattr__(self, "P", read_only(self.P))
 
     @property
     def position(self) -> np.ndarray:
         """The mean position ``[x, y]`` in metres (a read-only view)."""
-        return self.x[POSITION_INDEX[0]::2]
+        return self.x[..., POSITION_INDEX[0]::2]
 
     @property
     def position_mse(self) -> float:
@@ -53,22 +67,24 @@ class EKF:
 
     def predict(self, belief: Belief) -> Belief:
         """Eqs. 8a-8b: ``x_{k+1|k}, P_{k+1|k}``."""
-        return Belief(self.F @ belief.x, predict_covariance(NUMPY, belief.P, self.F, self.Q))
+        return Belief(propagate(self.F, belief.x), predict_covariance(NUMPY, belief.P, self.F, self.Q))
 
     def update(self, belief: Belief, bearings_rad, positions_m) -> Belief:
         """Eqs. 8c-8f with the Joseph form; the innovation is wrapped to [-pi, pi).
 
         H and R are evaluated at the prior mean (eqs. 9-10) and ``positions_m``
-        (N, 2), the platforms that took ``bearings_rad`` (N,).
+        (..., N, 2), the platforms that took ``bearings_rad`` (..., N).
         """
         positions_m = np.asarray(positions_m, dtype=float)
         H, r_var = self.measurement(belief.position, positions_m)
         innovation = wrap_angle(np.asarray(bearings_rad) - bearing_model(belief.position, positions_m))  # eq. 8e
         P, K = joseph_update(NUMPY, belief.P, H, r_var)  # eqs. 8d, 8f
-        P = 0.5 * (P + P.T)
-        return Belief(belief.x + K @ innovation, P)  # eq. 8c
+        P = 0.5 * (P + np.swapaxes(P, -1, -2))
+        return Belief(belief.x + np.matmul(K, innovation[..., None])[..., 0], P)  # eq. 8c
 
     def measurement(self, target_xy, positions_m):
-        """H (eq. 9) and diag R (eq. 7) at ``target_xy`` for platforms at ``positions_m``."""
-        return measurement_model(NUMPY, target_xy, positions_m[..., 0], positions_m[..., 1],
-                                 self.sigma_rad, self.gamma)
+        """H (eq. 9) and diag R (eq. 7) at ``target_xy`` (..., 2) for platforms at
+        ``positions_m`` (..., N, 2)."""
+        target_xy = np.asarray(target_xy, dtype=float)
+        return measurement_model(NUMPY, (target_xy[..., :1], target_xy[..., 1:]),
+                                 positions_m[..., 0], positions_m[..., 1], self.sigma_rad, self.gamma)

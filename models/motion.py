@@ -16,6 +16,15 @@ def transition_matrix(dt_s: float) -> np.ndarray:
     return np.kron(np.eye(2), block)
 
 
+def propagate(F, x) -> np.ndarray:
+    """Eq. 1 without the noise (eq. 8a for a mean): ``F x`` for ``x`` (..., 4).
+
+    Written as a stack of matrix-vector products so that each state in a
+    batch is computed exactly as it would be alone.
+    """
+    return np.matmul(F, np.asarray(x, dtype=float)[..., None])[..., 0]
+
+
 def acceleration_gain(dt_s: float) -> np.ndarray:
     """g with B = g g^T (eq. 4): how a piecewise-constant acceleration enters."""
     return np.array([dt_s**2 / 2.0, dt_s])
@@ -32,12 +41,16 @@ def process_noise(dt_s: float, accel_var_m2ps4) -> np.ndarray:
     return q
 
 
-def sample_process_noise(rng: np.random.Generator, dt_s: float, accel_var_m2ps4) -> np.ndarray:
-    """One draw n_k ~ N(0, Q) of eq. 1, drawn as a random acceleration per axis.
+def sample_process_noise(rng: np.random.Generator, dt_s: float, accel_var_m2ps4,
+                         steps: int | None = None) -> np.ndarray:
+    """Draws n_k ~ N(0, Q) of eq. 1, as a random acceleration per axis: one (4,),
+    or ``steps`` of them (steps, 4), the same numbers as ``steps`` single draws.
 
     Q is singular (rank 2), so the draw is ``g * a`` with ``a ~ N(0, q)`` per
-    axis, which has covariance exactly Q.  Always consumes two normals.
+    axis, which has covariance exactly Q.  Consumes two normals a draw.
     """
     g = acceleration_gain(dt_s)
-    a = rng.standard_normal(2) * np.sqrt(np.asarray(accel_var_m2ps4, dtype=float))
-    return np.array([g[0] * a[0], g[1] * a[0], g[0] * a[1], g[1] * a[1]])
+    shape = (2,) if steps is None else (steps, 2)
+    a = rng.standard_normal(shape) * np.sqrt(np.asarray(accel_var_m2ps4, dtype=float))
+    ax, ay = a[..., 0], a[..., 1]
+    return np.stack([g[0] * ax, g[1] * ax, g[0] * ay, g[1] * ay], axis=-1)

@@ -4,6 +4,10 @@ Every planner's headings pass through ``apply_safety`` before the platforms
 move: first the hard-clearance rotation of section 4.1 around the predicted
 target position, then the turn-rate clamp of section 4.3, applied last so that
 it wins.  Each intervention is recorded, never hidden.
+
+Positions are (..., N, 2) and headings (..., N): leading axes are a batch of
+runs in lockstep, each computed exactly as it would be alone.  Centres are
+(2,) or broadcast against the positions ((..., 1, 2) for a batch).
 """
 
 from __future__ import annotations
@@ -28,19 +32,19 @@ def step_positions(positions_m, headings_rad, speed_mps: float, dt_s: float) -> 
 
 def _next_distance(positions_m, headings_rad, center_m, step_m: float) -> np.ndarray:
     nxt = step_positions(positions_m, headings_rad, step_m, 1.0) - np.asarray(center_m, dtype=float)
-    return np.hypot(nxt[:, 0], nxt[:, 1])
+    return np.hypot(nxt[..., 0], nxt[..., 1])
 
 
 def clear_arc(positions_m, center_m, d_min_m: float, step_m: float):
     """The headings whose next position is outside the ``d_min_m`` circle around
-    ``center_m`` form the arc ``|psi - away| <= half``; returns ``(away, half)`` (N,).
+    ``center_m`` form the arc ``|psi - away| <= half``; returns ``(away, half)`` (..., N).
 
     ``away`` points from the centre through the platform.  ``half`` is ``pi``
     when every heading is clear and NaN when none is.
     """
     d = np.asarray(positions_m, dtype=float) - np.asarray(center_m, dtype=float)
-    dist = np.hypot(d[:, 0], d[:, 1])
-    away = np.arctan2(d[:, 1], d[:, 0])
+    dist = np.hypot(d[..., 0], d[..., 1])
+    away = np.arctan2(d[..., 1], d[..., 0])
     # |d + L u|^2 >= d_min^2  <=>  cos(psi - away) >= rho
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         rho = (d_min_m**2 - dist**2 - step_m**2) / (2.0 * step_m * dist)
@@ -86,7 +90,7 @@ def recover_clearance(positions_m, previous_rad, headings_rad, center_m, d_min_m
         return headings, recovered
     previous_rad = np.asarray(previous_rad, dtype=float)
     away, half = clear_arc(positions_m, center_m, d_min_m, step_m)
-    for i in np.flatnonzero(breach & ~np.isnan(half)):
+    for i in zip(*np.nonzero(breach & ~np.isnan(half))):
         candidates = [away[i] + half[i], away[i] - half[i],
                       previous_rad[i] + max_turn_rad, previous_rad[i] - max_turn_rad]
         ok = [c for c in candidates
@@ -111,12 +115,12 @@ def clamp_turn(previous_rad, headings_rad, max_turn_rad: float):
 class SafetyResult:
     """What the safety layer did at one step, per platform."""
 
-    headings: np.ndarray  # (N,) headings actually flown, rad
-    rotated: np.ndarray  # (N,) clearance rotation applied
-    clamped: np.ndarray  # (N,) turn-rate clamp applied
-    recovered: np.ndarray  # (N,) a clear heading within the turn limit replaced a breach
-    violated: np.ndarray  # (N,) next position inside d_min of the centre after the clamp
-    clearance_m: np.ndarray  # (N,) distance of the next position from the centre
+    headings: np.ndarray  # (..., N) headings actually flown, rad
+    rotated: np.ndarray  # (..., N) clearance rotation applied
+    clamped: np.ndarray  # (..., N) turn-rate clamp applied
+    recovered: np.ndarray  # (..., N) a clear heading within the turn limit replaced a breach
+    violated: np.ndarray  # (..., N) next position inside d_min of the centre after the clamp
+    clearance_m: np.ndarray  # (..., N) distance of the next position from the centre
 
     @property
     def intervened(self) -> np.ndarray:
@@ -124,13 +128,14 @@ class SafetyResult:
 
 
 def apply_safety(positions_m, previous_rad, headings_rad, center_m, scenario) -> SafetyResult:
-    """Clearance rotation around ``center_m`` (the predicted target position
+    """Clearance rotation around ``center_m`` (..., 2) (the predicted target position
     ``x_{k+1|k}``), then the turn-rate clamp relative to ``previous_rad`` (it
     wins), then ``recover_clearance`` where the clamp broke a clearance that the
     turn limit allows.  A clearance that no turn-feasible heading keeps is
     reported in ``violated``.
     """
     step_m = scenario.speed_mps * scenario.dt_s
+    center_m = np.asarray(center_m, dtype=float)[..., None, :]  # against every platform
     d_min, max_turn = scenario.d_min_m, scenario.max_turn_rad
     headings, rotated = rotate_for_clearance(positions_m, headings_rad, center_m, d_min, step_m)
     headings, clamped = clamp_turn(previous_rad, headings, max_turn)

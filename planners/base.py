@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from models import Belief, CostModel, InputError, Scenario
+from models.ekf import read_only
 
 # The one status vocabulary of every planner (tables never special-case a solver).
 OK = "ok"  # solved as asked
@@ -36,10 +37,8 @@ class PlanRequest:
     cost: CostModel
 
     def __post_init__(self):
-        for name in ("positions_m", "headings_rad"):
-            arr = np.array(getattr(self, name), dtype=float)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "positions_m", read_only(self.positions_m))
+        object.__setattr__(self, "headings_rad", read_only(self.headings_rad))
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,74 @@
+"""Runs advanced in lockstep (``simulate_batch``) are the runs ``simulate`` makes alone, to the bit."""
+
+import numpy as np
+import pytest
+
+from compare import simulate
+from compare.results import csv_text, run_rows, runs_csv_text
+from compare.simulate import RunFailure, simulate_batch
+from models import load_scenario
+from models.motion import sample_process_noise
+from planners import Planner, make_planner
+
+ARRAYS = ["positions", "headings", "truth", "estimate", "covariance", "prior_mean", "objective",
+          "rotated", "clamped", "recovered", "violated", "crlb", "bound"]
+
+
+def assert_same_run(a, b):
+    for name in ARRAYS:
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.statuses == b.statuses and a.seed == b.seed
+
+
+@pytest.mark.parametrize("scenario_name", ["paper-a", "paper-c", "paper-b"])
+def test_batch_equals_runs_alone(scenario_name):
+    """Mixed planners and unordered seeds: each run is what it is alone, whatever its neighbours."""
+    scenario = load_scenario(scenario_name)
+    names, seeds = ["greedy", "random", "greedy", "orbit"], [7, 0, 3, 7]
+    batch = simulate_batch(scenario, [make_planner(n) for n in names], seeds, steps=60)
+    for run, name, seed in zip(batch, names, seeds):
+        assert_same_run(run, simulate(scenario, make_planner(name), seed=seed, steps=60))
+
+
+class _RaisesAt(Planner):
+    """Greedy, but raises at one step (a planner bug in one run of a batch)."""
+
+    name = "raises"
+
+    def __init__(self, step):
+        self.step, self.inner = step, make_planner("greedy")
+
+    def reset(self, scenario, seed=None):
+        self.inner.reset(scenario, seed=seed)
+
+    def plan(self, request):
+        if request.step == self.step:
+            raise RuntimeError(f"boom at {self.step}")
+        return self.inner.plan(request)
+
+
+def test_a_raising_planner_fails_only_its_run():
+    scenario = load_scenario("paper-a")
+    batch = simulate_batch(scenario, [make_planner("greedy"), _RaisesAt(5), make_planner("greedy")],
+                           [1, 2, 3], steps=30)
+    assert isinstance(batch[1], RunFailure) and batch[1].seed == 2
+    assert "boom at 5" in str(batch[1].error) and "RuntimeError" in batch[1].traceback
+    for run, seed in ((batch[0], 1), (batch[2], 3)):
+        assert_same_run(run, simulate(scenario, make_planner("greedy"), seed=seed, steps=30))
+    with pytest.raises(RuntimeError, match="boom at 5"):
+        simulate(scenario, _RaisesAt(5), seed=2, steps=30)
+
+
+def test_process_noise_drawn_in_one_block_is_the_step_by_step_stream():
+    one, block = np.random.default_rng(11), np.random.default_rng(11)
+    singles = np.array([sample_process_noise(one, 2.0, (0.02, 0.1)) for _ in range(25)])
+    assert np.array_equal(singles, sample_process_noise(block, 2.0, (0.02, 0.1), steps=25))
+
+
+def test_column_wise_csv_is_the_csv_module_text():
+    scenario = load_scenario("paper-c")
+    runs = simulate_batch(scenario, [make_planner("greedy"), make_planner("straight")], [0, 1], steps=20)
+    runs[0].planner_name = 'nlp "fast", H=5'  # a label the CSV has to quote
+    for horizon in (None, 5):
+        rows = [row for run in runs for row in run_rows(run, horizon)]
+        assert runs_csv_text(runs, horizon) == csv_text(rows)
