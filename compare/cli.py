@@ -13,9 +13,9 @@ from tqdm import tqdm
 from models import InputError, load_scenario, shipped_scenarios
 from planners import make_planner, planner_class, planner_names
 
-from . import plots
-from .results import csv_text, run_rows, write_atomic
-from .simulate import simulate
+from .executors import BATCH
+from .results import runs_csv_text, write_atomic
+from .simulate import RunFailure, simulate_batch
 from .store import ensure_folder
 from .suite import seed_list
 
@@ -64,14 +64,21 @@ def cmd_simulate(args) -> int:
     planner.reset(scenario)  # and on options the scenario cannot take (before --out exists)
     out = None if args.out is None else ensure_folder(args.out)
     runs = []
-    for seed in tqdm(seeds, desc=f"{scenario.name}/{planner.name}", unit="run",
-                     disable=not sys.stderr.isatty()):
-        runs.append(simulate(scenario, make_planner(args.planner, **options), seed=seed,
-                             steps=args.steps, noise_scale=args.noise_scale))
-    horizon = options.get("horizon")
-    rows = [row for run in runs for row in run_rows(run, horizon)]
+    with tqdm(total=len(seeds), desc=f"{scenario.name}/{planner.name}", unit="run",
+              disable=not sys.stderr.isatty()) as bar:
+        for first in range(0, len(seeds), BATCH):  # in lockstep, BATCH seeds at a time
+            chunk = seeds[first:first + BATCH]
+            results = simulate_batch(scenario, [make_planner(args.planner, **options) for _ in chunk], chunk,
+                                     steps=args.steps, noise_scale=args.noise_scale)
+            for result in results:
+                if isinstance(result, RunFailure):
+                    raise result.error
+            runs.extend(results)
+            bar.update(len(chunk))
     if out is not None:
-        write_atomic(out / "runs.csv", csv_text(rows))
+        from . import plots
+
+        write_atomic(out / "runs.csv", runs_csv_text(runs, options.get("horizon")))
         write_atomic(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
         write_atomic(out / "mse.png", plots.mse_png(runs, scenario.name, planner.name))
     _print_summary(runs, out)
@@ -165,6 +172,8 @@ def cmd_run(args) -> int:
 
     if args.jobs < 1:
         raise InputError(f"--jobs: must be at least 1, got {args.jobs}")
+    if args.batch < 1:
+        raise InputError(f"--batch: must be at least 1, got {args.batch}")
     if args.steps is not None and args.steps < 1:
         raise InputError(f"--steps: must be at least 1, got {args.steps}")
     suite = load_suite(args.suite, planners=_parse_list(args.planners, "--planners"),
@@ -178,7 +187,7 @@ def cmd_run(args) -> int:
     out = ensure_folder(args.out)
     try:
         report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
-                           retry_failed=args.retry_failed)
+                           retry_failed=args.retry_failed, batch=args.batch)
     except InputError:
         if created and not any(p.name != ".lock" for p in out.iterdir()):  # nothing half-written
             (out / ".lock").unlink(missing_ok=True)
@@ -248,6 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--planners", default=None, help="run only these planners of the suite (comma-separated)")
     run.add_argument("--seeds", default=None, help="replace the suite's seeds (0:50, or 1,3,5 in the file)")
     run.add_argument("--steps", type=int, default=None, help="replace the suite's steps")
+    run.add_argument("--batch", type=int, default=BATCH,
+                     help=f"runs of a cell simulated together in lockstep (default {BATCH}; the results do not depend on it)")
     run.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
     run.set_defaults(func=cmd_run)
     table = sub.add_parser("table", help="MSE-versus-horizon tables of a results folder")

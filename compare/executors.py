@@ -1,35 +1,40 @@
 """Running a suite's runs: serially, on local processes, or on a Dask cluster.
 
-A run is ``execute(task)``: a pure function of its task, returning the run's
-tidy CSV text or the error its planner raised.  Executors only decide where it
-is computed; the driver writes each result to the store as it arrives, and
+The unit of work is a ``Task``: a batch of runs of one cell (scenario,
+planner, horizon) that differ only in their seeds, simulated in lockstep
+(``simulate_batch``; each run is bit-identical to the run alone).
+``execute(task)`` is a pure function of its task, returning each run's tidy
+CSV text or the error its planner raised.  Executors only decide where it is
+computed; the driver writes each result to the store as it arrives, and
 runs.csv is assembled afterwards in the suite's order, so the results are the
-same to the bit whichever executor ran them and in whatever order they
-finished (``plan_time_s`` aside: it is wall time).
+same to the bit whichever executor ran them, however the runs were batched,
+and in whatever order they finished (``plan_time_s`` aside: it is wall time).
 """
 
 from __future__ import annotations
 
 import os
 import signal
-import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
+from itertools import groupby
 from typing import Iterator
 
 from models import InputError, Scenario
 
-from .results import csv_text, run_rows
-from .simulate import simulate
+from .results import runs_csv_text
+from .simulate import RunFailure, simulate_batch
+
+BATCH = 50  # runs of a cell simulated together, at most; see batches()
 
 
 @dataclass(frozen=True)
 class Task:
-    """What a worker needs for one run: the spec and the scenario itself (as data,
-    so a remote worker needs no files)."""
+    """What a worker needs for a batch of runs: their specs (one cell, several seeds)
+    and the scenario itself (as data, so a remote worker needs no files)."""
 
-    spec: object  # compare.suite.RunSpec
+    specs: tuple  # of compare.suite.RunSpec
     scenario: Scenario
 
 
@@ -40,29 +45,55 @@ class Outcome:
     error: dict | None = None
 
 
-def execute(task: Task) -> Outcome:
-    """One closed-loop run.  Anything the planner (or the loop) raises is returned as
-    a failure, with its traceback, so that the rest of the suite goes on."""
+def _cell(spec):
+    return (spec.scenario_label, spec.planner_label, spec.planner_name, spec.options, spec.horizon,
+            spec.steps, spec.noise_scale)
+
+
+def batches(specs, batch: int = BATCH, workers: int = 1) -> list[tuple]:
+    """The specs, in order, cut into batches of one cell each: at most ``batch`` runs,
+    and small enough that ``workers`` workers all get some of a cell."""
+    out = []
+    for _, group in groupby(specs, key=_cell):
+        group = tuple(group)
+        size = max(1, min(batch, -(-len(group) // workers)))
+        out.extend(group[i:i + size] for i in range(0, len(group), size))
+    return out
+
+
+def _failure(key, error: str, tb: str) -> Outcome:
+    return Outcome(key, None, {"key": key, "error": error.splitlines()[0] if error else "", "traceback": tb})
+
+
+def execute(task: Task) -> list[Outcome]:
+    """The batch's closed-loop runs.  Anything a planner (or the loop) raises is
+    returned as a failure of its run (or of the batch's runs), with its
+    traceback, so that the rest of the suite goes on."""
+    import traceback
+
     from planners import make_planner
 
-    spec = task.spec
+    first = task.specs[0]
     try:
-        planner = make_planner(spec.planner_name, **dict(spec.options))
-        run = simulate(task.scenario, planner, seed=spec.seed, steps=spec.steps,
-                       noise_scale=spec.noise_scale)
-        run.planner_name = spec.planner_label
-        run.scenario_name = spec.scenario_label
-        return Outcome(spec.key, csv_text(run_rows(run, spec.horizon)))
+        planners = [make_planner(s.planner_name, **dict(s.options)) for s in task.specs]
+        results = simulate_batch(task.scenario, planners, [s.seed for s in task.specs], steps=first.steps,
+                                 noise_scale=first.noise_scale)
     except Exception as exc:  # noqa: BLE001 - recorded, never swallowed
-        return Outcome(spec.key, None, {
-            "key": spec.key, "error": f"{type(exc).__name__}: {exc}".splitlines()[0],
-            "traceback": traceback.format_exc(),
-        })
+        tb = traceback.format_exc()
+        return [_failure(s.key, f"{type(exc).__name__}: {exc}", tb) for s in task.specs]
+    outcomes = []
+    for spec, result in zip(task.specs, results):
+        if isinstance(result, RunFailure):
+            outcomes.append(_failure(spec.key, f"{type(result.error).__name__}: {result.error}", result.traceback))
+            continue
+        result.planner_name, result.scenario_name = spec.planner_label, spec.scenario_label
+        outcomes.append(Outcome(spec.key, runs_csv_text([result], spec.horizon)))
+    return outcomes
 
 
 def run_serial(tasks) -> Iterator[Outcome]:
     for task in tasks:
-        yield execute(task)
+        yield from execute(task)
 
 
 def _ignore_interrupts() -> None:
@@ -70,11 +101,11 @@ def _ignore_interrupts() -> None:
 
 
 def run_processes(tasks, jobs: int) -> Iterator[Outcome]:
-    """On ``jobs`` local worker processes; outcomes in the order they finish.
+    """On ``jobs`` local worker processes; outcomes in the order their batches finish.
 
-    At most ``2 * jobs`` runs are in flight, so the pool never holds the whole
-    suite; on an interrupt the queued ones are cancelled and the running ones
-    (one per worker) are waited for, their results dropped.
+    At most ``2 * jobs`` batches are in flight, so the pool never holds the
+    whole suite; on an interrupt the queued ones are cancelled and the running
+    ones (one per worker) are waited for, their results dropped.
     """
     tasks = iter(tasks)
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts)
@@ -87,7 +118,7 @@ def run_processes(tasks, jobs: int) -> Iterator[Outcome]:
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
-                yield future.result()
+                yield from future.result()
                 nxt = next(tasks, None)
                 if nxt is not None:
                     pending.add(pool.submit(execute, nxt))
@@ -120,19 +151,20 @@ def dask_client(scheduler: str, jobs: int | None):
 
 
 def run_dask(tasks, client) -> Iterator[Outcome]:
-    """On a Dask cluster; outcomes in the order they finish.  A run that kills its
-    worker every time (Dask gives up: ``KilledWorker``) is recorded as failed."""
+    """On a Dask cluster; outcomes in the order their batches finish.  A batch that
+    kills its worker every time (Dask gives up: ``KilledWorker``) is recorded as
+    failed, each of its runs."""
     from distributed import as_completed
 
-    tasks = {f"aoa-{t.spec.key}": t for t in tasks}
+    tasks = {f"aoa-{t.specs[0].key}-{len(t.specs)}": t for t in tasks}
     futures = [client.submit(execute, task, key=key, pure=False) for key, task in tasks.items()]
     try:
         for future in as_completed(futures):
             try:
-                yield future.result()
-            except Exception as exc:  # noqa: BLE001 - the worker died on this run
-                key = tasks[future.key].spec.key
-                yield Outcome(key, None, {"key": key, "error": f"{type(exc).__name__}: {exc}".splitlines()[0],
-                                          "traceback": ""})
+                outcomes = future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died on this batch
+                error = f"{type(exc).__name__}: {exc}"
+                outcomes = [_failure(s.key, error, "") for s in tasks[future.key].specs]
+            yield from outcomes
     finally:
         client.cancel(futures)

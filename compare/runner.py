@@ -27,27 +27,32 @@ class Report:
 
 
 def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
-              retry_failed: bool = False, progress: bool | None = None) -> Report:
+              retry_failed: bool = False, progress: bool | None = None,
+              batch: int = executors.BATCH) -> Report:
     """Run what ``out`` does not hold yet, write each run as it finishes, then
-    runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a terminal."""
+    runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a
+    terminal.  Runs of a cell are simulated ``batch`` seeds at a time in lockstep
+    (the results do not depend on it)."""
     store = Store(out)
     start = time.perf_counter()
     with ExitStack() as stack:  # connect to a cluster before anything is written
         client = stack.enter_context(executors.dask_client(scheduler, jobs)) if scheduler else None
-        return _run(suite, store, start, jobs, client, retry_failed, progress)
+        return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
-def _run(suite, store, start, jobs, client, retry_failed, progress) -> Report:
+def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Report:
     try:
         store.open(suite.resolved(), package_versions())
         specs = suite.runs()
         done, failed = store.done(), store.failed()
         skip = done | (set() if retry_failed else failed)
         todo = [s for s in specs if s.key not in skip]
-        tasks = (executors.Task(s, suite.scenario(s.scenario_label)) for s in todo)
+        workers = jobs if client is None else max(1, len(client.scheduler_info().get("workers", {})))
+        batches = executors.batches(todo, batch, workers)
+        tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)
         if client is not None:
             outcomes = executors.run_dask(tasks, client)
-        elif jobs > 1 and len(todo) > 1:
+        elif jobs > 1 and len(batches) > 1:
             outcomes = executors.run_processes(tasks, jobs)
         else:
             outcomes = executors.run_serial(tasks)

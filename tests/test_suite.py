@@ -181,6 +181,15 @@ def test_processes_give_the_same_runs_csv(tiny, tmp_path):
     assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
 
 
+def test_batch_size_does_not_change_runs_csv(tiny, tmp_path):
+    """Runs of a cell are simulated in lockstep batches; one at a time gives the same bytes."""
+    suite, serial = tiny
+    for batch in ("1", "2"):
+        out = tmp_path / f"batch{batch}"
+        assert main(["run", str(suite), "--out", str(out), "--batch", batch]) == 0
+        assert without_time(read_rows(out / "runs.csv")) == without_time(read_rows(serial / "runs.csv"))
+
+
 def test_dask_local_cluster_gives_the_same_runs_csv(tiny, tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     suite, serial = tiny
@@ -341,6 +350,7 @@ def test_bad_suite_is_one_line_status_2_nothing_written(case, tmp_path, capsys):
     (["--planners", "lattice-nope"], "--planners"),
     (["--seeds", "3:1"], "empty seed range"),
     (["--steps", "0"], "--steps"),
+    (["--batch", "0"], "--batch"),
 ])
 def test_bad_run_arguments(tiny, argv, words, tmp_path, capsys):
     suite, _ = tiny
