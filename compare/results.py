@@ -75,19 +75,25 @@ def csv_text(rows: list[dict]) -> str:
 
 def _field(value) -> str:
     """One CSV field as ``csv_text`` writes it: floats by ``repr``, text quoted where needed."""
-    text = repr(value) if isinstance(value, float) else str(value)
+    text = repr(float(value)) if isinstance(value, (float, np.floating)) else str(value)
     if "," in text or '"' in text or "\n" in text or "\r" in text:
         return '"' + text.replace('"', '""') + '"'
     return text
 
 
 def _column_text(values: list) -> list[str]:
+    """``_field`` of each value, with the common cases (one value, floats, ints) fast."""
     first = values[0]
-    if all(v is first for v in values):  # a constant column: formatted once
+    if values.count(first) == len(values):  # a constant column: formatted once
         return [_field(first)] * len(values)
-    if all(type(v) is float for v in values[:-1]):  # repr never needs quotes
-        return [repr(v) for v in values[:-1]] + [_field(values[-1])]
-    return [_field(v) for v in values]
+    body, last = values[:-1], values[-1]  # the plan columns end with an empty field
+    kinds = set(map(type, body))
+    if kinds == {float}:  # repr of a float never needs quotes
+        return list(map(float.__repr__, body)) + [_field(last)]
+    if kinds == {int}:
+        return list(map(int.__repr__, body)) + [_field(last)]
+    cache = {}  # statuses: a few distinct strings
+    return [cache[v] if v in cache else cache.setdefault(v, _field(v)) for v in values]
 
 
 def runs_csv_text(runs, horizon: int | None = None) -> str:

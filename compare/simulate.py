@@ -12,6 +12,7 @@ from models import EKF, Belief, CostModel
 from models.bearings import bearings
 from models.bounds import geometry_bound, posterior_crlb
 from models.covariance import measurement_model
+from models.ekf import wrap_read_only
 from models.motion import propagate, sample_process_noise, transition_matrix
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
@@ -133,12 +134,12 @@ class _Lockstep:
         self.out = {name: np.zeros((S,) + shape) for name, shape in [
             ("positions", (K + 1, n, 2)), ("headings", (K + 1, n)), ("truth", (K + 1, 4)),
             ("estimate", (K + 1, 4)), ("covariance", (K + 1, 4, 4)), ("prior_mean", (K + 1, 4)),
-            ("plan_time_s", (K,)), ("objective", (K,)),
         ]}
         self.flags = {name: np.zeros((S, K, n), dtype=bool)
                       for name in ("rotated", "clamped", "recovered", "violated")}
-        self.statuses = [[] for _ in range(S)]
-        self.diagnostics = [[] for _ in range(S)]
+        # per run, a list per step: what each plan said
+        self.plan_time_s, self.objective = [[] for _ in range(S)], [[] for _ in range(S)]
+        self.statuses, self.diagnostics = [[] for _ in range(S)], [[] for _ in range(S)]
 
     def record(self, k, x, positions, headings, prior, posterior):
         out = self.out
@@ -162,6 +163,8 @@ class _Lockstep:
             results.append(Run(
                 scenario.name, getattr(planner, "name", type(planner).__name__), seed,
                 statuses=self.statuses[i], diagnostics=self.diagnostics[i],
+                plan_time_s=np.array(self.plan_time_s[i], dtype=float),
+                objective=np.array(self.objective[i], dtype=float),
                 **{name: a[i] for name, a in out.items()}, **{name: f[i] for name, f in self.flags.items()},
                 crlb=crlb[i], bound=bound[i]))
         return results
@@ -181,26 +184,30 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     (recorded in ``failures``); the run's platforms then hold their headings
     and its results are dropped.
     """
+    shape = headings.shape[1:]
     wanted = np.array(headings)
     usable = np.ones(len(planners), dtype=bool)
-    for i, planner in enumerate(planners):
+    views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, positions, headings)
+    for i, (planner, x0, P0, x1, P1, p, h) in enumerate(views):
         if i in failures:
             continue
-        request = PlanRequest(k, Belief(prior.x[i], prior.P[i]), Belief(posterior.x[i], posterior.P[i]),
-                              positions[i], headings[i], scenario, cost)
+        request = wrap_read_only(PlanRequest, step=k, prior=wrap_read_only(Belief, x=x0, P=P0),
+                                 posterior=wrap_read_only(Belief, x=x1, P=P1), positions_m=p,
+                                 headings_rad=h, scenario=scenario, cost=cost)
         try:
             start = time.perf_counter()
             plan = planner.plan(request)
-            state.out["plan_time_s"][i, k] = time.perf_counter() - start
+            state.plan_time_s[i].append(time.perf_counter() - start)
         except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
-        usable[i] = np.shape(plan.headings_rad) == headings[i].shape
-        if usable[i]:
+        if getattr(plan.headings_rad, "shape", None) == shape or np.shape(plan.headings_rad) == shape:
             wanted[i] = plan.headings_rad
+        else:
+            usable[i] = False
         state.statuses[i].append(plan.status)
         state.diagnostics[i].append(plan.diagnostics)
-        state.out["objective"][i, k] = plan.objective
+        state.objective[i].append(plan.objective)
     usable &= np.isfinite(wanted).all(axis=-1)
     for i in np.flatnonzero(~usable):
         if i not in failures:
