@@ -52,21 +52,22 @@ def clear_arc(positions_m, center_m, d_min_m: float, step_m: float):
     return away, half
 
 
-def rotate_for_clearance(positions_m, headings_rad, center_m, d_min_m: float, step_m: float):
+def rotate_for_clearance(positions_m, headings_rad, center_m, d_min_m: float, step_m: float, arc=None):
     """Section 4.1: rotate each heading by the least angle that keeps ``p + u`` outside
     the ``d_min_m`` circle around ``center_m``.
 
     A heading whose next position lies outside the circle (or on it, up to
     ``CLEARANCE_RTOL``) is kept.  Otherwise it is turned onto the nearer of the
     two headings that land on the circle; if no reachable point is on or
-    outside it, the platform heads straight away from the centre.
+    outside it, the platform heads straight away from the centre.  ``arc`` is
+    ``clear_arc`` of these positions, or a callable giving it, if the caller has it.
     Returns ``(headings, rotated)``.
     """
     headings = np.array(headings_rad, dtype=float)
     inside = _next_distance(positions_m, headings, center_m, step_m) < d_min_m * (1.0 - CLEARANCE_RTOL)
     if not inside.any():
         return headings, inside
-    away, half = clear_arc(positions_m, center_m, d_min_m, step_m)
+    away, half = _arc(arc, positions_m, center_m, d_min_m, step_m)
     plus, minus = away + half, away - half
     nearer = np.where(np.abs(wrap_angle(plus - headings)) <= np.abs(wrap_angle(minus - headings)),
                       plus, minus)
@@ -75,31 +76,42 @@ def rotate_for_clearance(positions_m, headings_rad, center_m, d_min_m: float, st
 
 
 def recover_clearance(positions_m, previous_rad, headings_rad, center_m, d_min_m: float,
-                      step_m: float, max_turn_rad: float):
+                      step_m: float, max_turn_rad: float, arc=None):
     """After the clamp: where a heading breaks clearance although some heading within
     the turn limit keeps it, take the clear, turn-feasible heading nearest to it.
 
     The paper's rotate-then-clamp can miss such a heading when the least
     rotation lies beyond the turn limit on one side and a clear heading lies
-    within it on the other.  Returns ``(headings, recovered)``.
+    within it on the other.  The candidates are the two ends of the clear arc
+    and the two turn limits; the first nearest of those both clear and
+    turn-feasible wins.  ``arc`` as in ``rotate_for_clearance``.
+    Returns ``(headings, recovered)``.
     """
     headings = np.array(headings_rad, dtype=float)
     breach = _next_distance(positions_m, headings, center_m, step_m) < d_min_m * (1.0 - CLEARANCE_RTOL)
     recovered = np.zeros_like(breach)
     if not breach.any():
         return headings, recovered
-    previous_rad = np.asarray(previous_rad, dtype=float)
-    away, half = clear_arc(positions_m, center_m, d_min_m, step_m)
-    for i in zip(*np.nonzero(breach & ~np.isnan(half))):
-        candidates = [away[i] + half[i], away[i] - half[i],
-                      previous_rad[i] + max_turn_rad, previous_rad[i] - max_turn_rad]
-        ok = [c for c in candidates
-              if abs(wrap_angle(c - previous_rad[i])) <= max_turn_rad * (1.0 + 1e-12)
-              and abs(wrap_angle(c - away[i])) <= half[i] * (1.0 + 1e-12)]
-        if ok:
-            headings[i] = wrap_angle(min(ok, key=lambda c: abs(wrap_angle(c - headings[i]))))
-            recovered[i] = True
+    away, half = _arc(arc, positions_m, center_m, d_min_m, step_m)
+    at = np.nonzero(breach & ~np.isnan(half))  # the breaches some heading avoids
+    away, half, previous = away[at][:, None], half[at][:, None], np.asarray(previous_rad, dtype=float)[at][:, None]
+    candidates = np.concatenate([away + half, away - half, previous + max_turn_rad, previous - max_turn_rad], axis=1)
+    ok = ((np.abs(wrap_angle(candidates - previous)) <= max_turn_rad * (1.0 + 1e-12))
+          & (np.abs(wrap_angle(candidates - away)) <= half * (1.0 + 1e-12)))
+    miss = np.where(ok, np.abs(wrap_angle(candidates - headings[at][:, None])), np.inf)
+    best = np.argmin(miss, axis=1)  # the first of equally near candidates
+    found = ok.any(axis=1)
+    chosen = wrap_angle(candidates[np.arange(len(best)), best])
+    where = tuple(a[found] for a in at)
+    headings[where] = chosen[found]
+    recovered[where] = True
     return headings, recovered
+
+
+def _arc(arc, positions_m, center_m, d_min_m, step_m):
+    if arc is None:
+        return clear_arc(positions_m, center_m, d_min_m, step_m)
+    return arc() if callable(arc) else arc
 
 
 def clamp_turn(previous_rad, headings_rad, max_turn_rad: float):
@@ -137,10 +149,17 @@ def apply_safety(positions_m, previous_rad, headings_rad, center_m, scenario) ->
     step_m = scenario.speed_mps * scenario.dt_s
     center_m = np.asarray(center_m, dtype=float)[..., None, :]  # against every platform
     d_min, max_turn = scenario.d_min_m, scenario.max_turn_rad
-    headings, rotated = rotate_for_clearance(positions_m, headings_rad, center_m, d_min, step_m)
+    arcs = []  # clear_arc, computed once if a heading needs it
+
+    def arc():
+        if not arcs:
+            arcs.append(clear_arc(positions_m, center_m, d_min, step_m))
+        return arcs[0]
+
+    headings, rotated = rotate_for_clearance(positions_m, headings_rad, center_m, d_min, step_m, arc)
     headings, clamped = clamp_turn(previous_rad, headings, max_turn)
     headings, recovered = recover_clearance(positions_m, previous_rad, headings, center_m, d_min,
-                                            step_m, max_turn)
+                                            step_m, max_turn, arc)
     clearance = _next_distance(positions_m, headings, center_m, step_m)
     violated = clearance < d_min * (1.0 - CLEARANCE_RTOL)
     return SafetyResult(headings, rotated, clamped, recovered, violated, clearance)
