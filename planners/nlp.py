@@ -163,7 +163,18 @@ class _Problem:
         with _quiet_stdout():
             self.solver = ca.nlpsol("aoa_nlp", self._plugin(options), nlp, self._solver_options(options))
         self.solved_once = False
-        self.positions = ca.Function("positions", [psi, p0], [ca.horzcat(*[ca.horzcat(sx, sy) for sx, sy in steps])])
+        self.step_m = step_m
+
+        # --- one call per solve: the inputs stacked in one vector, the outputs in another, the
+        # bounds inside (each array that crosses from NumPy into CasADi costs some 30 us; the
+        # eight of a plain solver call were a fifth of a real-time iteration)
+        n_p = params.shape[0]
+        stacked = ca.MX.sym("stacked", 2 * self.n_x + n_p + self.n_g)
+        cut = np.cumsum([0, self.n_x, n_p, self.n_x, self.n_g])
+        x0_, p_, lam_x0_, lam_g0_ = (stacked[cut[i]:cut[i + 1]] for i in range(4))
+        sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                          ubg=self.ubg)
+        self.solve = ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"], sol["lam_g"])])
         self.objective = ca.Function("objective", [variables, params], [objective])
         self.tracking = ca.Function("tracking", [psi, params], [tracking])
 
@@ -231,11 +242,10 @@ class NLPPlanner(Planner):
         quiet = _quiet_stdout() if not problem.solved_once else contextlib.nullcontext()
         try:
             with quiet:
-                sol = problem.solver(x0=x0, p=params, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg,
-                                     ubg=problem.ubg, lam_x0=lam_x, lam_g0=lam_g)
+                out = problem.solve(np.concatenate([x0, params, lam_x, lam_g])).full().ravel()
             problem.solved_once = True
-            stats = problem.solver.stats()
-            x = np.asarray(sol["x"]).ravel()
+            stats = problem.solve.stats()
+            x, f = out[:problem.n_x], out[problem.n_x]
             status = self._status(stats, x)
         except RuntimeError as exc:  # CasADi raises on NaN/Inf in evaluation
             stats, x, status = {"return_status": f"error: {exc}"}, None, FALLBACK
@@ -244,11 +254,12 @@ class NLPPlanner(Planner):
             return self._fallback(request, start, stats, iterations)
         H, N = problem.H, problem.N
         psi = x[:H * N].reshape(H, N)
-        self._previous = (psi, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        self._previous = (psi, out[problem.n_x + 1:2 * problem.n_x + 1], out[2 * problem.n_x + 1:])
         slack = x[H * N:]
-        positions = np.asarray(problem.positions(psi.ravel(), request.positions_m.ravel())).reshape(N, H, 2)
-        return Plan(wrap_angle(psi[0]), status, float(sol["f"]), positions.transpose(1, 0, 2), iterations,
-                    time.perf_counter() - start,
+        # p_{k+1..k+H} (H, N, 2): the dynamics of the problem, eq. 13
+        legs = problem.step_m * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+        positions = request.positions_m + np.cumsum(legs, axis=0)
+        return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > SLACK_USED),
                      "solver_status": stats.get("return_status", "")})
 

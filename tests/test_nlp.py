@@ -86,19 +86,19 @@ def test_a_failing_solver_falls_back_and_is_counted(paper_a, options):
     assert np.isfinite(run.sq_err).all()
 
 
-def test_fallback_uses_the_shifted_previous_plan(paper_a, requests_a):
+def test_fallback_uses_the_shifted_previous_plan(paper_a, requests_a, monkeypatch):
     planner = make_planner("nlp", horizon=4)
     planner.reset(paper_a)
     first = planner.plan(requests_a[0])
     assert first.status == OK
-    planner._problem.solver = _failing_solver  # the next solve fails
+    monkeypatch.setattr(planner._problem, "solve", _failing_solver)  # the next solve fails (the problem is cached)
     second = planner.plan(requests_a[1])
     assert second.status == FALLBACK and second.diagnostics["fallback"] == "shifted previous plan"
     planned_second_heading = np.arctan2(*(first.planned_positions_m[1] - first.planned_positions_m[0]).T[::-1])
     np.testing.assert_allclose(wrap_angle(second.headings_rad - planned_second_heading), 0.0, atol=1e-9)
 
 
-def _failing_solver(**kwargs):
+def _failing_solver(*args, **kwargs):
     raise RuntimeError("forced failure")
 
 
