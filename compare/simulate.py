@@ -201,10 +201,7 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
         except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
-        if getattr(plan.headings_rad, "shape", None) == shape or np.shape(plan.headings_rad) == shape:
-            wanted[i] = plan.headings_rad
-        else:
-            usable[i] = False
+        usable[i] = _take(wanted, i, plan.headings_rad, shape)
         state.statuses[i].append(plan.status)
         state.diagnostics[i].append(plan.diagnostics)
         state.objective[i].append(plan.objective)
@@ -214,6 +211,17 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
             wanted[i] = headings[i]
             state.statuses[i][-1] = FAILED
     return wanted
+
+
+def _take(wanted, i, headings, shape) -> bool:
+    """``wanted[i] = headings`` if they are N numbers; whether they were."""
+    if getattr(headings, "shape", None) != shape and np.shape(headings) != shape:
+        return False
+    try:
+        wanted[i] = headings
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def simulate_batch(scenario, planners, seeds, steps: int | None = None,
@@ -229,6 +237,8 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
     planners, seeds = list(planners), [int(s) for s in seeds]
     if len(planners) != len(seeds):
         raise ValueError("simulate_batch: one planner per seed")
+    if not seeds:
+        return []
     K = scenario.steps if steps is None else int(steps)
     S = len(seeds)
     ekf, cost = EKF(scenario), CostModel(scenario)

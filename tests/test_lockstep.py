@@ -72,3 +72,29 @@ def test_column_wise_csv_is_the_csv_module_text():
     for horizon in (None, 5):
         rows = [row for run in runs for row in run_rows(run, horizon)]
         assert runs_csv_text(runs, horizon) == csv_text(rows)
+
+
+class _Fixed(Planner):
+    """Returns the same (unusable) headings at every step."""
+
+    name = "fixed"
+
+    def __init__(self, headings):
+        self.headings = headings
+
+    def plan(self, request):
+        from planners import Plan
+
+        return Plan(request.headings_rad if self.headings is None else self.headings)
+
+
+@pytest.mark.parametrize("headings", [np.full(3, np.nan), np.zeros(4), 0.5, ["a", "b", "c"]],
+                         ids=["nan", "wrong-shape", "scalar", "text"])
+def test_unusable_headings_keep_the_previous_ones_and_say_failed(headings):
+    scenario = load_scenario("paper-a")
+    batch = simulate_batch(scenario, [make_planner("greedy"), _Fixed(headings)], [0, 1], steps=10)
+    bad = batch[1]
+    assert bad.statuses == ["failed"] * 10
+    keep = simulate(scenario, _Fixed(None), seed=1, steps=10)  # a planner that keeps the headings
+    assert np.array_equal(bad.positions, keep.positions) and np.array_equal(bad.headings, keep.headings)
+    assert_same_run(batch[0], simulate(scenario, make_planner("greedy"), seed=0, steps=10))
