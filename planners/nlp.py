@@ -159,11 +159,16 @@ class _Problem:
 
         # --- solver
         variables = ca.vertcat(psi, slack, threat_slack)
-        nlp = {"x": variables, "p": params, "f": objective, "g": g}
-        with _quiet_stdout():
-            self.solver = ca.nlpsol("aoa_nlp", self._plugin(options), nlp, self._solver_options(options))
         self.solved_once = False
         self.step_m = step_m
+        self.objective = ca.Function("objective", [variables, params], [objective])
+        self.tracking = ca.Function("tracking", [psi, params], [tracking])
+        if options.solver == "sqp":
+            self.solve = _RealTimeIteration(variables, psi, params, objective, g, self, options.max_iter or 1)
+            return
+        nlp = {"x": variables, "p": params, "f": objective, "g": g}
+        with _quiet_stdout():
+            self.solver = ca.nlpsol("aoa_nlp", "ipopt", nlp, self._solver_options(options))
 
         # --- one call per solve: the inputs stacked in one vector, the outputs in another, the
         # bounds inside (each array that crosses from NumPy into CasADi costs some 30 us; the
@@ -175,33 +180,98 @@ class _Problem:
         sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
                           ubg=self.ubg)
         self.solve = ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"], sol["lam_g"])])
-        self.objective = ca.Function("objective", [variables, params], [objective])
-        self.tracking = ca.Function("tracking", [psi, params], [tracking])
-
-    @staticmethod
-    def _plugin(options: NLPOptions) -> str:
-        return "ipopt" if options.solver == "ipopt" else "sqpmethod"
 
     @staticmethod
     def _solver_options(options: NLPOptions) -> dict:
-        common = {"print_time": False, "error_on_fail": False}
-        if options.solver == "ipopt":
-            cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
-            return {**common, "ipopt": {
-                **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
-                "tol": 1e-6, "acceptable_tol": 1e-4,
-                "mu_strategy": "adaptive", "mu_init": 1e-4,
-                # a warm start from the shifted plan, primal and dual, pushed as little as possible
-                "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-                "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
-            }}
-        # qpOASES: 2.4 ms a step at N = 3, H = 10 here, against 20 ms for qrqp and 4 ms for OSQP
-        # (which solves too loosely for the clearance rows)
-        # sqpmethod takes no time cap: its iteration count (1 for a real-time iteration) bounds it
-        return {**common, "qpsol": "qpoases", "max_iter": options.max_iter or 1,
-                "print_header": False, "print_iteration": False, "print_status": False,
-                "convexify_strategy": "regularize",
-                "qpsol_options": {"printLevel": "none", "error_on_fail": False}}
+        cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
+        return {"print_time": False, "error_on_fail": False, "calc_lam_p": False, "ipopt": {
+            **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
+            "tol": 1e-6, "acceptable_tol": 1e-4,
+            "mu_strategy": "adaptive", "mu_init": 1e-4,
+            # a warm start from the shifted plan, primal and dual, pushed as little as possible
+            "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+            "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
+        }}
+
+
+class _RealTimeIteration:
+    """``max_iter`` full SQP steps from the warm start (one: a real-time iteration), each
+    a QP (qpOASES) with the exact Hessian of the Lagrangian made positive definite by
+    reflecting its eigenvalues, ``|lambda|`` floored at ``EIGEN_FLOOR`` of the largest.
+
+    Called like the IPOPT problem's ``solve``: one stacked vector
+    ``[x0, p, lam_x0, lam_g0]`` in, ``[x, f, lam_x, lam_g]`` out, ``stats()`` after.
+    CasADi's sqpmethod convexifies either by a Gershgorin shift of the whole Hessian
+    (``regularize``: steps so short that one iteration hardly moves the plan) or by an
+    eigen-decomposition of its own (``eigen-reflect``: ~50 ms a step here); NumPy's
+    ``eigh`` of the heading block takes some 50 us.
+    """
+
+    EIGEN_FLOOR = 1e-6
+    QP_SOLVER, QP_OPTIONS = "qpoases", {"printLevel": "none"}
+
+    def __init__(self, variables, psi, params, objective, g, problem, max_iter: int):
+        import casadi as ca
+
+        self.max_iter, self.problem = max_iter, problem
+        n_x, n_g, n_psi, n_p = problem.n_x, problem.n_g, psi.shape[0], params.shape[0]
+        self.n_x, self.n_g, self.n_psi, self.n_p = n_x, n_g, n_psi, n_p
+        # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (heading block)
+        lam_g = ca.SX.sym("lam_g", n_g)
+        jac = ca.jacobian(g, variables)
+        hess = ca.hessian(objective + ca.dot(lam_g, g), psi)[0]  # the slacks enter linearly
+        self.evaluate = ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
+            objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
+            ca.vec(ca.densify(hess)))])
+        self.value = ca.Function("rti_objective", [ca.vertcat(variables, params)], [objective])
+        self.n_jac = jac.nnz()
+        # --- the QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x
+        n_slack = n_x - n_psi
+        h_sp = ca.diagcat(ca.Sparsity.dense(n_psi, n_psi), ca.Sparsity.diag(n_slack))
+        with _quiet_stdout():
+            qp = ca.conic("aoa_rti_qp", self.QP_SOLVER, {"h": h_sp, "a": jac.sparsity()},
+                          {**self.QP_OPTIONS, "error_on_fail": False})
+        sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g]
+        stacked = ca.MX.sym("qp_data", sum(sizes))
+        cut = np.cumsum([0, *sizes])
+        h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0 = (stacked[cut[i]:cut[i + 1]] for i in range(len(sizes)))
+        sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(jac.sparsity(), a), lba=lba, uba=uba, lbx=lbx, ubx=ubx,
+                 x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
+        self.qp = ca.Function("rti_qp", [stacked], [ca.vertcat(sol["x"], sol["lam_x"], sol["lam_a"])])
+        self.slack_curvature = np.full(n_slack, self.EIGEN_FLOOR)
+        self._stats = {}
+
+    def stats(self) -> dict:
+        return self._stats
+
+    def __call__(self, stacked: np.ndarray):
+        n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
+        problem = self.problem
+        x, p = stacked[:n_x].copy(), stacked[n_x:n_x + n_p]
+        lam_x, lam_g = stacked[n_x + n_p:2 * n_x + n_p], stacked[2 * n_x + n_p:]
+        self._stats = {"iter_count": 0, "return_status": "Maximum_Iterations_Exceeded"}
+        for _ in range(self.max_iter):
+            d = self.evaluate(np.concatenate([x, p, lam_g])).full().ravel()
+            if not np.all(np.isfinite(d)):
+                self._stats["return_status"] = "Invalid_Number_Detected"
+                break
+            cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])
+            grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
+            w, V = np.linalg.eigh(hess.reshape(n_psi, n_psi))
+            w = np.maximum(np.abs(w), self.EIGEN_FLOOR * max(np.abs(w).max(), 1.0))  # eigen-reflect
+            h = (V * w) @ V.T
+            qp = self.qp(np.concatenate([h.ravel(order="F"), self.slack_curvature, grad, jac, problem.lbg - g,
+                                         problem.ubg - g, problem.lbx - x, problem.ubx - x, lam_x, lam_g]))
+            qp_stats = self.qp.stats()
+            if not qp_stats.get("success", False):
+                self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
+                break
+            out = qp.full().ravel()
+            x = x + out[:n_x]
+            lam_x, lam_g = out[n_x:2 * n_x], out[2 * n_x:]
+            self._stats["iter_count"] += 1
+        f = float(self.value(np.concatenate([x, p])))
+        return np.concatenate([x, [f], lam_x, lam_g])
 
 
 class NLPPlanner(Planner):
@@ -242,7 +312,7 @@ class NLPPlanner(Planner):
         quiet = _quiet_stdout() if not problem.solved_once else contextlib.nullcontext()
         try:
             with quiet:
-                out = problem.solve(np.concatenate([x0, params, lam_x, lam_g])).full().ravel()
+                out = np.asarray(problem.solve(np.concatenate([x0, params, lam_x, lam_g]))).ravel()
             problem.solved_once = True
             stats = problem.solve.stats()
             x, f = out[:problem.n_x], out[problem.n_x]
