@@ -13,7 +13,10 @@ and of the right shape, a known status, speed exact, turn rate within phi,
 clearance kept wherever the turn limit allows (a breach only where no
 turn-feasible heading keeps it, and then reported), the same answer for the
 same seed, and the request left untouched.  ``check_run`` checks the same
-invariants along a closed-loop run (from ``compare.simulate``).
+invariants along a closed-loop run (from ``compare.simulate``), and
+``check_lockstep`` that instances asked in turn (as suites run the seeds of a
+cell, ``compare.simulate.simulate_batch``) each make the run they make alone:
+instances must not share mutable state (a solver's hot start, say).
 Any failure raises ``AssertionError`` with what went wrong.
 """
 
@@ -143,3 +146,20 @@ def check_run(run, scenario) -> None:
     assert not np.any(breach & ~run.violated), (
         f"{run.planner_name} on {scenario.name}: an unreported clearance breach at steps "
         f"{np.flatnonzero((breach & ~run.violated).any(axis=1)).tolist()}")
+
+
+def check_lockstep(factory: str | Callable[[], Planner], scenario="paper-c", seeds=(3, 4, 3),
+                   steps: int = 30) -> None:
+    """Runs of fresh instances in lockstep equal the runs each instance makes alone,
+    to the bit (the same seed twice included)."""
+    from compare.simulate import simulate, simulate_batch
+
+    scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    batch = simulate_batch(scenario, [_fresh(factory) for _ in seeds], seeds, steps=steps)
+    for run, seed in zip(batch, seeds):
+        assert not isinstance(run, Exception) and hasattr(run, "positions"), f"seed {seed}: {run}"
+        alone = simulate(scenario, _fresh(factory), seed=seed, steps=steps)
+        for name in ("positions", "estimate", "objective"):
+            assert np.array_equal(getattr(run, name), getattr(alone, name), equal_nan=True), (
+                f"{run.planner_name} on {scenario.name}, seed {seed}: {name} differs between the run in "
+                "lockstep with other instances and the run alone (do instances share state?)")

@@ -5,7 +5,7 @@ import pytest
 from compare import simulate
 from models import load_scenario
 from planners import make_planner, planner_names
-from planners.testing import check_planner, check_run
+from planners.testing import check_lockstep, check_planner, check_run
 
 
 @pytest.fixture(params=planner_names())
@@ -22,6 +22,10 @@ def test_contract_along_a_closed_loop_run(planner_name, scenario_name):
     scenario = load_scenario(scenario_name)
     run = simulate(scenario, make_planner(planner_name), seed=3, steps=120)
     check_run(run, scenario)
+
+
+def test_instances_in_lockstep_make_their_runs_alone(planner_name):
+    check_lockstep(planner_name)
 
 
 def test_same_seed_same_run(planner_name):
