@@ -45,6 +45,29 @@ def _quiet_stdout():
         os.close(saved)
 
 
+class _InPlace:
+    """A CasADi Function of one vector to one vector, evaluated on NumPy arrays in place
+    (``Function.buffer``).  A plain call converts every array it is handed or returns,
+    some 0.1-0.2 ms for a thousand entries: a tenth of a real-time iteration."""
+
+    def __init__(self, function):
+        self.function = function
+        self.arg, self.res = np.zeros(function.nnz_in(0)), np.zeros(function.nnz_out(0))
+        self._buffer, self._evaluate = function.buffer()
+        self._buffer.set_arg(0, memoryview(self.arg))
+        self._buffer.set_res(0, memoryview(self.res))
+
+    def __call__(self, arg: np.ndarray) -> np.ndarray:
+        self.arg[:] = arg
+        self._evaluate()
+        if self._buffer.ret():
+            raise RuntimeError(f"{self.function.name()}: evaluation failed")
+        return self.res.copy()
+
+    def stats(self) -> dict:
+        return self._buffer.stats()
+
+
 def inflated_clearance(d_min_m: float, step_m: float) -> float:
     """Radius whose waypoints keep the straight legs between them outside ``d_min_m``.
 
@@ -179,7 +202,8 @@ class _Problem:
         x0_, p_, lam_x0_, lam_g0_ = (stacked[cut[i]:cut[i + 1]] for i in range(4))
         sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
                           ubg=self.ubg)
-        self.solve = ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"], sol["lam_g"])])
+        self.solve = _InPlace(ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"],
+                                                                           sol["lam_g"])]))
 
     @staticmethod
     def _solver_options(options: NLPOptions) -> dict:
@@ -220,10 +244,10 @@ class _RealTimeIteration:
         lam_g = ca.SX.sym("lam_g", n_g)
         jac = ca.jacobian(g, variables)
         hess = ca.hessian(objective + ca.dot(lam_g, g), psi)[0]  # the slacks enter linearly
-        self.evaluate = ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
+        self.evaluate = _InPlace(ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
             objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
-            ca.vec(ca.densify(hess)))])
-        self.value = ca.Function("rti_objective", [ca.vertcat(variables, params)], [objective])
+            ca.vec(ca.densify(hess)))]))
+        value = ca.Function("rti_objective", [variables, params], [objective])
         self.n_jac = jac.nnz()
         # --- the QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x
         n_slack = n_x - n_psi
@@ -231,13 +255,15 @@ class _RealTimeIteration:
         with _quiet_stdout():
             qp = ca.conic("aoa_rti_qp", self.QP_SOLVER, {"h": h_sp, "a": jac.sparsity()},
                           {**self.QP_OPTIONS, "error_on_fail": False})
-        sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g]
+        # one call: QP data and (x, p) in; step, multipliers and the objective after the step out
+        sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
         stacked = ca.MX.sym("qp_data", sum(sizes))
         cut = np.cumsum([0, *sizes])
-        h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0 = (stacked[cut[i]:cut[i + 1]] for i in range(len(sizes)))
+        h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]] for i in range(len(sizes)))
         sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(jac.sparsity(), a), lba=lba, uba=uba, lbx=lbx, ubx=ubx,
                  x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
-        self.qp = ca.Function("rti_qp", [stacked], [ca.vertcat(sol["x"], sol["lam_x"], sol["lam_a"])])
+        self.qp = _InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(sol["x"], sol["lam_x"], sol["lam_a"],
+                                                                        value(x + sol["x"], p))]))
         self.slack_curvature = np.full(n_slack, self.EIGEN_FLOOR)
         self._stats = {}
 
@@ -250,27 +276,31 @@ class _RealTimeIteration:
         x, p = stacked[:n_x].copy(), stacked[n_x:n_x + n_p]
         lam_x, lam_g = stacked[n_x + n_p:2 * n_x + n_p], stacked[2 * n_x + n_p:]
         self._stats = {"iter_count": 0, "return_status": "Maximum_Iterations_Exceeded"}
+        f = np.nan
         for _ in range(self.max_iter):
-            d = self.evaluate(np.concatenate([x, p, lam_g])).full().ravel()
+            d = self.evaluate(np.concatenate([x, p, lam_g]))
             if not np.all(np.isfinite(d)):
                 self._stats["return_status"] = "Invalid_Number_Detected"
                 break
             cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
-            w, V = np.linalg.eigh(hess.reshape(n_psi, n_psi))
-            w = np.maximum(np.abs(w), self.EIGEN_FLOOR * max(np.abs(w).max(), 1.0))  # eigen-reflect
-            h = (V * w) @ V.T
+            h = hess.reshape(n_psi, n_psi)
+            try:  # every eigenvalue above the floor (about two steps in three): reflecting changes nothing
+                np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(n_psi))
+            except np.linalg.LinAlgError:
+                w, V = np.linalg.eigh(h)
+                w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
+                h = (V * w) @ V.T
             qp = self.qp(np.concatenate([h.ravel(order="F"), self.slack_curvature, grad, jac, problem.lbg - g,
-                                         problem.ubg - g, problem.lbx - x, problem.ubx - x, lam_x, lam_g]))
+                                         problem.ubg - g, problem.lbx - x, problem.ubx - x, lam_x, lam_g, x, p]))
             qp_stats = self.qp.stats()
             if not qp_stats.get("success", False):
                 self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
                 break
-            out = qp.full().ravel()
+            out = qp
             x = x + out[:n_x]
-            lam_x, lam_g = out[n_x:2 * n_x], out[2 * n_x:]
+            lam_x, lam_g, f = out[n_x:2 * n_x], out[2 * n_x:-1], out[-1]
             self._stats["iter_count"] += 1
-        f = float(self.value(np.concatenate([x, p])))
         return np.concatenate([x, [f], lam_x, lam_g])
 
 
@@ -312,7 +342,7 @@ class NLPPlanner(Planner):
         quiet = _quiet_stdout() if not problem.solved_once else contextlib.nullcontext()
         try:
             with quiet:
-                out = np.asarray(problem.solve(np.concatenate([x0, params, lam_x, lam_g]))).ravel()
+                out = problem.solve(np.concatenate([x0, params, lam_x, lam_g]))
             problem.solved_once = True
             stats = problem.solve.stats()
             x, f = out[:problem.n_x], out[problem.n_x]
