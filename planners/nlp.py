@@ -28,6 +28,9 @@ RTI_STATUS = {"Maximum_Iterations_Exceeded": OK}  # a real-time iteration stops 
 # The problem's turn and clearance limits sit this far (relative) inside the shared
 # safety layer's, so that a solution to the solver's tolerance never needs its help.
 CONSTRAINT_MARGIN = 1e-6
+# A real-time iteration meets the clearance only to first order (one linearisation per step):
+# its clearance radius sits this much further out, so the second-order error stays outside d_min.
+RTI_CLEARANCE_MARGIN = 1e-3
 SLACK_USED = 1e-6  # a clearance slack above this (relative to d_min^2) counts as used
 
 
@@ -84,8 +87,9 @@ class NLPOptions:
     horizon: int = 5  # headings planned ahead, H
     objective: str = "mse"  # "mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)
     stage: str = "sum"  # "sum" over the horizon or "terminal" (last step only)
-    solver: str = "ipopt"  # "ipopt", or "sqp" (CasADi sqpmethod + qpOASES: real-time iterations)
+    solver: str = "ipopt"  # "ipopt", or "sqp" (real-time iterations: exact Hessian, convexified, qpOASES)
     max_iter: int | None = None  # default 100 for ipopt, 1 (one real-time iteration) for sqp
+    jit: bool = False  # compile the problem's functions to C (needs a C compiler; tens of seconds at H = 10)
     max_time_s: float | None = None  # IPOPT's wall-time cap of one solve; off by default: a time
     # cap makes a run depend on the machine's load, and a seed must fix a run exactly
     inflate_clearance: bool = False  # keep the legs between waypoints outside d_min too
@@ -102,10 +106,20 @@ class NLPOptions:
              f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
             (self.max_time_s is None or self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
             (self.slack_weight > 0, f"slack_weight must be positive, got {self.slack_weight!r}"),
+            (isinstance(self.jit, bool), f"jit must be true or false, got {self.jit!r}"),
         ]
         for ok, message in checks:
             if not ok:
                 raise InputError(f"planner nlp: {message}")
+
+
+def _jit_options(options: NLPOptions) -> dict:
+    """CasADi's just-in-time compilation through the system's C compiler, at -O1 (the exact
+    Hessian at N = 3, H = 10: -O1 compiles in ~35 s and runs 2.7x faster than CasADi's
+    virtual machine; -O0 compiles in ~12 s and gains 15%; -O2 takes ~190 s)."""
+    if not options.jit:
+        return {}
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
 class _Problem:
@@ -159,7 +173,10 @@ class _Problem:
         previous = ca.vertcat(psi_prev, psi[:-N]) if H > 1 else psi_prev
         turn = psi - previous
         d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
-        d_min *= 1.0 + CONSTRAINT_MARGIN
+        margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
+        d_min *= 1.0 + margin
+        # a slack above this (relative to the radius squared) enters the true circle
+        self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
         clearance, keep_out = [], []
         x = x_post
         for j, (sx, sy) in enumerate(steps):
@@ -168,7 +185,7 @@ class _Problem:
             clearance.append(d2 / d_min**2 - 1.0 + slack[j * N:(j + 1) * N])
             for t, threat in enumerate(scenario.threats if K else ()):
                 c = threat.center_m
-                t2 = ((sx - c[0]) ** 2 + (sy - c[1]) ** 2) / threat.kappa_m2
+                t2 = ((sx - c[0]) ** 2 + (sy - c[1]) ** 2) / (threat.kappa_m2 * (1.0 + margin) ** 2)
                 base = (j * K + t) * N
                 keep_out.append(t2 - 1.0 + threat_slack[base:base + N])
         g = ca.vertcat(turn, *clearance, *keep_out)
@@ -187,7 +204,8 @@ class _Problem:
         self.objective = ca.Function("objective", [variables, params], [objective])
         self.tracking = ca.Function("tracking", [psi, params], [tracking])
         if options.solver == "sqp":
-            self.solve = _RealTimeIteration(variables, psi, params, objective, g, self, options.max_iter or 1)
+            self.solve = _RealTimeIteration(variables, psi, params, objective, g, self, options.max_iter or 1,
+                                            _jit_options(options))
             return
         nlp = {"x": variables, "p": params, "f": objective, "g": g}
         with _quiet_stdout():
@@ -208,13 +226,16 @@ class _Problem:
     @staticmethod
     def _solver_options(options: NLPOptions) -> dict:
         cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
-        return {"print_time": False, "error_on_fail": False, "calc_lam_p": False, "ipopt": {
+        return {**_jit_options(options), "print_time": False, "error_on_fail": False, "calc_lam_p": False, "ipopt": {
             **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
             "tol": 1e-6, "acceptable_tol": 1e-4,
             "mu_strategy": "adaptive", "mu_init": 1e-4,
             # a warm start from the shifted plan, primal and dual, pushed as little as possible
             "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
             "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
+            # a KKT system of some 100 rows: MUMPS's scaling and ordering analyses cost more than
+            # they save (N = 3, H = 10: median 6.1 ms against 6.8; the same iterates and objectives)
+            "mumps_permuting_scaling": 0, "mumps_scaling": 0, "mumps_pivot_order": 0,
         }}
 
 
@@ -232,9 +253,10 @@ class _RealTimeIteration:
     """
 
     EIGEN_FLOOR = 1e-6
+    STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125, 0.0)  # tried in this order; the last is the warm start itself
     QP_SOLVER, QP_OPTIONS = "qpoases", {"printLevel": "none"}
 
-    def __init__(self, variables, psi, params, objective, g, problem, max_iter: int):
+    def __init__(self, variables, psi, params, objective, g, problem, max_iter: int, jit: dict):
         import casadi as ca
 
         self.max_iter, self.problem = max_iter, problem
@@ -246,7 +268,7 @@ class _RealTimeIteration:
         hess = ca.hessian(objective + ca.dot(lam_g, g), psi)[0]  # the slacks enter linearly
         self.evaluate = _InPlace(ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
             objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
-            ca.vec(ca.densify(hess)))]))
+            ca.vec(ca.densify(hess)))], jit))
         value = ca.Function("rti_objective", [variables, params], [objective])
         self.n_jac = jac.nnz()
         # --- the QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x
@@ -262,8 +284,18 @@ class _RealTimeIteration:
         h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]] for i in range(len(sizes)))
         sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(jac.sparsity(), a), lba=lba, uba=uba, lbx=lbx, ubx=ubx,
                  x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
+        # the line search: the objective along the step at the trial lengths, each with the slacks
+        # the least their constraints need at those headings: the exact L1 merit function (the slack
+        # part of the problem is separable and linear, so this minimises over it exactly)
+        constraints = ca.Function("rti_constraints", [variables, params], [g[n_psi:]])
+        trials = []
+        for alpha in self.STEP_LENGTHS:
+            headings = x[:n_psi] + alpha * sol["x"][:n_psi]
+            slacks = ca.fmax(0, -constraints(ca.vertcat(headings, ca.MX.zeros(n_slack)), p))
+            trials += [value(ca.vertcat(headings, slacks), p), slacks]
         self.qp = _InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(sol["x"], sol["lam_x"], sol["lam_a"],
-                                                                        value(x + sol["x"], p))]))
+                                                                        *trials)]))
+        self.n_slack = n_slack
         self.slack_curvature = np.full(n_slack, self.EIGEN_FLOOR)
         self._stats = {}
 
@@ -297,10 +329,18 @@ class _RealTimeIteration:
             if not qp_stats.get("success", False):
                 self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
                 break
-            out = qp
-            x = x + out[:n_x]
-            lam_x, lam_g, f = out[n_x:2 * n_x], out[2 * n_x:-1], out[-1]
+            step, qp_lam_x, qp_lam_g = qp[:n_psi], qp[n_x:2 * n_x], qp[2 * n_x:2 * n_x + n_g]
+            trials = qp[2 * n_x + n_g:].reshape(len(self.STEP_LENGTHS), 1 + self.n_slack)
+            merit = trials[:, 0]
+            # the longest step that lowers the merit function, else the one that lowers it most
+            better = np.flatnonzero(merit[:-1] < merit[-1])
+            i = better[0] if better.size else int(np.argmin(merit))
+            alpha = self.STEP_LENGTHS[i]
+            x = np.concatenate([x[:n_psi] + alpha * step, trials[i, 1:]])
+            lam_x, lam_g = lam_x + alpha * (qp_lam_x - lam_x), lam_g + alpha * (qp_lam_g - lam_g)
+            f = merit[i]
             self._stats["iter_count"] += 1
+            self._stats["step_length"] = alpha
         return np.concatenate([x, [f], lam_x, lam_g])
 
 
@@ -360,7 +400,7 @@ class NLPPlanner(Planner):
         legs = problem.step_m * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
         positions = request.positions_m + np.cumsum(legs, axis=0)
         return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
-                    {"slack_used": bool(slack.size and slack.max() > SLACK_USED),
+                    {"slack_used": bool(slack.size and slack.max() > problem.slack_used),
                      "solver_status": stats.get("return_status", "")})
 
     # ------------------------------------------------------------ pieces
