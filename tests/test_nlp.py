@@ -2,6 +2,8 @@
 beats the greedy heading on its own objective, keeps its constraints in closed
 loop, and survives a failing solver."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -61,11 +63,12 @@ def test_horizon_1_never_worse_than_the_greedy_heading(paper_a, requests_a):
     assert compared >= 50
 
 
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
 @pytest.mark.parametrize("scenario_name", ["paper-a", "paper-c"])
 @pytest.mark.parametrize("horizon", [1, 5])
-def test_closed_loop_constraints(scenario_name, horizon):
+def test_closed_loop_constraints(scenario_name, horizon, solver):
     scenario = load_scenario(scenario_name)
-    run = simulate(scenario, make_planner("nlp", horizon=horizon), seed=0, steps=120)
+    run = simulate(scenario, make_planner("nlp", horizon=horizon, solver=solver), seed=0, steps=120)
     check_run(run, scenario)  # speed exact, turn rate within phi, every breach reported
     slack = np.array([d.get("slack_used", False) for d in run.diagnostics])
     ok = np.array([s == OK for s in run.statuses])
@@ -74,6 +77,57 @@ def test_closed_loop_constraints(scenario_name, horizon):
     intervened = (run.rotated | run.clamped | run.recovered).any(axis=1)
     assert not np.any(intervened & ok & ~slack)
     assert slack.mean() < 0.1  # slack is rare; the closing note reports how rare
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_sqp_iterated_reaches_the_ipopt_optimum(paper_a, requests_a, horizon):
+    """Iterated to convergence, the real-time iteration's QP data (gradient, Jacobian,
+    convexified Hessian, line search) lead to IPOPT's optimum: the same objective at both
+    plans (slacks zero), on the steps before the platforms reach the clearance circle (where
+    the sqp's circle sits 0.1% further out) and after the cold start."""
+    ipopt, sqp = make_planner("nlp", horizon=horizon), make_planner("nlp", horizon=horizon, solver="sqp", max_iter=30)
+    ipopt.reset(paper_a)
+    sqp.reset(paper_a)
+    objective, gaps = ipopt._problem.objective, []
+    for i, request in enumerate(requests_a[:70]):
+        a, b = ipopt.plan(request), sqp.plan(request)
+        assert a.status == OK and b.status == OK
+        if i % 5 or i == 0:
+            continue
+        params, slacks = ipopt._parameters(request), np.zeros(ipopt._problem.n_x - horizon * paper_a.n_platforms)
+        at_ipopt = float(objective(np.concatenate([ipopt._previous[0].ravel(), slacks]), params))
+        at_sqp = float(objective(np.concatenate([sqp._previous[0].ravel(), slacks]), params))
+        gaps.append((at_sqp - at_ipopt) / abs(at_ipopt))
+    assert np.max(np.abs(gaps)) < 1e-7
+
+
+def test_one_real_time_iteration_keeps_near_the_optimum_in_closed_loop(paper_a):
+    """On the requests of its own closed loop (warm start consistent with the platforms),
+    one iteration a step stays within 0.1% of IPOPT's objective at the median step."""
+    from compare.bench import _Recorder
+
+    recorder = _Recorder(make_planner("nlp", horizon=5, solver="sqp"))
+    plans = []
+    recorder.plan = lambda request: plans.append(recorder.planner.plan(request)) or recorder.requests.append(
+        request) or plans[-1]
+    simulate(paper_a, recorder, seed=0, steps=80)
+    ipopt = make_planner("nlp", horizon=5)
+    ipopt.reset(paper_a)
+    converged = np.array([ipopt.plan(request).objective for request in recorder.requests])
+    rti = np.array([plan.objective for plan in plans])
+    assert all(plan.status == OK for plan in plans)
+    assert np.median((rti - converged) / np.abs(converged)) < 1e-3
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs a C compiler")
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_jit_gives_the_same_plans(paper_a, requests_a, solver):
+    plain, compiled = make_planner("nlp", horizon=1, solver=solver), make_planner("nlp", horizon=1, solver=solver, jit=True)
+    plain.reset(paper_a)
+    compiled.reset(paper_a)
+    for request in requests_a[:10]:
+        a, b = plain.plan(request), compiled.plan(request)
+        np.testing.assert_allclose(wrap_angle(a.headings_rad - b.headings_rad), 0.0, atol=1e-8)
 
 
 @pytest.mark.parametrize("options", [{"max_iter": 1}, {"max_time_s": 1e-7}])
@@ -121,7 +175,8 @@ def test_inflated_clearance_keeps_the_legs_outside(paper_a):
     assert np.linalg.norm((a + b) / 2) == pytest.approx(paper_a.d_min_m)
 
 
-@pytest.mark.parametrize("bad", [{"horizon": 0}, {"objective": "fisher"}, {"stage": "mean"}, {"solver": "snopt"}])
+@pytest.mark.parametrize("bad", [{"horizon": 0}, {"objective": "fisher"}, {"stage": "mean"}, {"solver": "snopt"},
+                                 {"jit": "yes"}])
 def test_bad_options(bad):
     from models import InputError
 
