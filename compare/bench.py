@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -85,11 +86,15 @@ def time_sequence(planner, requests):
     return times, statuses
 
 
-def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"), steps: int = 100) -> list[dict]:
+def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"), steps: int = 100,
+              **options) -> list[dict]:
     """Print and return NLP solve times (median, p95, max) per solver, N and H, on
-    the requests of a greedy closed-loop run of paper-a variants, with the build time."""
-    print(f"nlp: one solve per step on {steps} replayed requests of paper-a variants (in order, warm-started)")
-    print("solver     N    H   median (ms)   p95 (ms)   max (ms)   build (s)   fallbacks")
+    the requests of a greedy closed-loop run of paper-a variants, with the build time
+    and the machine's 1-minute load average after each row (timings on a loaded
+    machine are not comparable).  ``options`` go to every planner (e.g. ``jit=True``)."""
+    print(f"nlp: one solve per step on {steps} replayed requests of paper-a variants (in order, warm-started)"
+          + "".join(f", {k}={v}" for k, v in options.items()))
+    print("solver     N    H   median (ms)   p95 (ms)   max (ms)   build (s)   fallbacks   load")
     results = []
     for n in counts:
         scenario = bench_scenario(n)
@@ -97,18 +102,56 @@ def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"
         for solver in solvers:
             for horizon in horizons:
                 start = time.perf_counter()
-                planner = make_planner("nlp", horizon=horizon, solver=solver)
+                planner = make_planner("nlp", horizon=horizon, solver=solver, **options)
                 planner.reset(scenario)
                 build = time.perf_counter() - start
                 t, statuses = time_sequence(planner, requests)
                 t = t * 1e3
                 row = {"solver": solver, "N": n, "H": horizon, "median_ms": float(np.median(t)),
                        "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max()), "build_s": build,
-                       "fallbacks": statuses.count("fallback")}
+                       "fallbacks": statuses.count("fallback"), "load": os.getloadavg()[0]}
                 results.append(row)
                 print(f"{solver:8s} {n:3d} {horizon:4d}   {row['median_ms']:11.2f}   {row['p95_ms']:8.2f}"
-                      f"   {row['max_ms']:8.2f}   {build:9.2f}   {row['fallbacks']:9d}")
+                      f"   {row['max_ms']:8.2f}   {build:9.2f}   {row['fallbacks']:9d}   {row['load']:4.2f}")
     return results
+
+
+def bench_nlp_mse(scenarios=("paper-a",), horizons=(1, 5, 10), solvers=("ipopt", "sqp"), seeds: int = 50,
+                  at_steps=(50, 100, 200), baseline: str = "greedy") -> dict:
+    """Closed-loop empirical MSE (m^2, mean of sq_err over seeds 0..seeds-1, +- its
+    standard error) at ``at_steps`` for the baseline and the NLP per horizon and solver,
+    then, per horizon, the paired difference of each solver to the first (the same seeds:
+    the same truth and noise) with its 95% Student-t interval and the seed-to-seed
+    standard deviation of the first solver's squared error beside it."""
+    from scipy import special
+
+    at = tuple(at_steps)
+    t95 = float(special.stdtrit(seeds - 1, 0.975))
+    out = {}
+    for name in scenarios:
+        scenario = load_scenario(name)
+        print(f"{name}: empirical MSE (m^2) +- its standard error over seeds 0..{seeds - 1}, "
+              f"at steps {', '.join(map(str, at))}")
+        configs = [(baseline, {})] + [("nlp", {"horizon": h, "solver": s}) for h in horizons for s in solvers]
+        results = {}
+        for planner, options in configs:
+            label = planner + "".join(f" {k}={v}" for k, v in options.items())
+            result = results[label] = _closed_loop_mse(planner, options, scenario, range(seeds), at)
+            e, pt = result["sq_err"], result["plan_time_s"] * 1e3
+            cells = "   ".join(f"k={k}: {m:8.2f} +- {s:6.2f}" for k, m, s in zip(
+                at, e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e))))
+            print(f"  {label:28s} {cells}   plan median {np.median(pt):6.2f} ms   statuses {result['statuses']}"
+                  f"   load {os.getloadavg()[0]:.2f}")
+        for h in horizons:
+            first = results[f"nlp horizon={h} solver={solvers[0]}"]["sq_err"]
+            for s in solvers[1:]:
+                diff = results[f"nlp horizon={h} solver={s}"]["sq_err"] - first
+                half = t95 * diff.std(axis=0, ddof=1) / np.sqrt(len(diff))
+                cells = "   ".join(f"k={k}: {m:+7.2f} [{m - w:+7.2f}, {m + w:+7.2f}] (sd {sd:7.2f})" for k, m, w, sd in zip(
+                    at, diff.mean(axis=0), half, first.std(axis=0, ddof=1)))
+                print(f"  H={h}: {s} minus {solvers[0]}, paired, 95% interval: {cells}")
+        out[name] = results
+    return out
 
 
 def _sequence_plans(planner, requests):
