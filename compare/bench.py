@@ -147,8 +147,9 @@ def bench_nlp_mse(scenarios=("paper-a",), horizons=(1, 5, 10), solvers=("ipopt",
             for s in solvers[1:]:
                 diff = results[f"nlp horizon={h} solver={s}"]["sq_err"] - first
                 half = t95 * diff.std(axis=0, ddof=1) / np.sqrt(len(diff))
-                cells = "   ".join(f"k={k}: {m:+7.2f} [{m - w:+7.2f}, {m + w:+7.2f}] (sd {sd:7.2f})" for k, m, w, sd in zip(
-                    at, diff.mean(axis=0), half, first.std(axis=0, ddof=1)))
+                cells = "   ".join(
+                    f"k={k}: {m:+7.2f} [{m - w:+7.2f}, {m + w:+7.2f}] (sd {sd:7.2f})"
+                    for k, m, w, sd in zip(at, diff.mean(axis=0), half, first.std(axis=0, ddof=1)))
                 print(f"  H={h}: {s} minus {solvers[0]}, paired, 95% interval: {cells}")
         out[name] = results
     return out

@@ -240,16 +240,25 @@ class _Problem:
 
 
 class _RealTimeIteration:
-    """``max_iter`` full SQP steps from the warm start (one: a real-time iteration), each
-    a QP (qpOASES) with the exact Hessian of the Lagrangian made positive definite by
-    reflecting its eigenvalues, ``|lambda|`` floored at ``EIGEN_FLOOR`` of the largest.
+    """``max_iter`` SQP steps from the warm start (one: a real-time iteration).  Each step:
 
-    Called like the IPOPT problem's ``solve``: one stacked vector
-    ``[x0, p, lam_x0, lam_g0]`` in, ``[x, f, lam_x, lam_g]`` out, ``stats()`` after.
-    CasADi's sqpmethod convexifies either by a Gershgorin shift of the whole Hessian
-    (``regularize``: steps so short that one iteration hardly moves the plan) or by an
-    eigen-decomposition of its own (``eigen-reflect``: ~50 ms a step here); NumPy's
-    ``eigh`` of the heading block takes some 50 us.
+    1. the objective, its gradient, the constraints, their Jacobian and the exact Hessian of
+       the Lagrangian (heading block; the slacks enter linearly) at the warm start;
+    2. that Hessian made positive definite by reflecting its eigenvalues (``|lambda|``,
+       floored at ``EIGEN_FLOOR``; the objective is scaled to about 1), skipped when a
+       Cholesky test finds every eigenvalue above the floor (two steps in three here);
+    3. the QP in the step (qpOASES), then a line search over ``STEP_LENGTHS`` on the exact
+       L1 merit function: the objective with the slacks the least their constraints need at
+       the trial headings (the slack part of the problem is separable and linear, so this
+       minimises over it exactly).
+
+    Called like the IPOPT problem's ``solve``: one stacked vector ``[x0, p, lam_x0, lam_g0]``
+    in, ``[x, f, lam_x, lam_g]`` out, ``stats()`` after.  It stands in for CasADi's
+    sqpmethod, which convexifies either by a Gershgorin shift of the whole Hessian
+    (``regularize``: steps so short that one iteration a step hardly moves the plan;
+    paper-a, H = 5, 20 seeds, MSE at k = 200: 23.5 m^2 against IPOPT's 11.6) or by an
+    eigen-decomposition of its own (``eigen-reflect``: right steps, but ~50 ms a step at
+    N = 3, H = 10, and a null return status when its iteration cap is hit).
     """
 
     EIGEN_FLOOR = 1e-6
@@ -351,7 +360,11 @@ class NLPPlanner(Planner):
     slack) inside the problem, then fly the first heading.
 
     The problem is built once per (scenario, options) and re-solved each step,
-    warm-started from the previous plan shifted by one step.  When the solver
+    warm-started from the previous plan and multipliers shifted by one step:
+    by IPOPT to convergence (``solver="ipopt"``), or by ``max_iter`` real-time SQP
+    iterations (``solver="sqp"``, one by default; its clearance circle sits
+    ``RTI_CLEARANCE_MARGIN`` further out, as it meets the constraint to first order
+    only).  ``jit=True`` compiles the problem's functions to C first.  When the solver
     fails the planner flies the shifted previous plan, or the greedy heading if
     there is none, and says ``fallback``.  ``horizon=1`` is the exact one-step
     optimum that the greedy step approximates.

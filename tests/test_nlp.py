@@ -106,10 +106,12 @@ def test_one_real_time_iteration_keeps_near_the_optimum_in_closed_loop(paper_a):
     one iteration a step stays within 0.1% of IPOPT's objective at the median step."""
     from compare.bench import _Recorder
 
-    recorder = _Recorder(make_planner("nlp", horizon=5, solver="sqp"))
-    plans = []
-    recorder.plan = lambda request: plans.append(recorder.planner.plan(request)) or recorder.requests.append(
-        request) or plans[-1]
+    class Keeper(_Recorder):  # keeps the plans as well as the requests
+        def plan(self, request):
+            plans.append(super().plan(request))
+            return plans[-1]
+
+    plans, recorder = [], Keeper(make_planner("nlp", horizon=5, solver="sqp"))
     simulate(paper_a, recorder, seed=0, steps=80)
     ipopt = make_planner("nlp", horizon=5)
     ipopt.reset(paper_a)
@@ -122,7 +124,8 @@ def test_one_real_time_iteration_keeps_near_the_optimum_in_closed_loop(paper_a):
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs a C compiler")
 @pytest.mark.parametrize("solver", ["ipopt", "sqp"])
 def test_jit_gives_the_same_plans(paper_a, requests_a, solver):
-    plain, compiled = make_planner("nlp", horizon=1, solver=solver), make_planner("nlp", horizon=1, solver=solver, jit=True)
+    plain = make_planner("nlp", horizon=1, solver=solver)
+    compiled = make_planner("nlp", horizon=1, solver=solver, jit=True)
     plain.reset(paper_a)
     compiled.reset(paper_a)
     for request in requests_a[:10]:
