@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -373,16 +374,17 @@ class NLPPlanner(Planner):
     name = "nlp"
     description = "receding-horizon NLP (CasADi; IPOPT or real-time SQP) with turn-rate and clearance constraints"
     Options = NLPOptions
-    _cache: dict = {}
+    _local = threading.local()  # a problem evaluates in place, on buffers of its own: one per thread
 
     def reset(self, scenario, seed: int = 0) -> None:
         from models import CostModel
 
         key = (_scenario_key(scenario), self.options)
-        if key not in self._cache:
-            self._cache.clear()  # one problem at a time is enough for a sweep
-            self._cache[key] = _Problem(scenario, CostModel(scenario), self.options)
-        self._problem = self._cache[key]
+        cache = self._local.__dict__.setdefault("problems", {})
+        if key not in cache:
+            cache.clear()  # one problem at a time is enough for a sweep
+            cache[key] = _Problem(scenario, CostModel(scenario), self.options)
+        self._problem = cache[key]
         self._previous = None  # (psi (H, N), lam_x, lam_g) of the last successful solve
         self._greedy = GreedyPlanner()
         self._greedy.reset(scenario, seed)

@@ -185,3 +185,17 @@ def test_bad_options(bad):
 
     with pytest.raises(InputError, match="planner nlp"):
         make_planner("nlp", **bad)
+
+
+def test_each_thread_solves_on_a_problem_of_its_own(paper_a):
+    """The problem evaluates in place on its own buffers, so threads must not share one."""
+    import threading
+
+    here, there = make_planner("nlp", horizon=2), make_planner("nlp", horizon=2)
+    here.reset(paper_a)
+    worker = threading.Thread(target=there.reset, args=(paper_a,))
+    worker.start()
+    worker.join()
+    again = make_planner("nlp", horizon=2)
+    again.reset(paper_a)
+    assert there._problem is not here._problem and again._problem is here._problem
