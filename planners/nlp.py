@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from models import InputError
 from models.bearings import wrap_angle
@@ -334,7 +335,9 @@ class _RealTimeIteration:
             try:  # every eigenvalue above the floor (about two steps in three): reflecting changes nothing
                 np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(n_psi))
             except np.linalg.LinAlgError:
-                w, V = np.linalg.eigh(h)
+                # SciPy's LAPACK: NumPy's eigh (OpenBLAS threads) stalled for ~16 ms at the 95th
+                # percentile whenever the other core was busy (30 x 30; SciPy's: 0.2 ms)
+                w, V = scipy.linalg.eigh(h, driver="evd", check_finite=False)
                 w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
                 h = (V * w) @ V.T
             qp = self.qp(np.concatenate([h.ravel(order="F"), self.slack_curvature, grad, jac, problem.lbg - g,
