@@ -285,6 +285,8 @@ class _RealTimeIteration:
             ca.vec(ca.densify(hess)))], jit))
         value = ca.Function("rti_objective", [variables, params], [objective])
         self.n_jac = jac.nnz()
+        self.cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])  # f, grad f, g, jac g, Hessian
+        self.floor_eye = self.EIGEN_FLOOR * np.eye(n_psi)
         # --- the QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x
         n_slack = n_x - n_psi
         h_sp = ca.diagcat(ca.Sparsity.dense(n_psi, n_psi), ca.Sparsity.diag(n_slack))
@@ -329,11 +331,11 @@ class _RealTimeIteration:
             if not np.all(np.isfinite(d)):
                 self._stats["return_status"] = "Invalid_Number_Detected"
                 break
-            cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])
+            cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
             h = hess.reshape(n_psi, n_psi)
             try:  # every eigenvalue above the floor (about two steps in three): reflecting changes nothing
-                np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(n_psi))
+                np.linalg.cholesky(h - self.floor_eye)
             except np.linalg.LinAlgError:
                 # SciPy's LAPACK: NumPy's eigh (OpenBLAS threads) stalled for ~16 ms at the 95th
                 # percentile whenever the other core was busy (30 x 30; SciPy's: 0.2 ms)
