@@ -50,6 +50,23 @@ def _quiet_stdout():
         os.close(saved)
 
 
+def _single_threaded_casadi_blas() -> None:
+    """One thread for the OpenBLAS that ships inside CasADi (MUMPS and qpOASES use it; NumPy
+    and SciPy have their own copies, untouched).  Its threads never pay on systems of a few
+    hundred rows, and they stall when the other cores are busy: N = 3, H = 10 at load 1.7,
+    sqp p95 2.8-3.3 ms against 5.7-9.4 with the default, IPOPT median 5.4-5.6 against 6.7-7.3.
+    A no-op where the library or its symbol is missing."""
+    import ctypes
+    import glob
+
+    import casadi
+
+    for path in glob.glob(os.path.join(os.path.dirname(casadi.__file__), "libcasadi-tp-openblas.so*")):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(path).openblas_set_num_threads(1)
+            return
+
+
 class _InPlace:
     """A CasADi Function of one vector to one vector, evaluated on NumPy arrays in place
     (``Function.buffer``).  A plain call converts every array it is handed or returns,
@@ -135,6 +152,8 @@ class _Problem:
 
     def __init__(self, scenario, cost, options: NLPOptions):
         import casadi as ca
+
+        _single_threaded_casadi_blas()
 
         ops = casadi_ops()
         H, N = options.horizon, scenario.n_platforms
