@@ -109,8 +109,8 @@ class NLPOptions:
     solver: str = "ipopt"  # "ipopt", or "sqp" (real-time iterations: exact Hessian, convexified, qpOASES)
     max_iter: int | None = None  # default 100 for ipopt, 1 (one real-time iteration) for sqp
     jit: bool = False  # compile the problem's functions to C (needs a C compiler; tens of seconds at H = 10)
-    max_time_s: float | None = None  # IPOPT's wall-time cap of one solve; off by default: a time
-    # cap makes a run depend on the machine's load, and a seed must fix a run exactly
+    max_time_s: float | None = None  # IPOPT's wall-time cap of one solve (ipopt only); off by default:
+    # a time cap makes a run depend on the machine's load, and a seed must fix a run exactly
     inflate_clearance: bool = False  # keep the legs between waypoints outside d_min too
     hard_threats: bool = False  # threats as keep-out circles of radius sqrt(kappa) instead of eq. 26
     slack_weight: float = 100.0  # exact (L1) penalty on the clearance slack, scaled objective units
