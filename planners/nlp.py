@@ -74,6 +74,7 @@ class _InPlace:
 
     def __init__(self, function):
         self.function = function
+        self.solved_once = False
         self.arg, self.res = np.zeros(function.nnz_in(0)), np.zeros(function.nnz_out(0))
         self._buffer, self._evaluate = function.buffer()
         self._buffer.set_arg(0, memoryview(self.arg))
@@ -220,7 +221,6 @@ class _Problem:
 
         # --- solver
         variables = ca.vertcat(psi, slack, threat_slack)
-        self.solved_once = False
         self.step_m = step_m
         self.objective = ca.Function("objective", [variables, params], [objective])
         self.tracking = ca.Function("tracking", [psi, params], [tracking])
@@ -306,19 +306,7 @@ class _RealTimeIteration:
         self.n_jac = jac.nnz()
         self.cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])  # f, grad f, g, jac g, Hessian
         self.floor_eye = self.EIGEN_FLOOR * np.eye(n_psi)
-        # --- the QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x
         n_slack = n_x - n_psi
-        h_sp = ca.diagcat(ca.Sparsity.dense(n_psi, n_psi), ca.Sparsity.diag(n_slack))
-        with _quiet_stdout():
-            qp = ca.conic("aoa_rti_qp", self.QP_SOLVER, {"h": h_sp, "a": jac.sparsity()},
-                          {**self.QP_OPTIONS, "error_on_fail": False})
-        # one call: QP data and (x, p) in; step, multipliers and the objective after the step out
-        sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
-        stacked = ca.MX.sym("qp_data", sum(sizes))
-        cut = np.cumsum([0, *sizes])
-        h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]] for i in range(len(sizes)))
-        sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(jac.sparsity(), a), lba=lba, uba=uba, lbx=lbx, ubx=ubx,
-                 x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
         # the line search on the exact L1 merit function: the objective at trial headings with
         # the slacks the least their constraints need there (the slack part of the problem is
         # separable and linear, so this minimises over it exactly); the full step and the warm
@@ -326,17 +314,51 @@ class _RealTimeIteration:
         constraints = ca.Function("rti_constraints", [variables, params], [g[n_psi:]])
         headings, p_ = ca.MX.sym("headings", n_psi), ca.MX.sym("p", n_p)
         slacks = ca.fmax(0, -constraints(ca.vertcat(headings, ca.MX.zeros(n_slack)), p_))
-        merit = ca.Function("rti_merit", [headings, p_], [ca.vertcat(value(ca.vertcat(headings, slacks), p_), slacks)])
+        self._merit = ca.Function("rti_merit", [headings, p_],
+                                  [ca.vertcat(value(ca.vertcat(headings, slacks), p_), slacks)])
         trial = ca.MX.sym("trial", n_psi + n_p)
-        self.merit = _InPlace(ca.Function("rti_merit_stacked", [trial], [merit(trial[:n_psi], trial[n_psi:])]))
-        self.qp = _InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
-            sol["x"], sol["lam_x"], sol["lam_a"], merit(x[:n_psi] + sol["x"][:n_psi], p), merit(x[:n_psi], p))]))
+        self.merit = _InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
+        self._jac_sparsity = jac.sparsity()
+        self.qp = self._qp_function()
         self.n_slack = n_slack
         self.slack_curvature = np.full(n_slack, self.EIGEN_FLOOR)
-        self._stats = {}
+        self._stats, self.solved_once = {}, False
+
+    def _qp_function(self) -> _InPlace:
+        """The QP in the step d (qpOASES): min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
+        lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
+        and the merit after the full step and at the warm start out."""
+        import casadi as ca
+
+        n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
+        h_sp = ca.diagcat(ca.Sparsity.dense(n_psi, n_psi), ca.Sparsity.diag(n_x - n_psi))
+        with _quiet_stdout():  # qpOASES's banner
+            qp = ca.conic("aoa_rti_qp", self.QP_SOLVER, {"h": h_sp, "a": self._jac_sparsity},
+                          {**self.QP_OPTIONS, "error_on_fail": False})
+            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
+            stacked = ca.MX.sym("qp_data", sum(sizes))
+            cut = np.cumsum([0, *sizes])
+            h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]]
+                                                                    for i in range(len(sizes)))
+            sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(self._jac_sparsity, a), lba=lba, uba=uba, lbx=lbx,
+                     ubx=ubx, x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
+            merit = self._merit
+            return _InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
+                sol["x"], sol["lam_x"], sol["lam_a"], merit(x[:n_psi] + sol["x"][:n_psi], p),
+                merit(x[:n_psi], p))]))
 
     def stats(self) -> dict:
         return self._stats
+
+    def fork(self) -> "_RealTimeIteration":
+        """A copy for one planner instance: the same derivative functions (stateless),
+        a QP solver of its own.  CasADi's qpOASES hot-starts every solve from the last
+        QP it solved, so a shared one would make a run depend on the runs solved before
+        it (or beside it, in a lockstep batch): ~1e-13 m, but not the same bits."""
+        copy = object.__new__(type(self))
+        copy.__dict__.update(self.__dict__)
+        copy.qp, copy._stats, copy.solved_once = self._qp_function(), {}, False
+        return copy
 
     def __call__(self, stacked: np.ndarray):
         n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
@@ -415,6 +437,9 @@ class NLPPlanner(Planner):
             cache.clear()  # one problem at a time is enough for a sweep
             cache[key] = _Problem(scenario, CostModel(scenario), self.options)
         self._problem = cache[key]
+        # the IPOPT solve keeps nothing between calls; a real-time iteration's QP solver does
+        solve = self._problem.solve
+        self._solve = solve.fork() if isinstance(solve, _RealTimeIteration) else solve
         self._previous = None  # (psi (H, N), lam_x, lam_g) of the last successful solve
         self._greedy = GreedyPlanner()
         self._greedy.reset(scenario, seed)
@@ -424,12 +449,13 @@ class NLPPlanner(Planner):
         problem = self._problem
         params = self._parameters(request)
         x0, lam_x, lam_g = self._initial_guess(request)
-        quiet = _quiet_stdout() if not problem.solved_once else contextlib.nullcontext()
+        solve = self._solve
+        quiet = _quiet_stdout() if not solve.solved_once else contextlib.nullcontext()  # qpOASES's banner
         try:
             with quiet:
-                out = problem.solve(np.concatenate([x0, params, lam_x, lam_g]))
-            problem.solved_once = True
-            stats = problem.solve.stats()
+                out = solve(np.concatenate([x0, params, lam_x, lam_g]))
+            solve.solved_once = True
+            stats = solve.stats()
             x, f = out[:problem.n_x], out[problem.n_x]
             status = self._status(stats, x)
         except RuntimeError as exc:  # CasADi raises on NaN/Inf in evaluation

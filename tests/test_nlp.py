@@ -13,7 +13,7 @@ from models.bearings import wrap_angle
 from models.ops import NUMPY
 from models.safety import step_positions
 from planners import FALLBACK, OK, make_planner
-from planners.testing import check_run
+from planners.testing import check_lockstep, check_run
 
 
 def _positions(request, psi):
@@ -148,15 +148,24 @@ def test_fallback_uses_the_shifted_previous_plan(paper_a, requests_a, monkeypatc
     planner.reset(paper_a)
     first = planner.plan(requests_a[0])
     assert first.status == OK
-    monkeypatch.setattr(planner._problem, "solve", _failing_solver)  # the next solve fails (the problem is cached)
+    monkeypatch.setattr(planner, "_solve", _FailingSolve())  # the next solve fails
     second = planner.plan(requests_a[1])
     assert second.status == FALLBACK and second.diagnostics["fallback"] == "shifted previous plan"
     planned_second_heading = np.arctan2(*(first.planned_positions_m[1] - first.planned_positions_m[0]).T[::-1])
     np.testing.assert_allclose(wrap_angle(second.headings_rad - planned_second_heading), 0.0, atol=1e-9)
 
 
-def _failing_solver(*args, **kwargs):
-    raise RuntimeError("forced failure")
+class _FailingSolve:
+    solved_once = True
+
+    def __call__(self, *args, **kwargs):
+        raise RuntimeError("forced failure")
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_instances_in_lockstep_make_their_runs_alone(solver):
+    """qpOASES hot-starts from the last QP it solved: each instance has a QP solver of its own."""
+    check_lockstep(lambda: make_planner("nlp", horizon=5, solver=solver))
 
 
 def test_hard_threats_keep_out(paper_a):
