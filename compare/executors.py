@@ -50,14 +50,25 @@ def _cell(spec):
             spec.steps, spec.noise_scale)
 
 
-def batches(specs, batch: int = BATCH, workers: int = 1) -> list[tuple]:
-    """The specs, in order, cut into batches of one cell each: at most ``batch`` runs,
-    and small enough that ``workers`` workers all get some of a cell."""
+def batches(specs, batch: int = BATCH, workers: int = 1, scenarios: dict | None = None) -> list[tuple]:
+    """The specs cut into batches of one cell each, at most ``batch`` runs long.
+
+    A cell is cut further only when the suite has too few cells to keep
+    ``workers`` workers busy to the end (fewer than two batches a worker): a
+    longer batch costs less a run.  The batches come largest first (runs x
+    steps x platforms, with ``scenarios`` by label), so that no worker is left
+    with a long one at the end; the results do not depend on the order.
+    """
+    cells = [tuple(group) for _, group in groupby(specs, key=_cell)]
+    pieces = max(1, -(-2 * workers // max(1, len(cells))))  # per cell
     out = []
-    for _, group in groupby(specs, key=_cell):
-        group = tuple(group)
-        size = max(1, min(batch, -(-len(group) // workers)))
-        out.extend(group[i:i + size] for i in range(0, len(group), size))
+    for cell in cells:
+        size = max(1, min(batch, -(-len(cell) // pieces)))
+        out.extend(cell[i:i + size] for i in range(0, len(cell), size))
+    if scenarios:
+        def work(b):
+            return len(b) * b[0].steps * scenarios[b[0].scenario_label].n_platforms
+        out.sort(key=work, reverse=True)
     return out
 
 

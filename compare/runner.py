@@ -48,7 +48,8 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
         skip = done | (set() if retry_failed else failed)
         todo = [s for s in specs if s.key not in skip]
         workers = jobs if client is None else max(1, len(client.scheduler_info().get("workers", {})))
-        batches = executors.batches(todo, batch, workers)
+        scenarios = {e.label: e.scenario for e in suite.scenarios}
+        batches = executors.batches(todo, batch, workers, scenarios)
         tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)
         if client is not None:
             outcomes = executors.run_dask(tasks, client)
