@@ -14,12 +14,7 @@ from .ops import NUMPY
 
 
 def read_only(value) -> np.ndarray:
-    """``value`` as a read-only float array: a copy, unless it already is one whose
-    memory nobody can write (a read-only array, or a view of one), which is shared."""
-    if type(value) is np.ndarray and value.dtype.char == "d" and not value.flags.writeable:
-        base = value.base  # NumPy points a view's base at the array that owns the memory
-        if base is None or (type(base) is np.ndarray and not base.flags.writeable):
-            return value
+    """A read-only float copy of ``value`` (nobody else holds a way to write it)."""
     arr = np.array(value, dtype=float)
     arr.setflags(write=False)
     return arr
