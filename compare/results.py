@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 import tempfile
 from pathlib import Path
@@ -53,28 +51,9 @@ def run_columns(run, horizon: int | None = None) -> dict[str, list]:
     }
 
 
-def run_rows(run, horizon: int | None = None) -> list[dict]:
-    """One row (a dict keyed by ``COLUMNS``) per measurement time k = 0..K of ``run``
-    (see ``run_columns``)."""
-    columns = run_columns(run, horizon)
-    return [dict(zip(COLUMNS, values)) for values in zip(*(columns[c] for c in COLUMNS))]
-
-
-def _text(v):
-    return repr(float(v)) if isinstance(v, (float, np.floating)) else v
-
-
-def csv_text(rows: list[dict]) -> str:
-    """The rows as CSV text with a header, floats in full precision (``repr``)."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    writer.writerows([[_text(row.get(c, "")) for c in COLUMNS] for row in rows])
-    return buf.getvalue()
-
-
 def _field(value) -> str:
-    """One CSV field as ``csv_text`` writes it: floats by ``repr``, text quoted where needed."""
+    """One CSV field: floats by ``repr`` (full precision), text quoted as the csv module
+    quotes it (where it holds a comma, a quote or a line break)."""
     text = repr(float(value)) if isinstance(value, (float, np.floating)) else str(value)
     if "," in text or '"' in text or "\n" in text or "\r" in text:
         return '"' + text.replace('"', '""') + '"'
@@ -97,8 +76,9 @@ def _column_text(values: list) -> list[str]:
 
 
 def runs_csv_text(runs, horizon: int | None = None) -> str:
-    """``csv_text`` of the rows of ``runs`` (``run_rows``), the same bytes, formatted
-    column by column (the store writes one such text per run)."""
+    """The rows of ``runs`` (``run_columns``) as CSV text with a header, formatted column by
+    column; the same bytes as the csv module's writer (tested).  The store writes one
+    such text per run."""
     lines = [",".join(COLUMNS)]
     for run in runs:
         columns = run_columns(run, horizon)

@@ -9,9 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models import EKF, Belief, CostModel
-from models.bearings import bearings
+from models.bearings import bearing_variance, bearings
 from models.bounds import geometry_bound, posterior_crlb
-from models.covariance import measurement_model
 from models.ekf import wrap_read_only
 from models.motion import propagate, sample_process_noise, transition_matrix
 from models.ops import NUMPY
@@ -95,8 +94,8 @@ def _draws(scenario, seeds, K: int):
 
 def _measure(scenario, target_xy, positions, normals, noise_scale):
     """Eq. 5: bearings (S, N) with the range-dependent noise of eq. 7 at the true range."""
-    _, r_var = measurement_model(NUMPY, (target_xy[:, :1], target_xy[:, 1:]), positions[..., 0],
-                                 positions[..., 1], scenario.bearing_sigma_rad, scenario.noise_exponent)
+    r_var = bearing_variance(NUMPY, target_xy[:, :1], target_xy[:, 1:], positions[..., 0], positions[..., 1],
+                             scenario.bearing_sigma_rad, scenario.noise_exponent)
     return bearings(target_xy, positions) + noise_scale * (normals * np.sqrt(r_var))
 
 

@@ -30,6 +30,13 @@ def step_positions(positions_m, headings_rad, speed_mps: float, dt_s: float) -> 
     return np.asarray(positions_m, dtype=float) + u
 
 
+def rollout_positions(positions_m, headings_rad, speed_mps: float, dt_s: float) -> np.ndarray:
+    """Eq. 13 along a plan: from ``positions_m`` (N, 2), the positions after each of the
+    headings ``headings_rad`` (H, N) in turn, (H, N, 2)."""
+    legs = step_positions(0.0, headings_rad, speed_mps, dt_s)
+    return np.asarray(positions_m, dtype=float) + np.cumsum(legs, axis=0)
+
+
 def _next_distance(positions_m, headings_rad, center_m, step_m: float) -> np.ndarray:
     nxt = step_positions(positions_m, headings_rad, step_m, 1.0) - np.asarray(center_m, dtype=float)
     return np.hypot(nxt[..., 0], nxt[..., 1])
@@ -59,8 +66,9 @@ def rotate_for_clearance(positions_m, headings_rad, center_m, d_min_m: float, st
     A heading whose next position lies outside the circle (or on it, up to
     ``CLEARANCE_RTOL``) is kept.  Otherwise it is turned onto the nearer of the
     two headings that land on the circle; if no reachable point is on or
-    outside it, the platform heads straight away from the centre.  ``arc`` is
-    ``clear_arc`` of these positions, or a callable giving it, if the caller has it.
+    outside it, the platform heads straight away from the centre.  ``arc``, if
+    given, is a callable returning ``clear_arc`` of these positions (computed once
+    by ``apply_safety`` for both its uses).
     Returns ``(headings, rotated)``.
     """
     headings = np.array(headings_rad, dtype=float)
@@ -109,9 +117,7 @@ def recover_clearance(positions_m, previous_rad, headings_rad, center_m, d_min_m
 
 
 def _arc(arc, positions_m, center_m, d_min_m, step_m):
-    if arc is None:
-        return clear_arc(positions_m, center_m, d_min_m, step_m)
-    return arc() if callable(arc) else arc
+    return clear_arc(positions_m, center_m, d_min_m, step_m) if arc is None else arc()
 
 
 def clamp_turn(previous_rad, headings_rad, max_turn_rad: float):

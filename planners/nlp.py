@@ -16,6 +16,7 @@ import scipy.linalg
 from models import InputError
 from models.bearings import wrap_angle
 from models.ops import casadi_ops
+from models.safety import rollout_positions
 
 from .base import FALLBACK, INACCURATE, OK, Plan, Planner, PlanRequest
 from .greedy import GreedyPlanner
@@ -221,7 +222,6 @@ class _Problem:
 
         # --- solver
         variables = ca.vertcat(psi, slack, threat_slack)
-        self.step_m = step_m
         self.objective = ca.Function("objective", [variables, params], [objective])
         self.tracking = ca.Function("tracking", [psi, params], [tracking])
         if options.solver == "sqp":
@@ -467,9 +467,8 @@ class NLPPlanner(Planner):
         psi = x[:H * N].reshape(H, N)
         self._previous = (psi, out[problem.n_x + 1:2 * problem.n_x + 1], out[2 * problem.n_x + 1:])
         slack = x[H * N:]
-        # p_{k+1..k+H} (H, N, 2): the dynamics of the problem, eq. 13
-        legs = problem.step_m * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
-        positions = request.positions_m + np.cumsum(legs, axis=0)
+        s = request.scenario  # p_{k+1..k+H} (H, N, 2): the dynamics of the problem, eq. 13
+        positions = rollout_positions(request.positions_m, psi, s.speed_mps, s.dt_s)
         return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > problem.slack_used),
                      "solver_status": stats.get("return_status", "")})

@@ -1,10 +1,13 @@
 """Runs advanced in lockstep (``simulate_batch``) are the runs ``simulate`` makes alone, to the bit."""
 
+import csv
+import io
+
 import numpy as np
 import pytest
 
 from compare import simulate
-from compare.results import csv_text, run_rows, runs_csv_text
+from compare.results import COLUMNS, run_columns, runs_csv_text
 from compare.simulate import RunFailure, simulate_batch
 from models import load_scenario
 from models.motion import sample_process_noise
@@ -65,13 +68,24 @@ def test_process_noise_drawn_in_one_block_is_the_step_by_step_stream():
     assert np.array_equal(singles, sample_process_noise(block, 2.0, (0.02, 0.1), steps=25))
 
 
+def _csv_module_text(runs, horizon):
+    """The reference: the csv module's writer, floats by repr."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for run in runs:
+        columns = run_columns(run, horizon)
+        for row in zip(*(columns[c] for c in COLUMNS)):
+            writer.writerow([repr(float(v)) if isinstance(v, float) else v for v in row])
+    return buf.getvalue()
+
+
 def test_column_wise_csv_is_the_csv_module_text():
     scenario = load_scenario("paper-c")
     runs = simulate_batch(scenario, [make_planner("greedy"), make_planner("straight")], [0, 1], steps=20)
     runs[0].planner_name = 'nlp "fast", H=5'  # a label the CSV has to quote
     for horizon in (None, 5):
-        rows = [row for run in runs for row in run_rows(run, horizon)]
-        assert runs_csv_text(runs, horizon) == csv_text(rows)
+        assert runs_csv_text(runs, horizon) == _csv_module_text(runs, horizon)
 
 
 class _Fixed(Planner):
