@@ -123,10 +123,9 @@ def bench_nlp_mse(scenarios=("paper-a",), horizons=(1, 5, 10), solvers=("ipopt",
     then, per horizon, the paired difference of each solver to the first (the same seeds:
     the same truth and noise) with its 95% Student-t interval and the seed-to-seed
     standard deviation of the first solver's squared error beside it."""
-    from scipy import special
+    from .metrics import t_half_width
 
     at = tuple(at_steps)
-    t95 = float(special.stdtrit(seeds - 1, 0.975))
     out = {}
     for name in scenarios:
         scenario = load_scenario(name)
@@ -146,7 +145,7 @@ def bench_nlp_mse(scenarios=("paper-a",), horizons=(1, 5, 10), solvers=("ipopt",
             first = results[f"nlp horizon={h} solver={solvers[0]}"]["sq_err"]
             for s in solvers[1:]:
                 diff = results[f"nlp horizon={h} solver={s}"]["sq_err"] - first
-                half = t95 * diff.std(axis=0, ddof=1) / np.sqrt(len(diff))
+                half = t_half_width(diff.std(axis=0, ddof=1), len(diff))
                 cells = "   ".join(
                     f"k={k}: {m:+7.2f} [{m - w:+7.2f}, {m + w:+7.2f}] (sd {sd:7.2f})"
                     for k, m, w, sd in zip(at, diff.mean(axis=0), half, first.std(axis=0, ddof=1)))
