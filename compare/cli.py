@@ -62,6 +62,7 @@ def cmd_simulate(args) -> int:
     options = parse_options(args.option)
     planner = make_planner(args.planner, **options)  # fail on a bad name before running
     planner.reset(scenario)  # and on options the scenario cannot take (before --out exists)
+    created = args.out is not None and not Path(args.out).exists()
     out = None if args.out is None else ensure_folder(args.out)
     runs = []
     with tqdm(total=len(seeds), desc=f"{scenario.name}/{planner.name}", unit="run",
@@ -70,9 +71,15 @@ def cmd_simulate(args) -> int:
             chunk = seeds[first:first + BATCH]
             results = simulate_batch(scenario, [make_planner(args.planner, **options) for _ in chunk], chunk,
                                      steps=args.steps, noise_scale=args.noise_scale)
-            for result in results:
-                if isinstance(result, RunFailure):
-                    raise result.error
+            failed = [r for r in results if isinstance(r, RunFailure)]
+            if failed:  # a planner's bug: say which run, write nothing
+                bar.close()
+                error = failed[0].error
+                print(f"aoa-compare: error: {args.planner} raised on seed {failed[0].seed}: "
+                      f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}", file=sys.stderr)
+                if created:
+                    out.rmdir()
+                return 1
             runs.extend(results)
             bar.update(len(chunk))
     if out is not None:

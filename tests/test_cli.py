@@ -101,3 +101,28 @@ def test_unwritable_out(tmp_path, capsys):
     assert main(["simulate", "paper-a", "--steps", "3", "--out", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err
+
+
+RAISES = '''
+from planners import Plan, Planner
+
+
+class Raises(Planner):
+    name = "raises"
+
+    def plan(self, request):
+        if request.step == 3:
+            raise RuntimeError("solver blew up\\nsecond line")
+        return Plan(request.headings_rad)
+'''
+
+
+def test_a_planner_that_raises_is_one_line_status_1_nothing_written(tmp_path, capsys, monkeypatch):
+    (tmp_path / "aoa_cli_raises.py").write_text(RAISES)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "out"
+    assert main(["simulate", "paper-a", "--planner", "aoa_cli_raises:Raises", "--seeds", "4:6",
+                 "--steps", "10", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "aoa-compare: error: aoa_cli_raises:Raises raised on seed 4: RuntimeError: solver blew up"
+    assert not out.exists()
