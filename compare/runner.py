@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
+import threading
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -10,7 +12,6 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from . import executors
-from .metrics import step_metrics
 from .results import write_atomic
 from .store import Store, package_versions
 from .suite import Suite
@@ -40,6 +41,17 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
+def _load_tables_code() -> None:
+    """Import pandas and SciPy (for runs.csv and the metrics) in a thread, while the
+    workers simulate: they take ~0.5 s, serial time otherwise.  Called once the
+    worker processes exist (no fork follows a thread)."""
+    def load():
+        for name in ("pandas", "compare.metrics"):
+            importlib.import_module(name)
+
+    threading.Thread(target=load, name="aoa-import", daemon=True).start()
+
+
 def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Report:
     try:
         store.open(suite.resolved(), package_versions())
@@ -54,7 +66,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
         if client is not None:
             outcomes = executors.run_dask(tasks, client)
         elif jobs > 1 and len(batches) > 1:
-            outcomes = executors.run_processes(tasks, jobs)
+            outcomes = executors.run_processes(tasks, jobs, started=_load_tables_code)
         else:
             outcomes = executors.run_serial(tasks)
         written = new_failures = 0
@@ -74,6 +86,8 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
             bar.close()
             if hasattr(outcomes, "close"):
                 outcomes.close()
+        from .metrics import step_metrics
+
         runs = store.assemble(specs)
         d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
         metrics = step_metrics(runs, d_min, suite.baseline, suite.divergence_m)

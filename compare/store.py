@@ -23,12 +23,14 @@ import json
 import platform
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from models import InputError
 
 from .results import COLUMNS, write_atomic
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 VERSIONED = ("numpy", "casadi", "cvxpy", "clarabel", "pandas", "aoa-pathopt")
 
@@ -47,13 +49,13 @@ def package_versions() -> dict:
     return out
 
 
-# pandas 3 reads floats exactly by default (and deprecates the option); pandas 2 needs it
-_EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
-
-
 def read_run_csv(source) -> pd.DataFrame:
     """A per-run file or runs.csv as a frame, every float exactly as written."""
-    return pd.read_csv(source, dtype=DTYPES, keep_default_na=False, **_EXACT,
+    import pandas as pd  # here, not at the top: a suite's workers start before pandas is loaded
+
+    # pandas 3 reads floats exactly by default (and deprecates the option); pandas 2 needs it
+    exact = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
+    return pd.read_csv(source, dtype=DTYPES, keep_default_na=False, **exact,
                        na_values={c: ["", "nan"] for c in COLUMNS if c not in ("scenario", "planner")})
 
 
@@ -191,6 +193,8 @@ class Store:
                 info = json.loads(self.failure_path(s.key).read_text())
                 rows.append({"scenario": s.scenario_label, "planner": s.planner_label,
                              "horizon": s.horizon, "seed": s.seed, "error": info.get("error", "")})
+        import pandas as pd
+
         failures = pd.DataFrame(rows, columns=["scenario", "planner", "horizon", "seed", "error"])
         failures["horizon"] = failures["horizon"].astype("Int64")
         write_atomic(self.root / "failures.csv", failures.to_csv(index=False, lineterminator="\n"))
