@@ -45,8 +45,14 @@ def _groupby(df, keys):
     return df.groupby(keys, dropna=False, sort=False)
 
 
-def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m: float) -> pd.DataFrame:
+def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m: float,
+                 base_runs: pd.DataFrame | None = None, by_horizon: bool | None = None) -> pd.DataFrame:
     """One row per (scenario, planner, horizon, step); see the module doc for the intervals.
+
+    Every row depends only on its own cell's runs and the baseline's runs of its
+    scenario: ``base_runs`` (default: the baseline's rows of ``runs``) and
+    ``by_horizon`` (see ``paired_difference``) let a caller compute the metrics
+    cell by cell, as ``aoa-compare run`` does while a suite runs.
 
     Columns: ``n`` (seeds), ``mse`` with ``mse_lo``/``mse_hi``, ``median``, ``rmse``,
     ``diff`` (MSE minus the baseline's, paired by seed) with ``diff_lo``/``diff_hi``,
@@ -85,7 +91,7 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     out["nees_lo"], out["nees_hi"] = nees_band(out["n"])
     out["mse_over_crlb"] = out["mse"] / out["crlb"]
     out["mse_over_bound"] = out["mse"] / out["bound"]
-    out = out.merge(paired_difference(df, baseline), on=CELL, how="left")
+    out = out.merge(paired_difference(df, baseline, base_runs, by_horizon), on=CELL, how="left")
     columns = ["scenario", "planner", "horizon", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
                "diff", "diff_lo", "diff_hi", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
                "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
@@ -94,12 +100,17 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     return out[columns]
 
 
-def paired_difference(runs: pd.DataFrame, baseline: str) -> pd.DataFrame:
+def paired_difference(runs: pd.DataFrame, baseline: str, base_runs: pd.DataFrame | None = None,
+                      by_horizon: bool | None = None) -> pd.DataFrame:
     """Mean over seeds of ``sq_err - sq_err(baseline)`` per cell, with its 95% t interval,
     over the seeds both have.  A baseline run at one horizon (or none) pairs with every
-    horizon; a baseline with several horizons pairs horizon by horizon."""
-    base = runs.loc[runs["planner"] == baseline, ["scenario", "horizon", "seed", "step", "sq_err"]]
-    by_horizon = base["horizon"].nunique(dropna=False) > 1
+    horizon; a baseline with several horizons pairs horizon by horizon (``by_horizon``;
+    by default, whether the baseline's rows have several horizons).  The baseline's
+    rows are taken from ``base_runs`` if given, else from ``runs``."""
+    base = runs if base_runs is None else base_runs
+    base = base.loc[base["planner"] == baseline, ["scenario", "horizon", "seed", "step", "sq_err"]]
+    if by_horizon is None:
+        by_horizon = base["horizon"].nunique(dropna=False) > 1
     on = ["scenario", "seed", "step"] + (["horizon"] if by_horizon else [])
     base = base.drop(columns=[] if by_horizon else ["horizon"]).rename(columns={"sq_err": "_base"})
     paired = runs[CELL + ["seed", "sq_err"]].merge(base, on=on, how="inner")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from . import executors
-from .results import write_atomic
+from .assembly import Assembly
 from .store import Store, package_versions
 from .suite import Suite
 
@@ -69,6 +69,10 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
             outcomes = executors.run_processes(tasks, jobs, started=_load_tables_code)
         else:
             outcomes = executors.run_serial(tasks)
+        assembly = Assembly(suite, specs, store)
+        for spec in specs:
+            if spec.key in skip:
+                assembly.add(spec.key, finished=spec.key in done)
         written = new_failures = 0
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc=suite.name,
                    disable=None if progress is None else not progress, file=sys.stderr, smoothing=0.1)
@@ -82,16 +86,12 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
                     new_failures += 1
                     bar.write(f"aoa-compare: run {outcome.key} failed: {outcome.error['error']}", file=sys.stderr)
                 bar.update(1)
+                assembly.add(outcome.key, finished=outcome.text is not None, text=outcome.text)
         finally:
             bar.close()
             if hasattr(outcomes, "close"):
                 outcomes.close()
-        from .metrics import step_metrics
-
-        runs = store.assemble(specs)
-        d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
-        metrics = step_metrics(runs, d_min, suite.baseline, suite.divergence_m)
-        write_atomic(store.root / "metrics.csv", metrics.to_csv(index=False, lineterminator="\n"))
+        assembly.finish()
         failed_total = len(store.failed() - store.done())
         return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
                       time.perf_counter() - start)

@@ -18,7 +18,6 @@ no run can be counted twice.  ``.lock`` keeps two processes off one folder.
 from __future__ import annotations
 
 import fcntl
-import io
 import json
 import platform
 from importlib.metadata import PackageNotFoundError, version
@@ -169,36 +168,29 @@ class Store:
     def put_failure(self, key: str, info: dict) -> None:
         write_atomic(self.failure_path(key), json.dumps(info, indent=1) + "\n")
 
-    # -- the tables
-    def assemble(self, specs) -> pd.DataFrame:
-        """runs.csv (and failures.csv) from the run files, in the suite's order: the
-        same bytes whichever executor wrote them and in whatever order."""
-        done = self.done()
-        header = ",".join(COLUMNS) + "\n"
-        bodies = []
-        for s in specs:
-            if s.key in done:
-                text = self.run_path(s.key).read_text()
-                if not text.startswith(header):
-                    raise InputError(f"{self.run_path(s.key)}: not a run of this version (its columns differ); "
-                                     "use a new --out")
-                bodies.append(text[len(header):])
-        text = header + "".join(bodies)  # the run files' own bytes, in the suite's order
-        write_atomic(self.root / "runs.csv", text)
-        runs = read_run_csv(io.StringIO(text))  # parsed once, every float exactly
-        failed = self.failed()
+    # -- what the tables are made of
+    def run_text(self, key: str) -> str:
+        """The CSV of a finished run, checked to be of this version's columns."""
+        text = self.run_path(key).read_text()
+        if not text.startswith(",".join(COLUMNS) + "\n"):
+            raise InputError(f"{self.run_path(key)}: not a run of this version (its columns differ); "
+                             "use a new --out")
+        return text
+
+    def write_failures(self, specs) -> None:
+        """failures.csv: the runs of ``specs`` that failed and did not finish since, in order."""
+        import pandas as pd
+
+        done, failed = self.done(), self.failed()
         rows = []
         for s in specs:
             if s.key in failed and s.key not in done:
                 info = json.loads(self.failure_path(s.key).read_text())
                 rows.append({"scenario": s.scenario_label, "planner": s.planner_label,
                              "horizon": s.horizon, "seed": s.seed, "error": info.get("error", "")})
-        import pandas as pd
-
         failures = pd.DataFrame(rows, columns=["scenario", "planner", "horizon", "seed", "error"])
         failures["horizon"] = failures["horizon"].astype("Int64")
         write_atomic(self.root / "failures.csv", failures.to_csv(index=False, lineterminator="\n"))
-        return runs
 
 
 def _lookup(data, path: str):

@@ -146,6 +146,38 @@ def test_metrics_csv_and_nees(tiny):
     assert [float(r["nees"]) for r in rows] == pytest.approx(want, rel=1e-9)
 
 
+def metrics_from_runs_csv(out: Path) -> str:
+    """metrics.csv as computed from runs.csv in one go (what `table` does)."""
+    from compare.metrics import step_metrics
+    from compare.store import load_store
+
+    suite, runs = load_store(out)
+    d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
+    return step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"]).to_csv(index=False,
+                                                                                       lineterminator="\n")
+
+
+def test_metrics_csv_built_cell_by_cell_equals_one_computation_from_runs_csv(tiny, tmp_path):
+    """`run` computes each cell's metrics as soon as the cell and its baseline are in;
+    the file must be byte for byte what the whole of runs.csv gives at the end: for
+    the tiny suite, with worker processes, with a baseline that has horizons of its
+    own (paired horizon by horizon), and for a store resumed after part of it ran."""
+    _, out = tiny
+    assert (out / "metrics.csv").read_text() == metrics_from_runs_csv(out)
+    suite = write_suite(tmp_path, name="toybase", seeds='"0:4"', steps=6, horizons="[1, 2]",
+                        scenarios='["paper-a", "paper-c"]', planners=(TOY, "greedy"),
+                        extra='baseline = "lookahead-toy"')
+    whole = tmp_path / "whole"
+    assert main(["run", str(suite), "--out", str(whole), "--jobs", "2", "--batch", "3"]) == 0
+    assert (whole / "metrics.csv").read_text() == metrics_from_runs_csv(whole)
+    part = tmp_path / "part"
+    assert main(["run", str(suite), "--out", str(part)]) == 0
+    for f in sorted((part / "runs").glob("*.csv"))[::3]:  # as if a third of the runs had not run yet
+        f.unlink()
+    assert main(["run", str(suite), "--out", str(part)]) == 0
+    assert (part / "metrics.csv").read_text() == metrics_from_runs_csv(part)
+
+
 def test_plot_writes_the_figures(tiny, capsys):
     _, out = tiny
     assert main(["plot", str(out), "--steps", "6,12"]) == 0
@@ -279,6 +311,7 @@ def test_failed_run_is_recorded_and_the_suite_goes_on(tmp_path, capsys):
     assert "(0 new, 6 already in" in capsys.readouterr().out
     assert main(["table", str(out)]) == 0  # the tables use the runs that finished, and say so
     assert "(n=2)" in capsys.readouterr().out
+    assert (out / "metrics.csv").read_text() == metrics_from_runs_csv(out)
 
 
 # ---------------------------------------------------------------- suites and bad input

@@ -1,0 +1,110 @@
+"""runs.csv, failures.csv and metrics.csv of a suite, built while its runs arrive.
+
+A cell (scenario, planner, horizon) is parsed as soon as its last run is in,
+and its metrics are computed as soon as its scenario's baseline cells are in
+as well.  With worker processes the driver does this while the workers
+simulate, so little is left once the last run finishes.  The files are the
+same as if everything were computed from runs.csv at the end (tested): a
+metric depends only on its cell's runs and its scenario's baseline runs, and
+every file is written in the suite's order.
+"""
+
+from __future__ import annotations
+
+import io
+
+from .results import COLUMNS, write_atomic
+from .store import read_run_csv
+
+HEADER = ",".join(COLUMNS) + "\n"
+
+
+def _cell(spec) -> tuple:
+    return spec.scenario_label, spec.planner_label, spec.horizon
+
+
+class Assembly:
+    """Tell it each run as it is settled (``add``); ``finish`` writes the three files.
+
+    A run is settled when its file is in the store (finished now, or before
+    this call) or when it failed.
+    """
+
+    def __init__(self, suite, specs, store):
+        self.store, self.suite = store, suite
+        self.specs = list(specs)
+        self.cells: dict[tuple, list] = {}
+        self.cell_of: dict[str, tuple] = {}
+        for spec in self.specs:
+            self.cells.setdefault(_cell(spec), []).append(spec)
+            self.cell_of[spec.key] = _cell(spec)
+        self.unsettled = {cell: len(runs) for cell, runs in self.cells.items()}
+        self.texts: dict[str, str] = {}  # key -> CSV of a run finished in this call (header included)
+        self.finished: set[str] = set()  # keys whose run is in the store
+        self.frames: dict[tuple, object] = {}  # settled cell -> its rows (None: no run of it finished)
+        self.metrics: dict[tuple, object] = {}  # cell -> its rows of metrics.csv
+        baseline_horizons = {s.horizon for s in self.specs if s.planner_label == suite.baseline}
+        self.by_horizon = len(baseline_horizons) > 1  # pairing as paired_difference decides it from all rows
+        self.d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
+
+    def add(self, key: str, finished: bool, text: str | None = None) -> None:
+        """Run ``key`` is settled: ``finished`` (its file is in the store; ``text`` is its
+        CSV when it was run in this call) or failed."""
+        if finished:
+            self.finished.add(key)
+            if text is not None:
+                self.texts[key] = text
+        cell = self.cell_of[key]
+        self.unsettled[cell] -= 1
+        if self.unsettled[cell] == 0:
+            self.frames[cell] = self._parse(cell)
+            self._compute_ready(cell[0])
+
+    def _text(self, key: str) -> str:
+        text = self.texts.get(key)
+        return self.store.run_text(key) if text is None else text
+
+    def _parse(self, cell):
+        bodies = [self._text(s.key)[len(HEADER):] for s in self.cells[cell] if s.key in self.finished]
+        return read_run_csv(io.StringIO(HEADER + "".join(bodies))) if bodies else None
+
+    def _compute_ready(self, scenario: str) -> None:
+        """Metrics of every settled cell of ``scenario`` once its baseline cells are settled."""
+        cells = [c for c in self.cells if c[0] == scenario]
+        base_cells = [c for c in cells if c[1] == self.suite.baseline]
+        if any(c not in self.frames for c in base_cells):
+            return
+        import pandas as pd
+
+        from .metrics import step_metrics
+
+        base = [self.frames[c] for c in base_cells if self.frames[c] is not None]
+        base = pd.concat(base, ignore_index=True) if base else None  # None: no baseline rows to pair with
+        for cell in cells:
+            if cell in self.frames and cell not in self.metrics and self.frames[cell] is not None:
+                self.metrics[cell] = step_metrics(self.frames[cell], self.d_min, self.suite.baseline,
+                                                  self.suite.divergence_m, base_runs=base,
+                                                  by_horizon=self.by_horizon)
+                if cell not in base_cells:
+                    self.frames[cell] = None  # its rows are no longer needed
+
+    def finish(self):
+        """Write runs.csv (the run files' bytes in the suite's order), failures.csv and
+        metrics.csv; returns the metrics frame."""
+        import pandas as pd
+
+        if any(self.unsettled.values()):
+            raise RuntimeError("Assembly.finish: some runs are not settled")
+        runs_text = HEADER + "".join(self._text(s.key)[len(HEADER):] for s in self.specs if s.key in self.finished)
+        write_atomic(self.store.root / "runs.csv", runs_text)
+        self.store.write_failures(self.specs)
+        parts = [self.metrics[c] for c in self.cells if c in self.metrics]
+        if parts:
+            metrics = pd.concat(parts, ignore_index=True)
+        else:  # no run finished: the columns alone
+            from .metrics import step_metrics
+
+            metrics = step_metrics(read_run_csv(io.StringIO(HEADER)), self.d_min, self.suite.baseline,
+                                   self.suite.divergence_m)
+        write_atomic(self.store.root / "metrics.csv", metrics.to_csv(index=False, lineterminator="\n"))
+        return metrics
