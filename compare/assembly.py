@@ -42,7 +42,8 @@ class Assembly:
         self.texts: dict[str, str] = {}  # key -> CSV of a run finished in this call (header included)
         self.finished: set[str] = set()  # keys whose run is in the store
         self.frames: dict[tuple, object] = {}  # settled cell -> its rows (None: no run of it finished)
-        self.metrics: dict[tuple, object] = {}  # cell -> its rows of metrics.csv
+        self.metrics: dict[tuple, str] = {}  # cell -> its rows of metrics.csv (CSV text)
+        self.metrics_header: str | None = None
         baseline_horizons = {s.horizon for s in self.specs if s.planner_label == suite.baseline}
         self.by_horizon = len(baseline_horizons) > 1  # pairing as paired_difference decides it from all rows
         self.d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
@@ -82,29 +83,26 @@ class Assembly:
         base = pd.concat(base, ignore_index=True) if base else None  # None: no baseline rows to pair with
         for cell in cells:
             if cell in self.frames and cell not in self.metrics and self.frames[cell] is not None:
-                self.metrics[cell] = step_metrics(self.frames[cell], self.d_min, self.suite.baseline,
-                                                  self.suite.divergence_m, base_runs=base,
-                                                  by_horizon=self.by_horizon)
+                metrics = step_metrics(self.frames[cell], self.d_min, self.suite.baseline,
+                                       self.suite.divergence_m, base_runs=base, by_horizon=self.by_horizon)
+                self.metrics[cell] = metrics.to_csv(index=False, header=False, lineterminator="\n")
+                self.metrics_header = ",".join(metrics.columns) + "\n"
                 if cell not in base_cells:
                     self.frames[cell] = None  # its rows are no longer needed
 
-    def finish(self):
+    def finish(self) -> None:
         """Write runs.csv (the run files' bytes in the suite's order), failures.csv and
-        metrics.csv; returns the metrics frame."""
-        import pandas as pd
-
+        metrics.csv (the cells' rows in the suite's order)."""
         if any(self.unsettled.values()):
             raise RuntimeError("Assembly.finish: some runs are not settled")
         runs_text = HEADER + "".join(self._text(s.key)[len(HEADER):] for s in self.specs if s.key in self.finished)
         write_atomic(self.store.root / "runs.csv", runs_text)
         self.store.write_failures(self.specs)
-        parts = [self.metrics[c] for c in self.cells if c in self.metrics]
-        if parts:
-            metrics = pd.concat(parts, ignore_index=True)
-        else:  # no run finished: the columns alone
+        if self.metrics_header is None:  # no run finished: the columns alone
             from .metrics import step_metrics
 
-            metrics = step_metrics(read_run_csv(io.StringIO(HEADER)), self.d_min, self.suite.baseline,
-                                   self.suite.divergence_m)
-        write_atomic(self.store.root / "metrics.csv", metrics.to_csv(index=False, lineterminator="\n"))
-        return metrics
+            empty = step_metrics(read_run_csv(io.StringIO(HEADER)), self.d_min, self.suite.baseline,
+                                 self.suite.divergence_m)
+            self.metrics_header = ",".join(empty.columns) + "\n"
+        bodies = (self.metrics[c] for c in self.cells if c in self.metrics)
+        write_atomic(self.store.root / "metrics.csv", self.metrics_header + "".join(bodies))
