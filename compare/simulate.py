@@ -11,7 +11,6 @@ import numpy as np
 from models import EKF, Belief, CostModel
 from models.bearings import bearing_variance, bearings
 from models.bounds import geometry_bound, posterior_crlb
-from models.ekf import wrap_read_only
 from models.motion import propagate, sample_process_noise, transition_matrix
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
@@ -136,9 +135,9 @@ class _Lockstep:
         ]}
         self.flags = {name: np.zeros((S, K, n), dtype=bool)
                       for name in ("rotated", "clamped", "recovered", "violated")}
-        # per run, a list per step: what each plan said
-        self.plan_time_s, self.objective = [[] for _ in range(S)], [[] for _ in range(S)]
-        self.statuses, self.diagnostics = [[] for _ in range(S)], [[] for _ in range(S)]
+        # per run, a list per step: the plan and how long it took; steps whose plan was unusable
+        self.plan_time_s, self.plans = [[] for _ in range(S)], [[] for _ in range(S)]
+        self.failed_steps = [set() for _ in range(S)]
 
     def record(self, k, x, positions, headings, prior, posterior):
         out = self.out
@@ -159,11 +158,13 @@ class _Lockstep:
             if i in failures:
                 results.append(failures[i])
                 continue
+            plans, failed = self.plans[i], self.failed_steps[i]
             results.append(Run(
                 scenario.name, getattr(planner, "name", type(planner).__name__), seed,
-                statuses=self.statuses[i], diagnostics=self.diagnostics[i],
+                statuses=[FAILED if j in failed else plan.status for j, plan in enumerate(plans)],
+                diagnostics=[plan.diagnostics for plan in plans],
                 plan_time_s=np.array(self.plan_time_s[i], dtype=float),
-                objective=np.array(self.objective[i], dtype=float),
+                objective=np.array([plan.objective for plan in plans], dtype=float),
                 **{name: a[i] for name, a in out.items()}, **{name: f[i] for name, f in self.flags.items()},
                 crlb=crlb[i], bound=bound[i]))
         return results
@@ -184,38 +185,55 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     and its results are dropped.
     """
     shape = headings.shape[1:]
-    wanted = np.array(headings)
-    usable = np.ones(len(planners), dtype=bool)
+    clock, new = time.perf_counter, object.__new__
+    answers = list(headings)  # each run's headings: its plan's, or the previous ones
+    unusable = []
     views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, positions, headings)
     for i, (planner, x0, P0, x1, P1, p, h) in enumerate(views):
         if i in failures:
             continue
-        request = wrap_read_only(PlanRequest, step=k, prior=wrap_read_only(Belief, x=x0, P=P0),
-                                 posterior=wrap_read_only(Belief, x=x1, P=P1), positions_m=p,
-                                 headings_rad=h, scenario=scenario, cost=cost)
+        before, after, request = new(Belief), new(Belief), new(PlanRequest)
+        before.__dict__.update(x=x0, P=P0)  # wrap_read_only, inlined: the views are read-only already
+        after.__dict__.update(x=x1, P=P1)
+        request.__dict__.update(step=k, prior=before, posterior=after, positions_m=p, headings_rad=h,
+                                scenario=scenario, cost=cost)
         try:
-            start = time.perf_counter()
+            start = clock()
             plan = planner.plan(request)
-            state.plan_time_s[i].append(time.perf_counter() - start)
+            state.plan_time_s[i].append(clock() - start)
         except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
-        usable[i] = _take(wanted, i, plan.headings_rad, shape)
-        state.statuses[i].append(plan.status)
-        state.diagnostics[i].append(plan.diagnostics)
-        state.objective[i].append(plan.objective)
-    usable &= np.isfinite(wanted).all(axis=-1)
-    for i in np.flatnonzero(~usable):
+        state.plans[i].append(plan)
+        answer = plan.headings_rad
+        if getattr(answer, "shape", None) == shape or _shape(answer) == shape:
+            answers[i] = answer
+        else:
+            unusable.append(i)
+    try:
+        wanted = np.array(answers, dtype=float)
+    except (TypeError, ValueError):  # some answer is not numbers: find which, one by one
+        wanted = np.array(headings)
+        for i, answer in enumerate(answers):
+            if not _take(wanted, i, answer):
+                unusable.append(i)
+    unusable.extend(np.flatnonzero(~np.isfinite(wanted).all(axis=-1)))
+    for i in set(unusable):
         if i not in failures:
             wanted[i] = headings[i]
-            state.statuses[i][-1] = FAILED
+            state.failed_steps[i].add(k)
     return wanted
 
 
-def _take(wanted, i, headings, shape) -> bool:
-    """``wanted[i] = headings`` if they are N numbers; whether they were."""
-    if getattr(headings, "shape", None) != shape and np.shape(headings) != shape:
-        return False
+def _shape(value):
+    try:
+        return np.shape(value)
+    except ValueError:  # a ragged sequence
+        return None
+
+
+def _take(wanted, i, headings) -> bool:
+    """``wanted[i] = headings`` if they are numbers; whether they were."""
     try:
         wanted[i] = headings
     except (TypeError, ValueError):
