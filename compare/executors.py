@@ -123,6 +123,7 @@ def run_processes(tasks, jobs: int, started=None) -> Iterator[Outcome]:
     tasks = iter(tasks)
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts)
     pending = set()
+    finished_all = False
     try:
         for task in tasks:
             pending.add(pool.submit(execute, task))
@@ -137,8 +138,10 @@ def run_processes(tasks, jobs: int, started=None) -> Iterator[Outcome]:
                 nxt = next(tasks, None)
                 if nxt is not None:
                     pending.add(pool.submit(execute, nxt))
+        finished_all = True
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        # all done: the workers exit while the driver writes the tables (they are joined at exit)
+        pool.shutdown(wait=not finished_all, cancel_futures=True)
 
 
 @contextmanager
