@@ -111,14 +111,12 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
 
 
-def run_processes(tasks, jobs: int, started=None) -> Iterator[Outcome]:
+def run_processes(tasks, jobs: int) -> Iterator[Outcome]:
     """On ``jobs`` local worker processes; outcomes in the order their batches finish.
 
     At most ``2 * jobs`` batches are in flight, so the pool never holds the
     whole suite; on an interrupt the queued ones are cancelled and the running
-    ones (one per worker) are waited for, their results dropped.  ``started()``,
-    if given, is called once the workers exist (from then on the driver may
-    start threads: no fork follows).
+    ones (one per worker) are waited for, their results dropped.
     """
     tasks = iter(tasks)
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupts)
@@ -129,8 +127,6 @@ def run_processes(tasks, jobs: int, started=None) -> Iterator[Outcome]:
             pending.add(pool.submit(execute, task))
             if len(pending) >= 2 * jobs:
                 break
-        if started is not None:
-            started()
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:

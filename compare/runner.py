@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib
 import sys
-import threading
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -41,17 +39,6 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
-def _load_tables_code() -> None:
-    """Import pandas and SciPy (for runs.csv and the metrics) in a thread, while the
-    workers simulate: they take ~0.5 s, serial time otherwise.  Called once the
-    worker processes exist (no fork follows a thread)."""
-    def load():
-        for name in ("pandas", "compare.metrics"):
-            importlib.import_module(name)
-
-    threading.Thread(target=load, name="aoa-import", daemon=True).start()
-
-
 def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Report:
     try:
         store.open(suite.resolved(), package_versions())
@@ -66,7 +53,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
         if client is not None:
             outcomes = executors.run_dask(tasks, client)
         elif jobs > 1 and len(batches) > 1:
-            outcomes = executors.run_processes(tasks, jobs, started=_load_tables_code)
+            outcomes = executors.run_processes(tasks, jobs)
         else:
             outcomes = executors.run_serial(tasks)
         assembly = Assembly(suite, specs, store)
