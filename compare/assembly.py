@@ -90,14 +90,15 @@ class Assembly:
                 if cell not in base_cells:
                     self.frames[cell] = None  # its rows are no longer needed
 
-    def finish(self) -> None:
+    def finish(self) -> int:
         """Write runs.csv (the run files' bytes in the suite's order), failures.csv and
-        metrics.csv (the cells' rows in the suite's order)."""
+        metrics.csv (the cells' rows in the suite's order); returns the number of failed runs."""
         if any(self.unsettled.values()):
             raise RuntimeError("Assembly.finish: some runs are not settled")
         runs_text = HEADER + "".join(self._text(s.key)[len(HEADER):] for s in self.specs if s.key in self.finished)
         write_atomic(self.store.root / "runs.csv", runs_text)
-        self.store.write_failures(self.specs)
+        failed = [s for s in self.specs if s.key not in self.finished]  # settled, not finished: failed
+        self.store.write_failures(failed)
         if self.metrics_header is None:  # no run finished: the columns alone
             from .metrics import step_metrics
 
@@ -106,3 +107,4 @@ class Assembly:
             self.metrics_header = ",".join(empty.columns) + "\n"
         bodies = (self.metrics[c] for c in self.cells if c in self.metrics)
         write_atomic(self.store.root / "metrics.csv", self.metrics_header + "".join(bodies))
+        return len(failed)

@@ -7,10 +7,10 @@ the runs, runs.csv and metrics.csv: what a user waits for), into a new
 folder, once with one job and once with N, alternating so that a change of
 the machine's speed hits both; the speed-up is the ratio of the medians.
 
-Beside it, what the machine itself gives: the same closed-loop batch run
-alone and as N copies at once (``machine_throughput``).  A shared virtual
-machine does not always run N processes at N times the speed of one (seen
-here: from 1.95 down to 1.2 for two), and no speed-up of ours can exceed it.
+A virtual machine's cores are not always all its own: the hypervisor's
+*steal* time (``/proc/stat``, Linux) is CPU time the machine wanted and did
+not get.  It is printed with each run; seen here from 0 to 16% of the
+machine's time during a ``--jobs 2`` run, which no code of ours can win back.
 """
 
 from __future__ import annotations
@@ -24,47 +24,47 @@ import tempfile
 import time
 
 
-def wall_time_s(suite: str, planners: str | None, jobs: int) -> float:
-    """One ``aoa-compare run`` in a new process, into a new folder; its wall time."""
+def _cpu_jiffies() -> tuple[int, int] | None:
+    """(steal, total) CPU time of the machine so far, in clock ticks; None off Linux."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return fields[7], sum(fields)
+
+
+def timed_run(suite: str, planners: str | None, jobs: int) -> tuple[float, float | None]:
+    """One ``aoa-compare run`` in a new process, into a new folder: its wall time (s) and
+    the share of the machine's CPU time stolen by the hypervisor meanwhile (None if unknown)."""
     with tempfile.TemporaryDirectory() as folder:
         command = [sys.executable, "-m", "compare", "run", suite, "--out", os.path.join(folder, "out"),
                    "--jobs", str(jobs)] + (["--planners", planners] if planners else [])
+        before = _cpu_jiffies()
         start = time.perf_counter()
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        return time.perf_counter() - start
-
-
-_PROBE = ("import sys, time; import compare.simulate; from models import load_scenario; "
-          "from planners import make_planner; cs = sys.modules['compare.simulate']; "
-          "s = load_scenario('paper-b'); t = time.perf_counter(); "
-          "cs.simulate_batch(s, [make_planner('greedy') for _ in range(25)], list(range(25)), steps=100); "
-          "print(time.perf_counter() - t)")
-
-
-def machine_throughput(copies: int = 2) -> float:
-    """How many times the work of one process ``copies`` processes get done at once:
-    ``copies x`` (time alone) / (mean time of each copy run together)."""
-    def run(n):
-        procs = [subprocess.Popen([sys.executable, "-c", _PROBE], stdout=subprocess.PIPE, text=True)
-                 for _ in range(n)]
-        return [float(p.communicate()[0]) for p in procs]
-
-    alone = run(1)[0]
-    together = statistics.mean(run(copies))
-    return copies * alone / together
+        wall = time.perf_counter() - start
+        after = _cpu_jiffies()
+    if before is None or after is None or after[1] == before[1]:
+        return wall, None
+    return wall, (after[0] - before[0]) / (after[1] - before[1])
 
 
 def speedup(suite: str = "paper", planners: str | None = "greedy", jobs: int = 2, repeats: int = 5) -> dict:
-    """Median wall times (s) of ``--jobs 1`` and ``--jobs N`` over ``repeats`` alternating pairs."""
-    serial, parallel, machine, loads = [], [], [], []
+    """Median wall times (s) of ``--jobs 1`` and ``--jobs N`` over ``repeats`` alternating pairs,
+    with each run's steal share."""
+    runs = {1: [], jobs: []}
     for _ in range(repeats):
-        serial.append(wall_time_s(suite, planners, 1))
-        parallel.append(wall_time_s(suite, planners, jobs))
-        machine.append(machine_throughput(jobs))
-        loads.append(os.getloadavg()[0])
-    t1, tn = statistics.median(serial), statistics.median(parallel)
-    return {"jobs1_s": t1, "jobsN_s": tn, "speedup": t1 / tn, "serial_s": serial, "parallel_s": parallel,
-            "pairs": [a / b for a, b in zip(serial, parallel)], "machine": machine, "load": loads}
+        for n in (1, jobs):
+            runs[n].append(timed_run(suite, planners, n))
+    t1 = statistics.median(w for w, _ in runs[1])
+    tn = statistics.median(w for w, _ in runs[jobs])
+    return {"jobs1_s": t1, "jobsN_s": tn, "speedup": t1 / tn, "serial": runs[1], "parallel": runs[jobs],
+            "pairs": [a[0] / b[0] for a, b in zip(runs[1], runs[jobs])]}
+
+
+def _show(runs) -> str:
+    return ", ".join(f"{w:.2f}" + ("" if s is None else f" ({100 * s:.0f}%)") for w, s in runs)
 
 
 def main(argv=None) -> int:
@@ -76,12 +76,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     r = speedup(args.suite, args.planners or None, args.jobs, args.repeats)
     print(f"aoa-compare run {args.suite}" + (f" --planners {args.planners}" if args.planners else "")
-          + f", {args.repeats} alternating pairs (load {min(r['load']):.2f}-{max(r['load']):.2f}):")
-    print(f"  --jobs 1        median {r['jobs1_s']:.2f} s  ({', '.join(f'{t:.2f}' for t in r['serial_s'])})")
-    print(f"  --jobs {args.jobs:<8d} median {r['jobsN_s']:.2f} s  ({', '.join(f'{t:.2f}' for t in r['parallel_s'])})")
+          + f", {args.repeats} alternating pairs; wall time in s (the hypervisor's steal share):")
+    print(f"  --jobs 1        median {r['jobs1_s']:.2f}  ({_show(r['serial'])})")
+    print(f"  --jobs {args.jobs:<8d} median {r['jobsN_s']:.2f}  ({_show(r['parallel'])})")
     print(f"  speed-up {r['speedup']:.2f}x  (pair by pair: {', '.join(f'{x:.2f}' for x in r['pairs'])})")
-    print(f"  the machine: {args.jobs} processes at once do {statistics.median(r['machine']):.2f}x the work of one"
-          f" ({', '.join(f'{x:.2f}' for x in r['machine'])})")
     return 0
 
 

@@ -78,8 +78,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
             bar.close()
             if hasattr(outcomes, "close"):
                 outcomes.close()
-        assembly.finish()
-        failed_total = len(store.failed() - store.done())
+        failed_total = assembly.finish()
         return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
                       time.perf_counter() - start)
     finally:

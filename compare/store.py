@@ -177,17 +177,16 @@ class Store:
                              "use a new --out")
         return text
 
-    def write_failures(self, specs) -> None:
-        """failures.csv: the runs of ``specs`` that failed and did not finish since, in order."""
+    def write_failures(self, failed_specs) -> None:
+        """failures.csv: the runs ``failed_specs`` (failed, and not finished since), in order,
+        each with the error its failure file records."""
         import pandas as pd
 
-        done, failed = self.done(), self.failed()
         rows = []
-        for s in specs:
-            if s.key in failed and s.key not in done:
-                info = json.loads(self.failure_path(s.key).read_text())
-                rows.append({"scenario": s.scenario_label, "planner": s.planner_label,
-                             "horizon": s.horizon, "seed": s.seed, "error": info.get("error", "")})
+        for s in failed_specs:
+            info = json.loads(self.failure_path(s.key).read_text())
+            rows.append({"scenario": s.scenario_label, "planner": s.planner_label,
+                         "horizon": s.horizon, "seed": s.seed, "error": info.get("error", "")})
         failures = pd.DataFrame(rows, columns=["scenario", "planner", "horizon", "seed", "error"])
         failures["horizon"] = failures["horizon"].astype("Int64")
         write_atomic(self.root / "failures.csv", failures.to_csv(index=False, lineterminator="\n"))
