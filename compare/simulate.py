@@ -135,7 +135,8 @@ class _Lockstep:
         ]}
         self.flags = {name: np.zeros((S, K, n), dtype=bool)
                       for name in ("rotated", "clamped", "recovered", "violated")}
-        # per run, a list per step: the plan and how long it took; steps whose plan was unusable
+        # per run, a list per step: what the plan said (status, objective, diagnostics) and how
+        # long it took; and the steps whose plan was unusable
         self.plan_time_s, self.plans = [[] for _ in range(S)], [[] for _ in range(S)]
         self.failed_steps = [set() for _ in range(S)]
 
@@ -161,10 +162,10 @@ class _Lockstep:
             plans, failed = self.plans[i], self.failed_steps[i]
             results.append(Run(
                 scenario.name, getattr(planner, "name", type(planner).__name__), seed,
-                statuses=[FAILED if j in failed else plan.status for j, plan in enumerate(plans)],
-                diagnostics=[plan.diagnostics for plan in plans],
+                statuses=[FAILED if j in failed else status for j, (status, _, _) in enumerate(plans)],
+                diagnostics=[diagnostics for _, _, diagnostics in plans],
                 plan_time_s=np.array(self.plan_time_s[i], dtype=float),
-                objective=np.array([plan.objective for plan in plans], dtype=float),
+                objective=np.array([objective for _, objective, _ in plans], dtype=float),
                 **{name: a[i] for name, a in out.items()}, **{name: f[i] for name, f in self.flags.items()},
                 crlb=crlb[i], bound=bound[i]))
         return results
@@ -192,8 +193,10 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     for i, (planner, x0, P0, x1, P1, p, h) in enumerate(views):
         if i in failures:
             continue
+        # the frozen dataclasses filled as their __init__ would, without __post_init__'s checks and
+        # read-only copies: the views are read-only already (and the copies cost more than a greedy step)
         before, after, request = new(Belief), new(Belief), new(PlanRequest)
-        before.__dict__.update(x=x0, P=P0)  # wrap_read_only, inlined: the views are read-only already
+        before.__dict__.update(x=x0, P=P0)
         after.__dict__.update(x=x1, P=P1)
         request.__dict__.update(step=k, prior=before, posterior=after, positions_m=p, headings_rad=h,
                                 scenario=scenario, cost=cost)
@@ -204,7 +207,7 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
         except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
-        state.plans[i].append(plan)
+        state.plans[i].append((plan.status, plan.objective, plan.diagnostics))  # as they are now
         answer = plan.headings_rad
         if getattr(answer, "shape", None) == shape or _shape(answer) == shape:
             answers[i] = answer

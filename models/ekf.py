@@ -20,16 +20,6 @@ def read_only(value) -> np.ndarray:
     return arr
 
 
-def wrap_read_only(cls, **fields):
-    """An instance of the frozen dataclass ``cls`` holding ``fields`` as they are,
-    without ``__post_init__``'s checks and copies: for callers whose arrays are
-    read-only already (the closed loop hands every run views of its frozen
-    batch arrays; the checks cost more than a greedy step's arithmetic)."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(fields)  # what a frozen dataclass's __init__ does, minus the checks
-    return obj
-
-
 @dataclass(frozen=True, eq=False)
 class Belief:
     """A Gaussian belief: mean ``x`` (4,) as ``[x, xdot, y, ydot]`` and covariance ``P`` (4, 4).

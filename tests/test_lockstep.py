@@ -93,22 +93,23 @@ class _Fixed(Planner):
 
     name = "fixed"
 
-    def __init__(self, headings):
-        self.headings = headings
+    def __init__(self, headings, keep=False):
+        self.headings, self.keep = headings, keep
 
     def plan(self, request):
         from planners import Plan
 
-        return Plan(request.headings_rad if self.headings is None else self.headings)
+        return Plan(request.headings_rad if self.keep else self.headings)
 
 
-@pytest.mark.parametrize("headings", [np.full(3, np.nan), np.zeros(4), 0.5, ["a", "b", "c"]],
-                         ids=["nan", "wrong-shape", "scalar", "text"])
+@pytest.mark.parametrize("headings", [np.full(3, np.nan), np.zeros(4), 0.5, ["a", "b", "c"],
+                                      [0.1, [0.2, 0.3], 0.4], None],
+                         ids=["nan", "wrong-shape", "scalar", "text", "ragged", "none"])
 def test_unusable_headings_keep_the_previous_ones_and_say_failed(headings):
     scenario = load_scenario("paper-a")
     batch = simulate_batch(scenario, [make_planner("greedy"), _Fixed(headings)], [0, 1], steps=10)
     bad = batch[1]
     assert bad.statuses == ["failed"] * 10
-    keep = simulate(scenario, _Fixed(None), seed=1, steps=10)  # a planner that keeps the headings
+    keep = simulate(scenario, _Fixed(None, keep=True), seed=1, steps=10)  # a planner that keeps the headings
     assert np.array_equal(bad.positions, keep.positions) and np.array_equal(bad.headings, keep.headings)
     assert_same_run(batch[0], simulate(scenario, make_planner("greedy"), seed=0, steps=10))
