@@ -43,7 +43,6 @@ class Assembly:
         self.finished: set[str] = set()  # keys whose run is in the store
         self.frames: dict[tuple, object] = {}  # settled cell -> its rows (None: no run of it finished)
         self.metrics: dict[tuple, str] = {}  # cell -> its rows of metrics.csv (CSV text)
-        self.metrics_header: str | None = None
         baseline_horizons = {s.horizon for s in self.specs if s.planner_label == suite.baseline}
         self.by_horizon = len(baseline_horizons) > 1  # pairing as paired_difference decides it from all rows
         self.d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
@@ -86,7 +85,6 @@ class Assembly:
                 metrics = step_metrics(self.frames[cell], self.d_min, self.suite.baseline,
                                        self.suite.divergence_m, base_runs=base, by_horizon=self.by_horizon)
                 self.metrics[cell] = metrics.to_csv(index=False, header=False, lineterminator="\n")
-                self.metrics_header = ",".join(metrics.columns) + "\n"
                 if cell not in base_cells:
                     self.frames[cell] = None  # its rows are no longer needed
 
@@ -99,12 +97,9 @@ class Assembly:
         write_atomic(self.store.root / "runs.csv", runs_text)
         failed = [s for s in self.specs if s.key not in self.finished]  # settled, not finished: failed
         self.store.write_failures(failed)
-        if self.metrics_header is None:  # no run finished: the columns alone
-            from .metrics import step_metrics
-
-            empty = step_metrics(read_run_csv(io.StringIO(HEADER)), self.d_min, self.suite.baseline,
-                                 self.suite.divergence_m)
-            self.metrics_header = ",".join(empty.columns) + "\n"
         bodies = (self.metrics[c] for c in self.cells if c in self.metrics)
-        write_atomic(self.store.root / "metrics.csv", self.metrics_header + "".join(bodies))
+        from .metrics import METRIC_COLUMNS
+
+        header = ",".join(METRIC_COLUMNS) + "\n"  # alone if no run finished
+        write_atomic(self.store.root / "metrics.csv", header + "".join(bodies))
         return len(failed)

@@ -22,6 +22,12 @@ GROUP = ["scenario", "planner", "horizon"]
 CELL = GROUP + ["step"]
 LEVEL = 0.95
 BAD_STATUSES = (FALLBACK, FAILED)  # the planner's own method failed, or no usable plan at all
+METRIC_COLUMNS = [  # of step_metrics, hence of metrics.csv
+    "scenario", "planner", "horizon", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
+    "diff", "diff_lo", "diff_hi", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
+    "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
+    "violation_rate_est", "violated", "intervened", "fallback_rate",
+    "plan_time_median_s", "plan_time_p95_s", "plan_time_max_s"]
 
 
 def t_half_width(sd, n):
@@ -64,6 +70,8 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     ``fallback_rate`` (share of plans with status fallback or failed), and the plan
     time ``plan_time_median_s``, ``plan_time_p95_s``, ``plan_time_max_s``.
     """
+    if runs.empty:  # no run finished: the columns alone
+        return pd.DataFrame(columns=METRIC_COLUMNS)
     df = runs.copy()
     d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
     df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
@@ -92,12 +100,7 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     out["mse_over_crlb"] = out["mse"] / out["crlb"]
     out["mse_over_bound"] = out["mse"] / out["bound"]
     out = out.merge(paired_difference(df, baseline, base_runs, by_horizon), on=CELL, how="left")
-    columns = ["scenario", "planner", "horizon", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
-               "diff", "diff_lo", "diff_hi", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
-               "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
-               "violation_rate_est", "violated", "intervened", "fallback_rate",
-               "plan_time_median_s", "plan_time_p95_s", "plan_time_max_s"]
-    return out[columns]
+    return out[METRIC_COLUMNS]
 
 
 def paired_difference(runs: pd.DataFrame, baseline: str, base_runs: pd.DataFrame | None = None,

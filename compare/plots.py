@@ -247,6 +247,8 @@ def suite_figures(suite: dict, runs, out, steps=None, pdf: bool = False, traject
     from .metrics import plan_time_summary, step_metrics
     from .tables import choose_steps
 
+    if runs.empty:
+        raise InputError("no finished runs in this store")
     folder = Path(out) / "figures"
     folder.mkdir(exist_ok=True)
     d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}

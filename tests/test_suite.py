@@ -314,6 +314,23 @@ def test_failed_run_is_recorded_and_the_suite_goes_on(tmp_path, capsys):
     assert (out / "metrics.csv").read_text() == metrics_from_runs_csv(out)
 
 
+def test_a_suite_whose_every_run_failed_writes_headers_only(tmp_path, capsys):
+    suite = write_suite(tmp_path, seeds='"1:2"', steps=5, horizons="[2]", scenarios='["paper-a"]',
+                        planners=(), extra="")
+    suite.write_text(suite.read_text() + f'[[planners]]\nname = "{TOY}"\noptions = {{ fail_seed = 1 }}\n')
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)]) == 1
+    assert (out / "runs.csv").read_text().count("\n") == 1  # the header alone
+    assert (out / "metrics.csv").read_text() == metrics_from_runs_csv(out)  # the header alone too
+    assert len(read_rows(out / "failures.csv")) == 1
+    capsys.readouterr()
+    assert main(["table", str(out)]) == 2
+    assert "no finished runs" in one_error_line(capsys)
+    assert main(["plot", str(out)]) == 2
+    assert "no finished runs" in one_error_line(capsys)
+    assert not (out / "figures").exists()
+
+
 # ---------------------------------------------------------------- suites and bad input
 
 
