@@ -42,8 +42,11 @@ def timed_run(suite: str, planners: str | None, jobs: int) -> tuple[float, float
                    "--jobs", str(jobs)] + (["--planners", planners] if planners else [])
         before = _cpu_jiffies()
         start = time.perf_counter()
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         wall = time.perf_counter() - start
+        if done.returncode != 0:  # the suite's own one-line error, as the command printed it
+            lines = done.stderr.strip().splitlines()
+            raise SystemExit(lines[-1] if lines else f"aoa-compare run exited with status {done.returncode}")
         after = _cpu_jiffies()
     if before is None or after is None or after[1] == before[1]:
         return wall, None
@@ -74,6 +77,8 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
+    if args.repeats < 1 or args.jobs < 2:
+        parser.error(f"--repeats must be at least 1 and --jobs at least 2 (got {args.repeats} and {args.jobs})")
     r = speedup(args.suite, args.planners or None, args.jobs, args.repeats)
     print(f"aoa-compare run {args.suite}" + (f" --planners {args.planners}" if args.planners else "")
           + f", {args.repeats} alternating pairs; wall time in s (the hypervisor's steal share):")
