@@ -7,10 +7,13 @@ the runs, runs.csv and metrics.csv: what a user waits for), into a new
 folder, once with one job and once with N, alternating so that a change of
 the machine's speed hits both; the speed-up is the ratio of the medians.
 
-A virtual machine's cores are not always all its own: the hypervisor's
-*steal* time (``/proc/stat``, Linux) is CPU time the machine wanted and did
-not get.  It is printed with each run; seen here from 0 to 16% of the
-machine's time during a ``--jobs 2`` run, which no code of ours can win back.
+A virtual machine's cores are not always all its own, and no speed-up of
+ours can exceed what the machine gives.  Two readings of it are printed:
+the hypervisor's *steal* time during each run (``/proc/stat``, Linux: CPU
+time the machine wanted and did not get; seen here from 0 to 27% during
+``--jobs 2`` runs), and after each pair the machine's own throughput: a
+closed-loop batch run alone and as N copies at once, N x (time alone) /
+(mean time together) (seen here from 1.5 to 2.0 for two).
 """
 
 from __future__ import annotations
@@ -53,17 +56,37 @@ def timed_run(suite: str, planners: str | None, jobs: int) -> tuple[float, float
     return wall, (after[0] - before[0]) / (after[1] - before[1])
 
 
+_PROBE = ("import sys, time; import compare.simulate; from models import load_scenario; "
+          "from planners import make_planner; cs = sys.modules['compare.simulate']; "
+          "s = load_scenario('paper-a'); t = time.perf_counter(); "
+          "cs.simulate_batch(s, [make_planner('greedy') for _ in range(50)], list(range(50)), steps=200); "
+          "print(time.perf_counter() - t)")
+
+
+def machine_throughput(copies: int) -> float:
+    """How many times the work of one process ``copies`` processes get done at once (at most
+    ``copies``): a 50-run batch of greedy on paper-a alone, then ``copies`` of it together."""
+    def run(n):
+        procs = [subprocess.Popen([sys.executable, "-c", _PROBE], stdout=subprocess.PIPE, text=True)
+                 for _ in range(n)]
+        return [float(p.communicate()[0]) for p in procs]
+
+    alone = run(1)[0]
+    return copies * alone / statistics.mean(run(copies))
+
+
 def speedup(suite: str = "paper", planners: str | None = "greedy", jobs: int = 2, repeats: int = 5) -> dict:
     """Median wall times (s) of ``--jobs 1`` and ``--jobs N`` over ``repeats`` alternating pairs,
-    with each run's steal share."""
-    runs = {1: [], jobs: []}
+    with each run's steal share and the machine's throughput after each pair."""
+    runs, machine = {1: [], jobs: []}, []
     for _ in range(repeats):
         for n in (1, jobs):
             runs[n].append(timed_run(suite, planners, n))
+        machine.append(machine_throughput(jobs))
     t1 = statistics.median(w for w, _ in runs[1])
     tn = statistics.median(w for w, _ in runs[jobs])
     return {"jobs1_s": t1, "jobsN_s": tn, "speedup": t1 / tn, "serial": runs[1], "parallel": runs[jobs],
-            "pairs": [a[0] / b[0] for a, b in zip(runs[1], runs[jobs])]}
+            "pairs": [a[0] / b[0] for a, b in zip(runs[1], runs[jobs])], "machine": machine}
 
 
 def _show(runs) -> str:
@@ -85,6 +108,8 @@ def main(argv=None) -> int:
     print(f"  --jobs 1        median {r['jobs1_s']:.2f}  ({_show(r['serial'])})")
     print(f"  --jobs {args.jobs:<8d} median {r['jobsN_s']:.2f}  ({_show(r['parallel'])})")
     print(f"  speed-up {r['speedup']:.2f}x  (pair by pair: {', '.join(f'{x:.2f}' for x in r['pairs'])})")
+    print(f"  the machine: {args.jobs} processes at once did {statistics.median(r['machine']):.2f}x the work of one"
+          f" (after each pair: {', '.join(f'{x:.2f}' for x in r['machine'])})")
     return 0
 
 
