@@ -15,6 +15,7 @@ import io
 
 from .results import COLUMNS, write_atomic
 from .store import read_run_csv
+from .suite import pairs_by_horizon
 
 HEADER = ",".join(COLUMNS) + "\n"
 
@@ -43,8 +44,7 @@ class Assembly:
         self.finished: set[str] = set()  # keys whose run is in the store
         self.frames: dict[tuple, object] = {}  # settled cell -> its rows (None: no run of it finished)
         self.metrics: dict[tuple, str] = {}  # cell -> its rows of metrics.csv (CSV text)
-        baseline_horizons = {s.horizon for s in self.specs if s.planner_label == suite.baseline}
-        self.by_horizon = len(baseline_horizons) > 1  # pairing as paired_difference decides it from all rows
+        self.by_horizon = pairs_by_horizon(suite.resolved())  # as `table` and `plot` decide it
         self.d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
 
     def add(self, key: str, finished: bool, text: str | None = None) -> None:

@@ -6,7 +6,7 @@ planner, horizon) that differ only in their seeds, simulated in lockstep
 ``execute(task)`` is a pure function of its task, returning each run's tidy
 CSV text or the error its planner raised.  Executors only decide where it is
 computed; the driver writes each result to the store as it arrives, and
-runs.csv is assembled afterwards in the suite's order, so the results are the
+runs.csv is written in the suite's order (``compare.assembly``), so the results are the
 same to the bit whichever executor ran them, however the runs were batched,
 and in whatever order they finished (``plan_time_s`` aside: it is wall time).
 """

@@ -245,6 +245,7 @@ def suite_figures(suite: dict, runs, out, steps=None, pdf: bool = False, traject
     from models import InputError
 
     from .metrics import plan_time_summary, step_metrics
+    from .suite import pairs_by_horizon
     from .tables import choose_steps
 
     if runs.empty:
@@ -252,7 +253,8 @@ def suite_figures(suite: dict, runs, out, steps=None, pdf: bool = False, traject
     folder = Path(out) / "figures"
     folder.mkdir(exist_ok=True)
     d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
-    metrics = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"])
+    metrics = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"],
+                           by_horizon=pairs_by_horizon(suite))
     steps = choose_steps(runs, steps)
     planners = suite["planners"]
     written = []

@@ -187,7 +187,7 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     """
     shape = headings.shape[1:]
     clock, new = time.perf_counter, object.__new__
-    answers = list(headings)  # each run's headings: its plan's, or the previous ones
+    wanted = np.array(headings)
     unusable = []
     views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, positions, headings)
     for i, (planner, x0, P0, x1, P1, p, h) in enumerate(views):
@@ -208,18 +208,8 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
         state.plans[i].append((plan.status, plan.objective, plan.diagnostics))  # as they are now
-        answer = plan.headings_rad
-        if getattr(answer, "shape", None) == shape or _shape(answer) == shape:
-            answers[i] = answer
-        else:
+        if not _take(wanted, i, plan.headings_rad, shape):  # copied now: the planner may reuse its array
             unusable.append(i)
-    try:
-        wanted = np.array(answers, dtype=float)
-    except (TypeError, ValueError):  # some answer is not numbers: find which, one by one
-        wanted = np.array(headings)
-        for i, answer in enumerate(answers):
-            if not _take(wanted, i, answer):
-                unusable.append(i)
     unusable.extend(np.flatnonzero(~np.isfinite(wanted).all(axis=-1)))
     for i in set(unusable):
         if i not in failures:
@@ -235,8 +225,10 @@ def _shape(value):
         return None
 
 
-def _take(wanted, i, headings) -> bool:
-    """``wanted[i] = headings`` if they are numbers; whether they were."""
+def _take(wanted, i, headings, shape) -> bool:
+    """``wanted[i] = headings`` if they are N numbers; whether they were."""
+    if getattr(headings, "shape", None) != shape and _shape(headings) != shape:
+        return False
     try:
         wanted[i] = headings
     except (TypeError, ValueError):

@@ -48,7 +48,9 @@ from planners import planner_class, planner_names
 SUITE_KEYS = {"name", "description", "seeds", "steps", "horizons", "baseline", "divergence_m",
               "divergence_km", "noise_scale", "scenarios", "planners"}
 PLANNER_KEYS = {"name", "label", "options", "horizons"}
-LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")  # scenario and planner labels name files
+# scenario and planner labels name files; "__" joins them in a run's key, so no label holds it
+LABEL = re.compile(r"^(?!.*__)[A-Za-z0-9][A-Za-z0-9._-]*$")
+LABEL_RULE = "letters, digits, '.', '_' or '-', starting with a letter or digit, without '__'"
 FORMAT = 1  # of the resolved suite kept in the store
 
 
@@ -249,7 +251,7 @@ def _planner_entry(entry, i: int, source: str, horizons: tuple) -> PlannerEntry:
     label = entry.get("label", cls.name or name.rpartition(":")[2])
     if not isinstance(label, str) or not LABEL.match(label):
         raise SuiteError(source, f"{where} ({name}).label",
-                         f"must be letters, digits, '.', '_' or '-', got {label!r}")
+                         f"must be {LABEL_RULE}, got {label!r}")
     takes = "horizon" in {f.name for f in dataclasses.fields(cls.Options)}
     if "horizons" in entry:  # this planner's own horizons instead of the suite's
         if not takes:
@@ -353,6 +355,15 @@ def _read_suite(path_or_name) -> tuple[dict, str, Path | None]:
         raise SuiteError(source, "toml", f"syntax error: {exc}") from None
 
 
+def pairs_by_horizon(suite: dict) -> bool:
+    """Whether a suite's baseline pairs horizon by horizon: it has several horizons in the
+    suite (``suite`` as resolved in suite.json).  Decided by the suite, not by which runs
+    finished: if every baseline run at one horizon failed, that horizon's cells have no
+    paired difference rather than one against another horizon."""
+    horizons = next((p["horizons"] for p in suite["planners"] if p["label"] == suite["baseline"]), [])
+    return len(horizons) > 1
+
+
 def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | None = None,
                steps: int | None = None) -> Suite:
     """Load and check a suite; ``planners`` (labels), ``seeds`` and ``steps`` restrict or
@@ -390,8 +401,8 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
     _unique([e.label for e in scenarios], source, "scenarios", "scenario")
     for e in scenarios:
         if not LABEL.match(e.label):
-            raise SuiteError(source, "scenarios", f"scenario name {e.label!r} must be letters, digits, "
-                             "'.', '_' or '-' (give name = \"...\")")
+            raise SuiteError(source, "scenarios", f"scenario name {e.label!r} must be {LABEL_RULE} "
+                             "(give name = \"...\")")
 
     planner_list = data.get("planners")
     if not isinstance(planner_list, list) or not planner_list:

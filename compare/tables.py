@@ -23,6 +23,7 @@ import pandas as pd
 from models import InputError
 
 from .metrics import plan_time_summary, step_metrics
+from .suite import pairs_by_horizon
 
 DEFAULT_STEPS = (50, 100, 200)
 # metric -> (value column, interval columns or None, label, unit)
@@ -89,7 +90,8 @@ def build_tables(suite: dict, runs: pd.DataFrame, steps: list[int] | None = None
         raise InputError("no finished runs in this store")
     steps = choose_steps(runs, steps)
     d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
-    m = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"])
+    m = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"],
+                     by_horizon=pairs_by_horizon(suite))
     m["rmse_lo"], m["rmse_hi"] = np.sqrt(m["mse_lo"].clip(lower=0)), np.sqrt(m["mse_hi"])
     m = m[m["step"].isin(steps)]
     times = plan_time_summary(runs)

@@ -21,10 +21,13 @@ class LookaheadToy(GreedyPlanner):
         horizon: int = 3
         gradient: str = "fd"
         fail_seed: int = -1  # reset raises on this seed
+        fail_horizon: int = -1  # reset raises on every seed at this horizon
 
     def reset(self, scenario, seed: int = 0) -> None:
         if seed == self.options.fail_seed:
             raise RuntimeError(f"toy failure on seed {seed}")
+        if self.options.horizon == self.options.fail_horizon:
+            raise RuntimeError(f"toy failure at horizon {self.options.horizon}")
         super().reset(scenario, seed)
 
     def plan(self, request) -> Plan:

@@ -113,3 +113,28 @@ def test_unusable_headings_keep_the_previous_ones_and_say_failed(headings):
     keep = simulate(scenario, _Fixed(None, keep=True), seed=1, steps=10)  # a planner that keeps the headings
     assert np.array_equal(bad.positions, keep.positions) and np.array_equal(bad.headings, keep.headings)
     assert_same_run(batch[0], simulate(scenario, make_planner("greedy"), seed=0, steps=10))
+
+
+class _SharedBuffer(Planner):
+    """Greedy, answering in one array that every instance of the class writes into."""
+
+    name = "shared-buffer"
+    buffer = np.zeros(3)
+
+    def reset(self, scenario, seed=0):
+        self.greedy = make_planner("greedy")
+        self.greedy.reset(scenario, seed)
+
+    def plan(self, request):
+        from planners import Plan
+
+        self.buffer[:] = self.greedy.plan(request).headings_rad
+        return Plan(self.buffer)
+
+
+def test_a_planner_that_reuses_its_answer_array_makes_its_runs_alone():
+    """Each answer is taken when its planner returns, before the next planner of the batch runs."""
+    scenario = load_scenario("paper-a")
+    batch = simulate_batch(scenario, [_SharedBuffer(), _SharedBuffer()], [0, 1], steps=20)
+    for run, seed in zip(batch, [0, 1]):
+        assert_same_run(run, simulate(scenario, _SharedBuffer(), seed=seed, steps=20))

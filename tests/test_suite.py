@@ -151,10 +151,12 @@ def metrics_from_runs_csv(out: Path) -> str:
     from compare.metrics import step_metrics
     from compare.store import load_store
 
+    from compare.suite import pairs_by_horizon
+
     suite, runs = load_store(out)
     d_min = {s["label"]: s["scenario"]["d_min_m"] for s in suite["scenarios"]}
-    return step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"]).to_csv(index=False,
-                                                                                       lineterminator="\n")
+    metrics = step_metrics(runs, d_min, suite["baseline"], suite["divergence_m"], by_horizon=pairs_by_horizon(suite))
+    return metrics.to_csv(index=False, lineterminator="\n")
 
 
 def test_metrics_csv_built_cell_by_cell_equals_one_computation_from_runs_csv(tiny, tmp_path):
@@ -176,6 +178,25 @@ def test_metrics_csv_built_cell_by_cell_equals_one_computation_from_runs_csv(tin
         f.unlink()
     assert main(["run", str(suite), "--out", str(part)]) == 0
     assert (part / "metrics.csv").read_text() == metrics_from_runs_csv(part)
+
+
+def test_a_baseline_horizon_that_failed_everywhere_pairs_nothing(tmp_path, capsys):
+    """The baseline pairs horizon by horizon because the suite gives it two horizons, even
+    when every run at one of them failed: those cells get no paired difference (not one
+    against the other horizon), in metrics.csv and in `table` alike."""
+    import pandas as pd
+
+    suite = write_suite(tmp_path, name="hfail", seeds='"0:3"', steps=5, horizons="[1, 2]",
+                        scenarios='["paper-a", "paper-c"]', planners=("greedy",),
+                        extra='baseline = "lookahead-toy"')
+    suite.write_text(suite.read_text() + f'[[planners]]\nname = "{TOY}"\noptions = {{ fail_horizon = 2 }}\n')
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)]) == 1
+    assert (out / "metrics.csv").read_text() == metrics_from_runs_csv(out)
+    m = pd.read_csv(out / "metrics.csv")
+    toy = m[m["planner"] == "lookahead-toy"]
+    assert (toy["horizon"] == 1).all() and (toy["diff"] == 0).all()  # H = 2 has no rows; H = 1 is itself
+    assert m.loc[m["planner"] == "greedy", "diff"].isna().all()  # no horizon: nothing to pair with
 
 
 def test_plot_writes_the_figures(tiny, capsys):
@@ -381,6 +402,10 @@ BAD = {
                    "unknown option 'colour'"),
     "unknown key": ('["paper-a"]', {"extra": "colour = 3"}, "colour: unknown key"),
     "bad override": ('[{ name = "x", base = "paper-a", speed_mps = -1.0 }]', {}, "speed_mps"),
+    # "__" joins the labels in a run's key: "x" with "y__z" and "x__y" with "z" would collide
+    "label with __": ('[{ name = "x__y", base = "paper-a" }]', {}, "without '__'"),
+    "planner label with __": ('["paper-a"]', {"planners": ("greedy", f"{TOY}\"\nlabel = \"y__z\"\n#")},
+                              "without '__', got 'y__z'"),
 }
 
 
