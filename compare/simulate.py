@@ -180,10 +180,11 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     """Ask each live run's planner for its headings at step k; (S, N) wanted headings.
 
     Arrays handed to the planners are read-only views of the batch.  A plan
-    whose headings are unusable (wrong shape, not finite) keeps the previous
-    headings, with status FAILED.  A planner that raises fails its run
-    (recorded in ``failures``); the run's platforms then hold their headings
-    and its results are dropped.
+    whose headings are unusable (wrong shape, not finite, not numbers) keeps
+    the previous headings, with status FAILED.  A planner that raises, or
+    returns something that is not a plan, fails its run (recorded in
+    ``failures``); the run's platforms then hold their headings and its
+    results are dropped.
     """
     shape = headings.shape[1:]
     clock, new = time.perf_counter, object.__new__
@@ -204,11 +205,13 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
             start = clock()
             plan = planner.plan(request)
             state.plan_time_s[i].append(clock() - start)
-        except Exception as exc:  # noqa: BLE001 - the run fails, the batch goes on
+            said = plan.status, plan.objective, plan.diagnostics  # as they are now
+            answer = plan.headings_rad
+        except Exception as exc:  # noqa: BLE001 - the run fails (also if no Plan came back), the batch goes on
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
             continue
-        state.plans[i].append((plan.status, plan.objective, plan.diagnostics))  # as they are now
-        if not _take(wanted, i, plan.headings_rad, shape):  # copied now: the planner may reuse its array
+        state.plans[i].append(said)
+        if not _take(wanted, i, answer, shape):  # copied now: the planner may reuse its array
             unusable.append(i)
     unusable.extend(np.flatnonzero(~np.isfinite(wanted).all(axis=-1)))
     for i in set(unusable):
@@ -231,7 +234,7 @@ def _take(wanted, i, headings, shape) -> bool:
         return False
     try:
         wanted[i] = headings
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return False
     return True
 

@@ -62,6 +62,21 @@ def test_a_raising_planner_fails_only_its_run():
         simulate(scenario, _RaisesAt(5), seed=2, steps=30)
 
 
+class _NoPlan(Planner):
+    name = "no-plan"
+
+    def plan(self, request):
+        return None
+
+
+def test_a_planner_that_returns_no_plan_fails_only_its_run():
+    """As if it had raised, whatever the batch: which runs fail must not depend on --batch."""
+    scenario = load_scenario("paper-a")
+    batch = simulate_batch(scenario, [make_planner("greedy"), _NoPlan()], [1, 2], steps=10)
+    assert isinstance(batch[1], RunFailure) and "AttributeError" in batch[1].traceback
+    assert_same_run(batch[0], simulate(scenario, make_planner("greedy"), seed=1, steps=10))
+
+
 def test_process_noise_drawn_in_one_block_is_the_step_by_step_stream():
     one, block = np.random.default_rng(11), np.random.default_rng(11)
     singles = np.array([sample_process_noise(one, 2.0, (0.02, 0.1)) for _ in range(25)])
@@ -103,8 +118,8 @@ class _Fixed(Planner):
 
 
 @pytest.mark.parametrize("headings", [np.full(3, np.nan), np.zeros(4), 0.5, ["a", "b", "c"],
-                                      [0.1, [0.2, 0.3], 0.4], None],
-                         ids=["nan", "wrong-shape", "scalar", "text", "ragged", "none"])
+                                      [0.1, [0.2, 0.3], 0.4], None, [10**400, 0, 0]],
+                         ids=["nan", "wrong-shape", "scalar", "text", "ragged", "none", "huge-int"])
 def test_unusable_headings_keep_the_previous_ones_and_say_failed(headings):
     scenario = load_scenario("paper-a")
     batch = simulate_batch(scenario, [make_planner("greedy"), _Fixed(headings)], [0, 1], steps=10)
