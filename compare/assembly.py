@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import io
 
-from .results import COLUMNS, write_atomic
+from .results import HEADER, write_atomic
 from .store import read_run_csv
 from .suite import pairs_by_horizon
-
-HEADER = ",".join(COLUMNS) + "\n"
 
 
 def _cell(spec) -> tuple:
@@ -44,6 +42,7 @@ class Assembly:
         self.finished: set[str] = set()  # keys whose run is in the store
         self.frames: dict[tuple, object] = {}  # settled cell -> its rows (None: no run of it finished)
         self.metrics: dict[tuple, str] = {}  # cell -> its rows of metrics.csv (CSV text)
+        self.bases: dict[str, object] = {}  # scenario -> its baseline's rows, once they are all in
         self.by_horizon = pairs_by_horizon(suite.resolved())  # as `table` and `plot` decide it
         self.d_min = {e.label: e.scenario.d_min_m for e in suite.scenarios}
 
@@ -74,19 +73,24 @@ class Assembly:
         base_cells = [c for c in cells if c[1] == self.suite.baseline]
         if any(c not in self.frames for c in base_cells):
             return
-        import pandas as pd
-
         from .metrics import step_metrics
 
-        base = [self.frames[c] for c in base_cells if self.frames[c] is not None]
-        base = pd.concat(base, ignore_index=True) if base else None  # None: no baseline rows to pair with
+        base = self._baseline_rows(scenario, base_cells)
         for cell in cells:
             if cell in self.frames and cell not in self.metrics and self.frames[cell] is not None:
                 metrics = step_metrics(self.frames[cell], self.d_min, self.suite.baseline,
                                        self.suite.divergence_m, base_runs=base, by_horizon=self.by_horizon)
                 self.metrics[cell] = metrics.to_csv(index=False, header=False, lineterminator="\n")
-                if cell not in base_cells:
-                    self.frames[cell] = None  # its rows are no longer needed
+                self.frames[cell] = None  # its rows are no longer needed (the baseline's are in self.bases)
+
+    def _baseline_rows(self, scenario: str, base_cells: list):
+        """The baseline's rows of ``scenario`` (None if none finished), joined once."""
+        if scenario not in self.bases:
+            import pandas as pd
+
+            frames = [self.frames[c] for c in base_cells if self.frames[c] is not None]
+            self.bases[scenario] = pd.concat(frames, ignore_index=True) if frames else None
+        return self.bases[scenario]
 
     def finish(self) -> int:
         """Write runs.csv (the run files' bytes in the suite's order), failures.csv and

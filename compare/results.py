@@ -12,6 +12,7 @@ COLUMNS = [
     "scenario", "planner", "horizon", "seed", "step", "sq_err", "mse_filter", "crlb", "bound",
     "plan_time_s", "status", "intervened", "violated", "min_clearance_m", "min_clearance_est_m", "nees",
 ]
+HEADER = ",".join(COLUMNS) + "\n"  # the first line of every run file and of runs.csv
 
 
 def position_nees(run) -> np.ndarray:
@@ -79,7 +80,7 @@ def runs_csv_text(runs, horizon: int | None = None) -> str:
     """The rows of ``runs`` (``run_columns``) as CSV text with a header, formatted column by
     column; the same bytes as the csv module's writer (tested).  The store writes one
     such text per run."""
-    lines = [",".join(COLUMNS)]
+    lines = [HEADER[:-1]]
     for run in runs:
         columns = run_columns(run, horizon)
         lines.extend(map(",".join, zip(*(_column_text(columns[c]) for c in COLUMNS))))

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 from models import InputError
 
-from .results import COLUMNS, write_atomic
+from .results import COLUMNS, HEADER, write_atomic
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -172,7 +172,7 @@ class Store:
     def run_text(self, key: str) -> str:
         """The CSV of a finished run, checked to be of this version's columns."""
         text = self.run_path(key).read_text()
-        if not text.startswith(",".join(COLUMNS) + "\n"):
+        if not text.startswith(HEADER):
             raise InputError(f"{self.run_path(key)}: not a run of this version (its columns differ); "
                              "use a new --out")
         return text
