@@ -13,14 +13,11 @@ import numpy as np
 
 from models import CostModel, InputError
 from models.bearings import wrap_angle
-from models.ekf import Belief
-from models.ops import NUMPY
-from models.safety import step_positions
 
 from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
 from .conic import BACKENDS, Subproblem, make_backend
 from .convex_model import Linearisation, Nominal, evaluate, subproblem_values
-from .horizon import (CONSTRAINT_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner, ProblemCache, clamp_plan,
+from .horizon import (CONSTRAINT_MARGIN, SHIFTED_PLAN, SLACK_USED, HorizonOptions, HorizonPlanner, ProblemCache, clamp_plan,
                       clearance_centres, parameter_vector, shift_plan)
 
 # CVXPY's solution statuses -> the toolkit's vocabulary; anything else (and a
@@ -91,8 +88,8 @@ class ConvexPlanner(HorizonPlanner):
     convexified about a nominal plan and solved as a conic program, then the first
     heading flown.
 
-    The nominal plan is the previous plan shifted by one step (on the first step, a
-    greedy rollout), turn-clamped.  About it, each subproblem has the positions
+    The nominal plan is the previous plan shifted by one step, turn-clamped (on the
+    first step, the base's ``first_guess``).  About it, each subproblem has the positions
     linear in the heading increments, the turn-rate bounds (linear in the
     headings), a box trust region on the increments, each clearance circle as the
     half-plane tangent to it at the nominal point (an inner approximation of its
@@ -124,7 +121,7 @@ class ConvexPlanner(HorizonPlanner):
     compiled data (``backend="clarabel"``, the default: the same answers, without
     CVXPY's per-solve modelling work).  When the first subproblem
     of a step fails the planner flies the nominal plan (the shifted previous plan,
-    or the greedy heading) and says ``fallback``.
+    or the first guess) and says ``fallback``.
     """
 
     name = "convex"
@@ -209,7 +206,7 @@ class ConvexPlanner(HorizonPlanner):
                     time.perf_counter() - start,
                     {"slack_used": bool(current.violation > SLACK_USED), "solver_status": solver_status,
                      "accepted": accepted, "rejected": rejected, "inaccurate": inaccurate,
-                     "radius_rad": radius, "nominal": source, **times})
+                     "radius_rad": radius, "first_guess": source, **times})
 
     # ------------------------------------------------------------ pieces
 
@@ -220,29 +217,11 @@ class ConvexPlanner(HorizonPlanner):
         return clearance_centres(request, self.options.horizon)
 
     def _nominal(self, request: PlanRequest):
-        """The shifted previous plan, or a greedy rollout, turn-clamped: ``(psi (H, N), source)``."""
+        """The shifted previous plan, turn-clamped, else the base's ``first_guess``:
+        ``(psi (H, N), source)``."""
         if self._previous is not None:
-            return clamp_plan(shift_plan(self._previous), request.headings_rad, self._phi), "shifted previous plan"
-        return self._greedy_rollout(request), "greedy heading"
-
-    def _greedy_rollout(self, request: PlanRequest) -> np.ndarray:
-        """The greedy planner's headings along its own predicted path, each turn-clamped:
-        at step j it sees the prior ``x_{k+j|k+j-1}, P_{k+j|k+j-1}`` of the horizon rollout."""
-        s, cost = request.scenario, request.cost
-        prior, positions, last = request.prior, request.positions_m, request.headings_rad
-        x, P = cost.F @ request.posterior.x, cost.F @ request.posterior.P @ cost.F.T + cost.Q
-        psi = []
-        for j in range(self.options.horizon):
-            step = PlanRequest(request.step + j, prior, request.posterior, positions, last, s, cost)
-            heading = clamp_plan(self._greedy_heading(step)[None, :], last, self._phi)[0]
-            if j:  # bearings at p_{k+j} update the rollout's prior (eqs. 8b-8f)
-                P = cost.next_covariance(NUMPY, P, (x[0], x[2]), positions[:, 0], positions[:, 1])
-                x = cost.F @ x
-            prior = Belief(x, P)
-            positions = step_positions(positions, heading, s.speed_mps, s.dt_s)
-            psi.append(heading)
-            last = heading
-        return np.array(psi)
+            return clamp_plan(shift_plan(self._previous), request.headings_rad, self._phi), SHIFTED_PLAN
+        return self.first_guess(request)
 
     def _evaluate(self, psi, params, centers, request) -> Nominal:
         """The exact scaled merit of headings ``psi`` (H, N) (``convex_model.evaluate``)."""

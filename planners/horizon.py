@@ -26,6 +26,8 @@ CONSTRAINT_MARGIN = 1e-6
 # its clearance radius sits this much further out, so the second-order error stays outside d_min.
 RTI_CLEARANCE_MARGIN = 1e-3
 SLACK_USED = 1e-6  # a clearance slack above this (relative to d_min^2) counts as used
+FIRST_GUESS = "greedy heading held"  # HorizonPlanner.first_guess, by its name in the diagnostics
+SHIFTED_PLAN = "shifted previous plan"  # the warm start of every later step
 
 
 @dataclass(frozen=True)
@@ -198,6 +200,17 @@ class HorizonPlanner(Planner):
 
     def _greedy_heading(self, request: PlanRequest) -> np.ndarray:
         return self._greedy.plan(request).headings_rad
+
+    def first_guess(self, request: PlanRequest) -> tuple[np.ndarray, str]:
+        """The plan (H, N) every horizon planner starts from when it has no previous plan,
+        and its name for the diagnostics: the greedy heading, turn-clamped, held over the
+        horizon, anchored at the last headings.  (A greedy rollout, the greedy step
+        repeated along its own predicted path, can start a loop that warm starts then
+        keep; holding the first heading does not; docs/planners.md.)"""
+        limit_rad = request.scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)  # the problems' turn bound
+        heading = clamp_turn(self._greedy_heading(request), request.headings_rad, limit_rad)
+        psi = np.tile(heading, (self.options.horizon, 1))
+        return anchor(psi, request.headings_rad), FIRST_GUESS
 
     def _fallback_plan(self, heading: np.ndarray, source: str, start: float, iterations: int = 0,
                        **diagnostics) -> Plan:

@@ -17,7 +17,7 @@ from models.safety import rollout_positions
 from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      ProblemCache, anchor, clamp_turn, parameter_vector, rollout, shift_blocks,
+                      SHIFTED_PLAN, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
                       shift_plan, symbolic_parameters)
 from .rti import RealTimeIteration
 
@@ -216,7 +216,7 @@ class NLPPlanner(HorizonPlanner):
         start = time.perf_counter()
         problem = self._problem
         params = parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
-        x0, lam_x, lam_g = self._initial_guess(request)
+        x0, lam_x, lam_g, first_guess = self._initial_guess(request)
         solve = self._solve
         quiet = quiet_stdout() if not solve.solved_once else contextlib.nullcontext()  # qpOASES's banner
         tic = time.perf_counter()
@@ -241,7 +241,7 @@ class NLPPlanner(HorizonPlanner):
         positions = rollout_positions(request.positions_m, psi, s.speed_mps, s.dt_s)
         return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > problem.slack_used),
-                     "solver_status": stats.get("return_status", ""), "solve_s": solve_s,
+                     "solver_status": stats.get("return_status", ""), "first_guess": first_guess, "solve_s": solve_s,
                      "casadi_s": _casadi_seconds(stats)})
 
     # ------------------------------------------------------------ pieces
@@ -251,23 +251,21 @@ class NLPPlanner(HorizonPlanner):
         return parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
 
     def _initial_guess(self, request: PlanRequest):
-        """The previous plan and multipliers shifted by one step, else the greedy heading
-        (turn-clamped) held over the horizon; headings anchored at the last ones."""
+        """``(x0, lam_x, lam_g, source)``: the previous plan and multipliers shifted by one
+        step, else the base's ``first_guess``; headings anchored at the last ones."""
         problem = self._problem
         H, N = problem.H, problem.N
         lam_x = np.zeros(problem.n_x)
         lam_g = np.zeros(problem.n_g)
         if self._previous is not None:
             psi, prev_lam_x, prev_lam_g = self._previous
-            psi = shift_plan(psi)
             lam_x[:] = shift_blocks(prev_lam_x, H, N)  # headings, then each block of slacks
             lam_g[:] = shift_blocks(prev_lam_g, H, N)
+            psi, source = anchor(shift_plan(psi), request.headings_rad), SHIFTED_PLAN
         else:
-            first = clamp_turn(self._greedy_heading(request), request.headings_rad, request.scenario.max_turn_rad)
-            psi = np.tile(first, (H, 1))
-        psi = anchor(psi, request.headings_rad)
+            psi, source = self.first_guess(request)
         x0 = np.concatenate([psi.ravel(), np.zeros(problem.n_x - H * N)])
-        return x0, lam_x, lam_g
+        return x0, lam_x, lam_g, source
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):
@@ -284,7 +282,7 @@ class NLPPlanner(HorizonPlanner):
         psi = self._previous[0]
         heading = wrap_angle(psi[1] if len(psi) > 1 else psi[0])
         self._previous = (shift_plan(psi), *self._previous[1:])
-        return self._fallback_plan(heading, "shifted previous plan", start, iterations, solver_status=solver_status)
+        return self._fallback_plan(heading, SHIFTED_PLAN, start, iterations, solver_status=solver_status)
 
 
 def _casadi_seconds(stats: dict) -> float:

@@ -140,7 +140,7 @@ def test_a_failing_solver_falls_back(paper_a, requests_a, monkeypatch):
     planner.reset(paper_a)
     monkeypatch.setattr(planner._problem.backend, "solve", _failing)
     first = planner.plan(requests_a[0])
-    assert first.status == FALLBACK and first.diagnostics["fallback"] == "greedy heading"
+    assert first.status == FALLBACK and first.diagnostics["fallback"] == "greedy heading held"
     monkeypatch.undo()
     planned = planner.plan(requests_a[1])
     assert planned.status == OK
@@ -320,3 +320,22 @@ def test_a_later_subproblem_that_fails_ends_the_step_without_marking_it_inaccura
         del backend.solve
     assert len(calls) == 2 and plan.iterations == 1
     assert plan.status == OK and plan.diagnostics["solver_status"] == "error: forced failure"
+
+
+def test_first_guess_is_one_policy_for_both_horizon_planners():
+    """nlp and convex start from the same plan on a first step (the base's ``first_guess``),
+    and both name it in their diagnostics."""
+    from planners.horizon import FIRST_GUESS
+
+    scenario = load_scenario("cluttered")
+    request = replayed_requests("greedy", scenario, steps=1)[0]
+    guesses = []
+    for name in ("nlp", "convex"):
+        planner = make_planner(name, horizon=4)
+        planner.reset(scenario, 0)
+        guesses.append(planner.first_guess(request)[0])
+        plan = planner.plan(request)
+        assert plan.diagnostics["first_guess"] == FIRST_GUESS
+    np.testing.assert_array_equal(guesses[0], guesses[1])
+    assert guesses[0].shape == (4, scenario.n_platforms)
+    np.testing.assert_array_equal(guesses[0][0], guesses[0][-1])  # held over the horizon
