@@ -217,7 +217,7 @@ def _parse_list(text: str | None, flag: str, convert=str) -> list | None:
 
 def cmd_run(args) -> int:
     from .runner import run_suite
-    from .store import ensure_folder
+    from .store import FolderBusy, create_folder
     from .suite import load_suite
 
     if args.jobs < 1:
@@ -239,12 +239,13 @@ def cmd_run(args) -> int:
             import distributed  # noqa: F401
         except ImportError:
             raise InputError("--scheduler needs Dask: pip install 'aoa-pathopt[dask]'") from None
-    created = not Path(args.out).exists()
-    out = ensure_folder(args.out)
+    out, created = create_folder(args.out)  # race-free: of two runs on a new folder one made it
     try:
         report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, batch=args.batch)
     except BaseException as exc:
+        if isinstance(exc, FolderBusy):  # the folder and its lock are the other run's
+            raise
         if created and not any(p.name != ".lock" for p in out.iterdir()):  # nothing half-written
             (out / ".lock").unlink(missing_ok=True)
             out.rmdir()

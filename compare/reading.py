@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import io
 import json
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ class Results:
     failed: list = field(default_factory=list)
     newest_s: float | None = None
     newest_of: str = "runs.csv written"
+    trust_planners: bool = False  # whether a planner neither built in nor installed may be imported
 
     @functools.cached_property
     def metrics(self) -> pd.DataFrame:
@@ -63,7 +65,7 @@ class Results:
         if [e.label for e in self.suite.estimators] == [label]:
             return self
         return Results(self.root, self.suite, self.resolved, self.versions, self.runs[self.runs["estimator"] == label],
-                       self.failed, self.newest_s, self.newest_of)
+                       self.failed, self.newest_s, self.newest_of, self.trust_planners)
 
 
 def read_results(root, live: bool = False) -> Results:
@@ -76,7 +78,7 @@ def read_results(root, live: bool = False) -> Results:
     from .store import READABLE_FORMATS, load_store, read_manifest
 
     root = Path(root)
-    if not (root / "suite.json").is_file():
+    if not os.path.lexists(root / "suite.json"):
         raise InputError(f"{root}: not a results folder of aoa-compare run (no suite.json; "
                          f"write one with aoa-compare run SUITE --out {root})")
     manifest = read_manifest(root, READABLE_FORMATS)
@@ -87,17 +89,43 @@ def read_results(root, live: bool = False) -> Results:
         results.newest_of = "newest run file"
     if results.runs.empty and (not live or (root / "runs.csv").is_file()):
         _, results.runs = load_store(root)  # one line if it has no runs.csv
+        problem = coverage_problem(results.runs, suite)
+        if problem:
+            raise InputError(f"{root / 'runs.csv'}: damaged ({problem}); run the suite's command again to "
+                             "rewrite it from the run files")
         results.newest_s, results.newest_of = (root / "runs.csv").stat().st_mtime, "runs.csv written"
     if results.runs.empty:
         raise InputError(f"{root}: no finished runs in this store (0 of {results.expected_runs})")
     return results
 
 
+def coverage_problem(runs: pd.DataFrame, suite: Suite) -> str | None:
+    """Why the rows of ``runs`` (runs.csv) are not whole runs of ``suite``, or None: each
+    run in it must be one of the suite's, with one row for each step 0..steps."""
+    steps = {(s.scenario_label, s.planner_label, -1 if s.horizon is None else s.horizon, s.estimator_label,
+              s.seed): s.steps for s in suite.runs()}
+    if runs.empty:
+        return None
+    cols = ["scenario", "planner", "horizon", "estimator", "seed"]
+    keys = pd.DataFrame({"scenario": runs["scenario"].astype(str), "planner": runs["planner"].astype(str),
+                         "horizon": runs["horizon"].fillna(-1).astype("int64"),
+                         "estimator": runs["estimator"].astype(str), "seed": runs["seed"], "step": runs["step"]})
+    got = keys.groupby(cols, sort=False)["step"].agg(["size", "min", "max", "nunique"])
+    for key, (size, first, last, distinct) in zip(got.index, got.itertuples(index=False)):
+        key = (key[0], key[1], int(key[2]), key[3], int(key[4]))
+        if key not in steps:
+            return f"rows of a run that is not the suite's ({','.join(map(str, key))[:80]})"
+        if not (size == distinct == steps[key] + 1 and first == 0 and last == steps[key]):
+            return f"run {','.join(map(str, key))[:80]} has {size} rows, expected {steps[key] + 1}"
+    return None
+
+
 def _from_run_files(root: Path, specs) -> tuple:
     """The rows of the finished runs of ``specs`` in the suite's order (as runs.csv would
     hold them), the runs that failed, and the newest run file's time."""
     from .results import HEADER
-    from .store import Store, failure_problem, read_run_csv, run_text_problem
+    from .store import (MAX_FAILURE_BYTES, Store, StoreFileError, failure_problem, read_run_csv, read_store_file,
+                        run_file_bytes, run_text_problem)
 
     store = Store(root)
     names = {p.name for p in store.runs_dir.iterdir()} if store.runs_dir.is_dir() else set()
@@ -106,17 +134,21 @@ def _from_run_files(root: Path, specs) -> tuple:
         path = store.run_path(spec.key)
         if path.name in names:
             try:
-                data = path.read_bytes()
-            except OSError:
-                data = b""  # unreadable: said as damaged below
+                data = read_store_file(path, run_file_bytes(spec))
+            except StoreFileError:
+                data = b""  # unreadable, or not a regular file: said as damaged below
             if run_text_problem(data, spec) is None:
                 bodies.append(data.decode("utf-8")[len(HEADER):])
                 newest = max(newest or 0.0, path.stat().st_mtime)
                 continue
             print(f"aoa-compare: {path} (run {spec.key}): damaged, left out", file=sys.stderr)
         failure = store.failure_path(spec.key)
-        if failure.name in names and failure_problem(failure.read_bytes(), spec) is None:
-            error = json.loads(failure.read_text(encoding="utf-8"))["error"]
+        try:
+            record = read_store_file(failure, MAX_FAILURE_BYTES) if failure.name in names else b""
+        except StoreFileError:
+            record = b""
+        if record and failure_problem(record, spec) is None:
+            error = json.loads(record.decode("utf-8"))["error"]
             failed.append((spec.scenario_label, spec.planner_label, spec.horizon, spec.estimator_label,
                            spec.seed, error))
     return read_run_csv(io.StringIO(HEADER + "".join(bodies))), failed, newest

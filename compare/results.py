@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -117,3 +118,69 @@ def write_atomic(path: Path, data: bytes | str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+class WriteError(Exception):
+    """A file that could not be written (a full disk, a file-size limit, a read-only
+    folder found late): the CLI says it in one line, status 1."""
+
+
+def write_output(path: Path, data: bytes | str) -> None:
+    """``write_atomic``, with a failure a ``WriteError`` of one line naming ``path``."""
+    try:
+        write_atomic(path, data)
+    except OSError as exc:
+        raise WriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def output_problem(path) -> str | None:
+    """Why ``write_atomic`` must not write ``path``, or None: its folder must exist, be a
+    folder and take a new file; ``path`` itself must be absent or a regular file (never a
+    folder, a symbolic link, a FIFO, a device or a socket, which the rename would replace)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return f"its folder {path.parent} does not exist"
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as exc:
+        return f"cannot be checked ({exc.strerror})"
+    if mode is not None and stat.S_ISLNK(mode):
+        return "a symbolic link; give the path of a regular file"
+    if mode is not None and stat.S_ISDIR(mode):
+        return "a folder; give the path of a file"
+    if mode is not None and not stat.S_ISREG(mode):
+        return "not a regular file (a device, a FIFO or a socket); give the path of a regular file"
+    return folder_problem(path.parent)
+
+
+def folder_problem(folder) -> str | None:
+    """Why no file can be written into ``folder`` (a probe file is made and removed:
+    ``os.access`` says yes to root even on a read-only mount), or None."""
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".aoa-write-test.", suffix=".tmp")
+    except OSError as exc:
+        return f"its folder {folder} is not writable ({exc.strerror})"
+    os.close(fd)
+    Path(probe).unlink(missing_ok=True)
+    return None
+
+
+def check_output(path, flag: str = "--out") -> None:
+    """``output_problem`` of ``path`` as a one-line ``InputError``, before any work starts."""
+    from models import InputError
+
+    problem = output_problem(path)
+    if problem:
+        raise InputError(f"{flag} {path}: {problem}")
+
+
+def check_not_linked(folder, flag: str = "--out") -> None:
+    """Refuse a folder of a store (``runs/``, ``figures/``) that is a symbolic link: a write
+    through it would land in another folder."""
+    from models import InputError
+
+    if Path(folder).is_symlink():
+        raise InputError(f"{flag} {folder}: a symbolic link; a store's folders must be its own, "
+                         "not links to another place")

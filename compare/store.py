@@ -25,8 +25,12 @@ from __future__ import annotations
 import errno
 import fcntl
 import hashlib
+import io
 import json
+import os
 import platform
+import stat
+import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -34,8 +38,9 @@ from typing import TYPE_CHECKING
 from models import InputError, Scenario
 
 from models.estimators import DEFAULT_ESTIMATOR
+from models.limits import MAX_ROWS
 
-from .results import COLUMNS, HEADER, write_atomic
+from .results import COLUMNS, HEADER, check_not_linked, write_atomic
 from .suite import FORMAT
 
 if TYPE_CHECKING:
@@ -48,6 +53,57 @@ DTYPES = {"scenario": "string", "planner": "string", "horizon": "Int64", "estima
           "step": "int64", "status": "string", "intervened": "Int64", "violated": "Int64",
           "threats_inside": "Int64"}
 EXPOSURE = ["threats_inside", "min_threat_distance_m", "threat_penalty"]  # threat exposure, new in format 3
+
+# the most bytes read of each file of a store (a file longer is damaged, never read whole)
+MAX_ROW_BYTES = 2048  # one row of a run file: four labels of at most 64 characters and 16 numbers
+MAX_MANIFEST_BYTES = 64 * 2**20  # suite.json (100,000 seeds and 10,000 family scenarios fit)
+MAX_FAILURE_BYTES = 2**20  # a run's .failed.json
+MAX_RUNS_CSV_BYTES = MAX_ROWS * MAX_ROW_BYTES
+
+
+class StoreFileError(Exception):
+    """A file of a store that is not a regular file of at most its size: why, in a few words."""
+
+
+class FolderBusy(InputError):
+    """Another process holds a store's lock."""
+
+
+def read_store_file(path, max_bytes: int) -> bytes:
+    """The bytes of ``path``, a file of a store: a regular file (never a symbolic link, a
+    FIFO, a device or a socket, which could hang a reader or never end) of at most
+    ``max_bytes``, or a ``StoreFileError`` saying what it is instead."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a FIFO must not block the open
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise StoreFileError("a symbolic link") from None
+        raise StoreFileError(f"cannot be read ({exc.strerror})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise StoreFileError("not a regular file (a FIFO, a device or a socket)")
+        if info.st_size > max_bytes:
+            raise StoreFileError(f"{info.st_size:,} bytes, more than the {max_bytes:,} it can hold")
+        chunks, left = [], max_bytes + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 2**24))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+    except OSError as exc:
+        raise StoreFileError(f"cannot be read ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    if left <= 0:
+        raise StoreFileError(f"more than the {max_bytes:,} bytes it can hold")
+    return b"".join(chunks)
+
+
+def run_file_bytes(spec) -> int:
+    """The most bytes a run file of ``spec`` can hold."""
+    return len(HEADER) + (spec.steps + 1) * MAX_ROW_BYTES
 
 
 def package_versions() -> dict:
@@ -113,6 +169,8 @@ class Store:
         files, an empty ``runs/``) is a new store; anything else without suite.json
         is not a suite's and is left alone."""
         manifest = self.root / "suite.json"
+        for name in ("runs", ".lock", "suite.json"):  # a write through a link lands in another place
+            check_not_linked(self.root / name, "--out")
         others = sorted(p.name for p in self.root.iterdir() if not _leftover(p))
         if others and not manifest.exists():  # never write over what is not a suite's (simulate's runs.csv)
             raise InputError(f"--out {self.root}: not empty and not a suite's folder (holds {others[0]}); "
@@ -121,7 +179,8 @@ class Store:
             self._check_same(read_manifest(self.root), resolved, versions)
         self._acquire()
         for tmp in self.root.glob(".*.tmp"):  # left by a process killed mid-write
-            tmp.unlink(missing_ok=True)
+            if not tmp.is_dir():
+                tmp.unlink(missing_ok=True)
         if manifest.exists():
             self.runs_dir.mkdir(exist_ok=True)
             self._clean_temporaries()
@@ -148,14 +207,20 @@ class Store:
         """Take the folder's lock: a POSIX record lock, held by this process alone (a
         child process it forks does not inherit it, so a worker that outlives its
         driver never keeps the folder locked) and released when the process dies."""
-        fh = open(self.root / ".lock", "a+")
+        try:  # never through a link, never a FIFO or a device
+            fd = os.open(self.root / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o666)
+        except OSError as exc:
+            raise InputError(f"--out {self.root}: cannot lock the folder ({exc.strerror})") from None
+        fh = os.fdopen(fd, "a+")
         try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise OSError(errno.EINVAL, ".lock is not a regular file")
             fcntl.lockf(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             fh.close()
             if exc.errno not in (errno.EACCES, errno.EAGAIN):
                 raise InputError(f"--out {self.root}: cannot lock the folder ({exc.strerror})") from None
-            raise InputError(f"--out {self.root}: another aoa-compare run is using this folder") from None
+            raise FolderBusy(f"--out {self.root}: another aoa-compare run is using this folder") from None
         self._lock = fh
 
     def close(self) -> None:
@@ -184,10 +249,11 @@ class Store:
                                       (self.failure_path(spec.key), failure_problem, failed)):
                 if path.name not in names:
                     continue
+                limit = run_file_bytes(spec) if check is run_text_problem else MAX_FAILURE_BYTES
                 try:
-                    problem = check(path.read_bytes(), spec)
-                except OSError as exc:
-                    problem = f"cannot be read ({exc.strerror})"
+                    problem = check(read_store_file(path, limit), spec)
+                except StoreFileError as exc:
+                    problem = str(exc)
                 if problem is None:
                     into.add(spec.key)
                     continue
@@ -205,7 +271,10 @@ class Store:
     # -- what the tables are made of
     def run_text(self, key: str) -> str:
         """The CSV of a finished run, checked to be of this version's columns."""
-        text = self.run_path(key).read_text()
+        try:
+            text = read_store_file(self.run_path(key), MAX_RUNS_CSV_BYTES).decode("utf-8", "replace")
+        except StoreFileError as exc:
+            raise InputError(f"{self.run_path(key)}: {exc}; run the suite's command again") from None
         if not text.startswith(HEADER):
             raise InputError(f"{self.run_path(key)}: not a run of this version (its columns differ); "
                              "use a new --out")
@@ -218,7 +287,7 @@ class Store:
 
         rows = []
         for s in failed_specs:
-            info = json.loads(self.failure_path(s.key).read_text(encoding="utf-8"))
+            info = json.loads(read_store_file(self.failure_path(s.key), MAX_FAILURE_BYTES).decode("utf-8"))
             rows.append({"scenario": s.scenario_label, "planner": s.planner_label, "horizon": s.horizon,
                          "estimator": s.estimator_label, "seed": s.seed, "error": info.get("error", "")})
         failures = pd.DataFrame(rows, columns=["scenario", "planner", "horizon", "estimator", "seed", "error"])
@@ -246,13 +315,19 @@ def load_store(root) -> tuple[dict, pd.DataFrame]:
 
     root = Path(root)
     manifest = root / "suite.json"
-    if not manifest.is_file():
+    if not os.path.lexists(manifest):
         raise InputError(f"{root}: no suite.json here (write one with aoa-compare run SUITE --out {root})")
     suite = read_manifest(root, READABLE_FORMATS)["suite"]
-    if not (root / "runs.csv").is_file():
+    if not os.path.lexists(root / "runs.csv"):
         raise InputError(f"{root}: no runs.csv yet (finish the suite: aoa-compare run SUITE --out {root})")
     try:
-        runs = read_run_csv(root / "runs.csv")
+        data = read_store_file(root / "runs.csv", MAX_RUNS_CSV_BYTES)
+        if data and not data.endswith(b"\n"):  # cut inside its last row
+            raise StoreFileError("cut short (no final line break)")
+        runs = read_run_csv(io.BytesIO(data))
+    except StoreFileError as exc:
+        raise InputError(f"{root / 'runs.csv'}: damaged ({exc}); run the suite's command again to rewrite it "
+                         "from the run files") from None
     except Exception as exc:  # noqa: BLE001 - any parse failure of a damaged file is one line
         raise InputError(f"{root / 'runs.csv'}: damaged ({type(exc).__name__}); run the suite's command "
                          "again to rewrite it from the run files") from None
@@ -288,9 +363,9 @@ def read_manifest(root, formats=(FORMAT,)) -> dict:
         return InputError(f"{path}: damaged ({problem}); use a new --out, or restore the file")
 
     try:
-        data = json.loads(path.read_bytes().decode("utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot be read ({exc.strerror})") from None
+        data = json.loads(read_store_file(path, MAX_MANIFEST_BYTES).decode("utf-8"))
+    except StoreFileError as exc:
+        raise InputError(f"{path}: {exc}; use a new --out, or restore the file") from None
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise damaged(f"not JSON: {str(exc).splitlines()[0][:80]}") from None
     for where, table, fields in (("", data, MANIFEST), ("suite.", data.get("suite") if isinstance(data, dict)
@@ -405,20 +480,31 @@ def refuse_suite_folder(out) -> None:
 
 def ensure_folder(out: str) -> Path:
     """Create ``out`` if needed and check it is a writable folder (one-line errors)."""
+    return create_folder(out)[0]
+
+
+def create_folder(out: str) -> tuple[Path, bool]:
+    """``ensure_folder``, and whether this call made the folder: decided by the ``mkdir``
+    itself, so of two processes starting on one new folder only one thinks it made it.
+    The probe file of the writability check is this process's own (a unique temporary
+    file), so two processes never write or remove each other's."""
     path = Path(out)
-    existed = path.exists()
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.mkdir()
+        created = True
+    except FileExistsError:
+        created = False
     except OSError as exc:
         raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     if not path.is_dir():
         raise InputError(f"--out {out}: not a folder")
-    probe = path / ".aoa-write-test.tmp"  # (a leftover of a kill is a temporary file) os.access says yes to root even on a read-only mount
-    try:
-        probe.write_text("")
-        probe.unlink()
+    try:  # (a leftover of a kill is a temporary file) os.access says yes to root even on a read-only mount
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".aoa-write-test.", suffix=".tmp")
+        os.close(fd)
+        Path(probe).unlink(missing_ok=True)  # (a run that took the lock meanwhile may have removed it)
     except OSError as exc:
-        if not existed:
+        if created:
             path.rmdir()
         raise InputError(f"--out {out}: not writable ({exc.strerror})") from None
-    return path
+    return path, created

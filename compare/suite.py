@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from models import InputError, Scenario, ScenarioError, load_scenario, shipped_scenarios
-from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, estimator_problem, make_estimator
 from models.family import MAX_GEOMETRIES, family_from_dict
 from models.limits import MAX_HORIZON, MAX_ROWS, MAX_SEED, MAX_SEEDS, MAX_STEPS, count_problem
 from models.safety import SAFETY_RULES
@@ -229,7 +229,12 @@ def suite_from_resolved(data: dict, source: str) -> Suite:
     """The typed suite of a resolved one (``Suite.resolved()``, the ``suite`` of a store's
     suite.json, as ``store.read_manifest`` checked it): its ``runs()`` are the store's runs
     and its ``resolved()`` is ``data`` again.  A field of another shape is an
-    ``InputError`` of one line naming ``source``."""
+    ``InputError`` of one line naming ``source``; every value gets the checks ``load_suite``
+    gives it (``resolved_problem``), so a store read back is never trusted more than a
+    suite file."""
+    problem = resolved_problem(data)
+    if problem:
+        raise InputError(f"{source}: damaged: {problem[0]}: {problem[1]}; use a new --out, or restore the file")
     try:
         scenarios = tuple(ScenarioEntry(e["label"], e.get("source", ""), Scenario(**e["scenario"]),
                                         e.get("family"), e.get("geometry")) for e in data["scenarios"])
@@ -246,6 +251,101 @@ def suite_from_resolved(data: dict, source: str) -> Suite:
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{source}: damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:80]}); "
                          "use a new --out, or restore the file") from None
+
+
+# a planner named by its module and class, as planners.registry reads it (never imported here)
+MODULE_CLASS = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*:[A-Za-z_][A-Za-z0-9_.]*")
+
+
+def resolved_problem(data: dict) -> tuple[str, str] | None:
+    """``(field, problem)`` of the first value of a resolved suite (a store's suite.json)
+    that ``load_suite`` would refuse, or None: labels (``LABEL_RULE``, none twice), seeds,
+    steps and horizons within ``models.limits``, the divergence threshold and noise scale,
+    planners that are registered or ``module:Class`` (checked by name, not imported),
+    estimators and their options (``models.estimators.estimator_problem``), the baseline,
+    and the rows of runs.csv within ``MAX_ROWS``."""
+    try:
+        seed_list(data.get("seeds"))
+    except ValueError as exc:
+        return "seeds", str(exc)
+    steps = data.get("steps")
+    if steps is not None and count_problem(steps, MAX_STEPS):
+        return "steps", count_problem(steps, MAX_STEPS)
+    problem = _horizons_problem(data.get("horizons"), allow_none=False)
+    if problem:
+        return "horizons", problem
+    divergence = data.get("divergence_m")
+    if isinstance(divergence, bool) or not isinstance(divergence, (int, float)) or not (
+            math.isfinite(divergence) and divergence > 0):
+        return "divergence_m", f"must be a positive number, got {divergence!r:.40}"
+    if noise_scale_problem(data.get("noise_scale")):
+        return "noise_scale", noise_scale_problem(data.get("noise_scale"))
+    groups = (("scenarios", data.get("scenarios")), ("planners", data.get("planners")),
+              ("estimators", data.get("estimators", [{"label": DEFAULT_ESTIMATOR, "name": DEFAULT_ESTIMATOR,
+                                                      "options": {}}])))
+    for group, entries in groups:
+        if not isinstance(entries, list) or not entries:
+            return group, "must be a non-empty list"
+        seen = set()
+        for i, entry in enumerate(entries):
+            where = f"{group}[{i}]"
+            label = entry.get("label") if isinstance(entry, dict) else None
+            if not label_ok(label):
+                return f"{where}.label", f"must be {LABEL_RULE}, got {label!r:.80}"
+            if label in seen:
+                return f"{where}.label", f"{label!r} appears twice"
+            seen.add(label)
+            problem = _entry_problem(group, entry)
+            if problem:
+                return f"{where}.{problem[0]}", problem[1]
+    labels = [p["label"] for p in data["planners"]]
+    if data.get("baseline") not in labels:
+        return "baseline", f"{data.get('baseline')!r:.80} is none of the planners ({', '.join(labels)})"
+    runs_per_cell = len(data["seeds"]) * len(groups[2][1])
+    rows = runs_per_cell * sum(len(p["horizons"]) for p in data["planners"]) * sum(
+        (steps or e["scenario"].get("steps", 0)) + 1 for e in data["scenarios"])
+    if rows > MAX_ROWS:
+        return "seeds", f"runs.csv would have {rows:,} rows; at most {MAX_ROWS:,}"
+    return None
+
+
+def _entry_problem(group: str, entry: dict) -> tuple[str, str] | None:
+    """``(field, problem)`` of a scenario, planner or estimator entry of a resolved suite."""
+    if group == "scenarios":
+        family, geometry = entry.get("family"), entry.get("geometry")
+        if family is not None and not label_ok(family):
+            return "family", f"must be {LABEL_RULE}, got {family!r:.80}"
+        if geometry is not None and (isinstance(geometry, bool) or not isinstance(geometry, int)):
+            return "geometry", f"must be a whole number, got {geometry!r:.40}"
+        steps = entry.get("scenario", {}).get("steps") if isinstance(entry.get("scenario"), dict) else None
+        if count_problem(steps, MAX_STEPS):
+            return "scenario.steps", count_problem(steps, MAX_STEPS)
+        return None
+    if group == "planners":
+        name = entry.get("name")
+        if not isinstance(name, str) or not (name in planner_names() or MODULE_CLASS.fullmatch(name)):
+            return "name", f"planner {name!r:.80} is not registered here and not module:Class"
+        if not isinstance(entry.get("options"), dict):
+            return "options", f"must be a table, got {entry.get('options')!r:.80}"
+        problem = _horizons_problem(entry.get("horizons"), allow_none=True)
+        return ("horizons", problem) if problem else None
+    problem = estimator_problem(entry.get("name"), entry.get("options"))
+    return ("name" if "unknown estimator" in (problem or "") else "options", problem) if problem else None
+
+
+def _horizons_problem(horizons, allow_none: bool) -> str | None:
+    """Why ``horizons`` is not a list of distinct horizons (or, with ``allow_none``, ``[None]``
+    of a planner without one), or None."""
+    if allow_none and horizons == [None]:
+        return None
+    if not isinstance(horizons, list) or (allow_none and not horizons):
+        return f"must be a list of horizons, got {horizons!r:.80}"
+    for h in horizons:
+        if horizon_problem(h):
+            return horizon_problem(h)
+    if len(set(horizons)) != len(horizons):
+        return f"a horizon is given twice in {horizons!r:.80}"
+    return None
 
 
 # ---------------------------------------------------------------- scenarios as data

@@ -73,6 +73,10 @@ class UKF(EKF):
         beta: float = 2.0  # 2 is optimal for a Gaussian prior
         kappa: float = 0.0
 
+    # the range of each option ([lo, hi]; make_estimator refuses a value outside): beyond
+    # them the weights overflow or the covariances stop being positive definite
+    option_bounds = {"alpha": (1e-3, 10.0), "beta": (0.0, 100.0), "kappa": (-4.0, 100.0)}
+
     def __init__(self, scenario, options=None):
         super().__init__(scenario)
         self.options = options or self.Options()
@@ -149,6 +153,8 @@ class RangeBank(EKF):
     class Options:
         components: int = 8  # filters in the bank
         spread_sd: float = 3.0  # the range interval, in prior standard deviations either side
+
+    option_bounds = {"spread_sd": (0.01, 100.0)}  # as UKF.option_bounds (components: checked below)
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario)
@@ -238,19 +244,37 @@ DEFAULT_ESTIMATOR = PaperEKF.name
 def make_estimator(name: str, scenario, **options):
     """The estimator registered as ``name``, for ``scenario``; a one-line ``InputError``
     for an unknown name or option."""
-    cls = ESTIMATORS.get(name)
-    if cls is None:
-        raise InputError(f"unknown estimator {name!r} (one of: {', '.join(ESTIMATORS)})")
-    known = {f.name for f in dataclasses.fields(cls.Options)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise InputError(f"estimator {name}: unknown option {unknown[0]!r} "
-                         f"(options: {', '.join(sorted(known)) or 'none'})")
-    for f in dataclasses.fields(cls.Options):
-        if f.name in options and not _number_like(options[f.name], f.default):
-            raise InputError(f"estimator {name}: option {f.name} must be {type(f.default).__name__}, "
-                             f"got {options[f.name]!r}")
+    problem = estimator_problem(name, options)
+    if problem:
+        raise InputError(problem)
+    cls = ESTIMATORS[name]
     return cls(scenario, cls.Options(**options))
+
+
+def estimator_problem(name, options) -> str | None:
+    """What is wrong with estimator ``name`` and its ``options`` (a dict), or None: an
+    unknown name or option, a value of the wrong kind, or one outside the estimator's
+    ``option_bounds``.  Checked without a scenario, so a store's suite.json can be too."""
+    cls = ESTIMATORS.get(name) if isinstance(name, str) else None
+    if cls is None:
+        return f"unknown estimator {name!r:.80} (one of: {', '.join(ESTIMATORS)})"
+    if not isinstance(options, dict):
+        return f"estimator {name}: options must be a table, got {options!r:.80}"
+    known = {f.name for f in dataclasses.fields(cls.Options)}
+    unknown = sorted(set(options) - known, key=str)
+    if unknown:
+        return f"estimator {name}: unknown option {unknown[0]!r:.80} (options: {', '.join(sorted(known)) or 'none'})"
+    bounds = getattr(cls, "option_bounds", {})
+    for f in dataclasses.fields(cls.Options):
+        if f.name not in options:
+            continue
+        value = options[f.name]
+        if not _number_like(value, f.default):
+            return f"estimator {name}: option {f.name} must be {type(f.default).__name__}, got {value!r:.80}"
+        lo, hi = bounds.get(f.name, (-math.inf, math.inf))
+        if not lo <= value <= hi:
+            return f"estimator {name}: option {f.name} must be in [{lo:g}, {hi:g}], got {value!r:.80}"
+    return None
 
 
 def _number_like(value, default) -> bool:

@@ -192,11 +192,12 @@ def test_row5_a_huge_run_file_is_damaged_without_reading_it(store, tiny):
 def test_row5_a_run_file_linked_elsewhere_is_damaged(store, tiny, tmp_path):
     victim = run_files(store)[0]
     outside = tmp_path / "outside.csv"
-    outside.write_bytes(victim.read_bytes())
+    original = victim.read_bytes()
+    outside.write_bytes(original)
     victim.unlink()
     victim.symlink_to(outside)
     assert main(["run", str(tiny[0]), "--out", str(store)]) == 0
-    assert not victim.is_symlink() and outside.read_bytes() == victim.read_bytes()
+    assert not victim.is_symlink() and outside.read_bytes() == original
 
 
 @pytest.mark.parametrize("kind", ["fifo", "symlink"])
