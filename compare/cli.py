@@ -18,9 +18,9 @@ from models.tomlfile import TomlError, parse_toml
 from planners import make_planner, planner_class, planner_names
 
 from .executors import BATCH
-from .results import runs_csv_text, write_atomic
+from .results import WriteError, check_output, runs_csv_text, write_output
 from .simulate import RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
-from .store import ensure_folder, refuse_suite_folder
+from .store import create_folder, ensure_folder, refuse_suite_folder
 from .suite import horizon_problem, seed_list
 
 
@@ -61,6 +61,9 @@ def parse_options(pairs: list[str]) -> dict:
     return options
 
 
+SIMULATE_FILES = ("runs.csv", "trajectory.png", "mse.png")  # what simulate --out writes
+
+
 def cmd_simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.safety_rule is not None:
@@ -87,8 +90,14 @@ def cmd_simulate(args) -> int:
     make_estimator(args.estimator, scenario, **estimator_options)  # a bad name or option: one line, now
     if args.out is not None:
         refuse_suite_folder(args.out)
-    created = args.out is not None and not Path(args.out).exists()
-    out = None if args.out is None else ensure_folder(args.out)
+    out, created = (None, False) if args.out is None else create_folder(args.out)
+    for name in SIMULATE_FILES if out is not None else ():  # each a regular file to write, before the runs
+        try:
+            check_output(out / name)
+        except InputError:
+            if created:
+                out.rmdir()
+            raise
     chunk_size = min(BATCH, lockstep_limit(scenario.n_platforms, steps))
     runs = []
     with tqdm(total=len(seeds), desc=f"{scenario.name}/{planner.name}", unit="run",
@@ -112,9 +121,9 @@ def cmd_simulate(args) -> int:
     if out is not None:
         from . import plots
 
-        write_atomic(out / "runs.csv", runs_csv_text(runs, options.get("horizon"), args.estimator))
-        write_atomic(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
-        write_atomic(out / "mse.png", plots.mse_png(runs, scenario.name, planner.name))
+        write_output(out / "runs.csv", runs_csv_text(runs, options.get("horizon"), args.estimator))
+        write_output(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
+        write_output(out / "mse.png", plots.mse_png(runs, scenario.name, planner.name))
     _print_summary(runs, out)
     return 0
 
@@ -186,12 +195,21 @@ def cmd_bench(args) -> int:
     if any(n < 1 or n > MAX_PLATFORMS for n in counts):
         raise InputError(f"--platforms: each count must be in [1, {MAX_PLATFORMS}], got {args.platforms!r}")
     if args.planner == "frameworks":
-        from .frameworks import bench_frameworks
+        from .frameworks import FILES, bench_frameworks
 
-        bench_frameworks(counts=counts, horizons=_parse_list(args.horizons or "1,5,10,20", "--horizons", int),
-                         steps=args.steps, jit=args.jit, out=args.out,
-                         only=_parse_list(args.only, "--only"), budget_s=args.budget)
-        print(f"wrote {Path(args.out) / 'frameworks.md'} and {Path(args.out) / 'frameworks.csv'}")
+        horizons = _parse_list(args.horizons or "1,5,10,20", "--horizons", int)
+        _check_bench_frameworks(args, horizons)
+        out, created = create_folder(args.out)
+        try:
+            for name in FILES:  # regular files to write, checked before the benchmark
+                check_output(out / name)
+            bench_frameworks(counts=counts, horizons=horizons, steps=args.steps, jit=args.jit, out=out,
+                             only=_parse_list(args.only, "--only"), budget_s=args.budget)
+        except BaseException:
+            if created and not any(out.iterdir()):  # nothing half-written, not even the folder
+                out.rmdir()
+            raise
+        print(f"wrote {out / 'frameworks.md'} and {out / 'frameworks.csv'}")
     elif args.planner == "nlp":
         bench_nlp(counts=counts)
     elif args.planner == "convex":
@@ -201,6 +219,21 @@ def cmd_bench(args) -> int:
     else:
         bench_planner(args.planner, counts=counts)
     return 0
+
+
+def _check_bench_frameworks(args, horizons: list) -> None:
+    """``bench frameworks``: --steps and --horizons within ``models.limits``, a positive
+    finite --budget and an --out that is a folder (or none yet), before any work."""
+    import math
+
+    check_steps(args.steps)
+    for h in horizons:
+        if horizon_problem(h):
+            raise InputError(f"--horizons: {horizon_problem(h)}")
+    if not (math.isfinite(args.budget) and args.budget > 0):
+        raise InputError(f"--budget: must be a positive number of seconds, got {args.budget!r}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise InputError(f"--out {args.out}: not a folder")
 
 
 def _parse_list(text: str | None, flag: str, convert=str) -> list | None:
@@ -274,14 +307,17 @@ def _dry_run(suite, args) -> int:
 
     workers = args.workers or args.jobs
     specs = suite.runs()
+    capped = ""
+    if workers > len(specs):  # no cut makes more tasks than runs: more workers would idle
+        capped = f" (--workers {workers:,} capped at {len(specs):,}, the most tasks this suite can be cut into)"
+        workers = len(specs)
     recorded = {}
     if args.out is not None and (Path(args.out) / "suite.json").is_file():  # a store: time from its runs
         from .store import Store, read_manifest, run_text_problem
 
         read_manifest(args.out)  # one line if it is damaged or of another format
         store = Store(args.out)
-        done = [s for s in specs if store.run_path(s.key).is_file()
-                and run_text_problem(store.run_path(s.key).read_bytes(), s) is None]  # damaged ones left out
+        done = [s for s in specs if store.run_path(s.key).is_file() and _sound_run_file(store, s)]
         recorded = costs.recorded_from_store(store, done, specs)
     scenarios = {e.label: e.scenario for e in suite.scenarios}
     start = time.perf_counter()
@@ -299,8 +335,18 @@ def _dry_run(suite, args) -> int:
     startup = costs.probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
     print(f"projected wall on {workers} workers: {startup + costs.project(tasks, workers):.1f} s "
           f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
-          f"CPU / workers {total / workers:.1f} s)")
+          f"CPU / workers {total / workers:.1f} s){capped}")
     return 0
+
+
+def _sound_run_file(store, spec) -> bool:
+    """Whether the store's file of run ``spec`` is a sound one (a damaged one is left out)."""
+    from .store import StoreFileError, read_store_file, run_file_bytes, run_text_problem
+
+    try:
+        return run_text_problem(read_store_file(store.run_path(spec.key), run_file_bytes(spec)), spec) is None
+    except StoreFileError:
+        return False
 
 
 def cmd_table(args) -> int:
@@ -342,6 +388,7 @@ def cmd_plot(args) -> int:
     from .reading import read_results
 
     results = read_results(args.dir)
+    results.trust_planners = args.trust_planners
     steps = _parse_list(args.steps, "--steps", int)
     written = suite_figures(results, args.dir, steps=steps, pdf=args.pdf, trajectories=not args.no_trajectories)
     print(f"wrote {len(written)} figures to {Path(args.dir) / 'figures'}")
@@ -352,24 +399,37 @@ def cmd_report(args) -> int:
     from .report import write_report
 
     path, results = write_report(args.dir, out=args.out, steps=_parse_list(args.steps, "--steps", int),
-                                 trajectories=not args.no_trajectories)
+                                 trajectories=not args.no_trajectories, trust_planners=args.trust_planners)
     note = "" if results.finished_runs >= results.expected_runs else " (incomplete)"
     print(f"wrote {path}: {results.finished_runs} of {results.expected_runs} runs finished{note}")
     return 0
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .reproduce import FIGURES, reproduce
 
-    if args.steps is not None and args.steps < 1:
-        raise InputError(f"--steps: must be at least 1, got {args.steps}")
+    check_steps(args.steps)
     seeds = parse_seeds(args.seeds)
     if len(seeds) < 2:
         raise InputError(f"--seeds: the Monte Carlo interval needs at least 2 seeds, got {args.seeds!r}")
-    out = ensure_folder(args.out)
+    rows = 2 * len(seeds) * sum((args.steps or load_scenario(f.scenario).steps) + 1 for f in FIGURES)
+    if rows > MAX_ROWS:  # each scenario is run twice (its own safety rule and recover), all kept in memory
+        raise InputError(f"--seeds: {len(seeds):,} seeds would be {rows:,} rows of runs; at most {MAX_ROWS:,}")
+    out, created = create_folder(args.out)
+    try:
+        for name in [f"{spec.stem}.png" for spec in FIGURES] + ["summary.md"]:  # before the work
+            check_output(out / name)
+    except InputError:
+        if created:
+            out.rmdir()
+        raise
     written = reproduce(out, seeds, args.steps, progress=lambda line: print(line, file=sys.stderr))
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
+
+
+TRUST_HELP = ("import the store's planners that are neither built in nor installed plugins (module:Class) "
+              "to draw their trajectories; without it they are skipped: a store must not make this command run code")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -448,6 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--pdf", action="store_true", help="write PDF as well as PNG")
     plot.add_argument("--no-trajectories", action="store_true",
                       help="skip the trajectory figures (they re-run the suite's first seed of each planner)")
+    plot.add_argument("--trust-planners", action="store_true", help=TRUST_HELP)
     plot.set_defaults(func=cmd_plot)
     report = sub.add_parser("report", help="one self-contained HTML page of a results folder (DIR/report.html)")
     report.add_argument("dir", help="a folder written by aoa-compare run (finished or not)")
@@ -455,19 +516,23 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default=None, help="where to write the page (default DIR/report.html)")
     report.add_argument("--no-trajectories", action="store_true",
                         help="skip the trajectory figures (they re-run the first seed of each planner)")
+    report.add_argument("--trust-planners", action="store_true", help=TRUST_HELP)
     report.set_defaults(func=cmd_report)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    if "" not in sys.path and os.getcwd() not in sys.path:
-        sys.path.insert(0, os.getcwd())  # module:Class from the working folder, as `python -m` finds it
+    # the working folder is not put on the path: planners.registry searches it for a
+    # module:Class alone, so a pandas.py there (or in a store) is never imported
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
     except InputError as exc:
         print(f"aoa-compare: error: {exc}", file=sys.stderr)
         return 2
+    except WriteError as exc:  # a full disk, a file size limit: nothing half-written, one line
+        print(f"aoa-compare: error: {exc}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit flush cannot fail
         return 141

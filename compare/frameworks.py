@@ -11,6 +11,7 @@ same request, and the largest constraint violation of the plans.
 from __future__ import annotations
 
 import csv
+import io
 import os
 import time
 from pathlib import Path
@@ -173,11 +174,18 @@ def _markdown(rows, header: bool = True) -> str:
     return "\n".join(lines)
 
 
+FILES = ("frameworks.md", "frameworks.csv")  # what write_tables writes into its folder
+
+
 def write_tables(rows, folder: Path) -> None:
-    """``folder/frameworks.md`` (the Markdown table) and ``folder/frameworks.csv``."""
+    """``folder/frameworks.md`` (the Markdown table) and ``folder/frameworks.csv``, each
+    written atomically (a failure is a ``results.WriteError`` of one line)."""
+    from .results import write_output
+
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "frameworks.md").write_text(_markdown(rows) + "\n")
-    with open(folder / "frameworks.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows({k: r[k] for k in COLUMNS} for r in rows)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({k: r[k] for k in COLUMNS} for r in rows)
+    write_output(folder / "frameworks.md", _markdown(rows) + "\n")
+    write_output(folder / "frameworks.csv", text.getvalue())

@@ -21,6 +21,13 @@ KM_PER_M = 1e-3
 FINAL_MARKERS = ["*", "+", "x", "o", "s", "^", "v", "D", "p", "h"]
 
 
+def plain_text(text) -> str:
+    """``text`` as matplotlib shows it literally: a ``$`` would start TeX math (and an odd
+    one, or a bad command, fails the drawing), so every ``$`` is escaped.  For every name
+    that comes from a user (scenario, planner) in a figure."""
+    return str(text).replace("$", r"\$")
+
+
 def png_bytes(fig) -> bytes:
     """The figure as PNG (120 dpi), closed afterwards."""
     buf = io.BytesIO()
@@ -42,7 +49,8 @@ def trajectory_figure(run, scenario):
     draw_trajectory(ax, run, scenario)
     inside = int(run.threats_inside().sum())
     exposure = f"\n{inside} platform-steps inside a threat's radius" if inside else ""
-    ax.set_title(f"{run.scenario_name}, {run.planner_name}, seed {run.seed}, {run.steps} steps{exposure}")
+    ax.set_title(f"{plain_text(run.scenario_name)}, {plain_text(run.planner_name)}, seed {run.seed}, "
+                 f"{run.steps} steps{exposure}")
     return fig
 
 
@@ -83,7 +91,7 @@ def mse_png(runs, scenario_name: str, planner_name: str) -> bytes:
     filter's own trace, the posterior CRLB and the geometry bound (means over seeds)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     draw_monte_carlo_mse(ax, runs)
-    ax.set_title(f"{scenario_name}, {planner_name}")
+    ax.set_title(f"{plain_text(scenario_name)}, {plain_text(planner_name)}")
     return png_bytes(fig)
 
 
@@ -116,14 +124,14 @@ EXPOSED_LABEL = " (in a threat radius)"  # legend suffix of a series that flew i
 
 
 def _save(fig, folder, stem: str, pdf: bool) -> list:
-    from .results import write_atomic
+    from .results import write_output
 
     paths = []
     for fmt in ("png", "pdf") if pdf else ("png",):
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=120, bbox_inches="tight")
         path = folder / f"{stem}.{fmt}"
-        write_atomic(path, buf.getvalue())
+        write_output(path, buf.getvalue())
         paths.append(path)
     plt.close(fig)
     return paths
@@ -233,7 +241,7 @@ def mse_evolution_figure(metrics, scenario: str, suite):
         ax.set_ylabel(r"position MSE (m$^2$)")
     low, high = (int(m["n"].min()), int(m["n"].max())) if len(m) else (0, 0)
     n = f"{high}" if low == high else f"{low}-{high}"
-    fig.suptitle(f"{scenario}: empirical MSE ({n} seeds)\nbands: 95% CI of the baseline (grey) and of each "
+    fig.suptitle(f"{plain_text(scenario)}: empirical MSE ({n} seeds)\nbands: 95% CI of the baseline (grey) and of each "
                  f"panel's best,\ndrawn down to {BAND_FLOOR:g} x MSE at most", fontsize=9)
     fig.tight_layout()
     return fig
@@ -275,7 +283,7 @@ def mse_vs_horizon_figure(metrics, scenario: str, suite, steps: list):
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("horizon H (steps)")
     ax.set_ylabel(r"position MSE (m$^2$)")
-    ax.set_title(f"{scenario}: MSE versus horizon (95% CI)")
+    ax.set_title(f"{plain_text(scenario)}: MSE versus horizon (95% CI)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     return fig
@@ -335,8 +343,10 @@ def first_seed_trajectories(results, entry, warn) -> list:
     seed of each planner (at its largest horizon) on scenario ``entry``, for each such
     run the store holds, simulated again; ``reproduced`` says whether it gave the stored
     errors to the bit.  A planner that cannot be rebuilt here, and a run that does not
-    reproduce, is said by ``warn(line)``."""
+    reproduce, is said by ``warn(line)``.  A planner that is neither built in nor an
+    installed plugin (``module:Class``) is imported only if ``results.trust_planners``."""
     from models import InputError
+    from planners.registry import is_registered
 
     suite, runs = results.suite, results.runs
     out = []
@@ -346,6 +356,11 @@ def first_seed_trajectories(results, entry, warn) -> list:
                       & (runs["seed"] == suite.seeds[0]) & (runs["estimator"] == suite.estimators[0].label)
                       & (runs["horizon"].isna() if h is None else runs["horizon"] == h)]
         if stored.empty:  # failed, or not run yet: nothing to draw it against
+            continue
+        if not (getattr(results, "trust_planners", False) or is_registered(p.name)):
+            warn(f"no trajectory of {p.label} on {entry.label}: planner {p.name!r} is neither built in nor an "
+                 "installed plugin, and a store must not make this command import code: give "
+                 "--trust-planners to import it")
             continue
         try:
             run = first_seed_run(suite, entry, p, h)
@@ -358,6 +373,28 @@ def first_seed_trajectories(results, entry, warn) -> list:
                  "run (were the packages or the code changed?)")
         out.append((p.label, h, trajectory_figure(run, entry.scenario), reproduced))
     return out
+
+
+def _check_figure_paths(folder, suite, pdf: bool) -> None:
+    """Refuse, before any figure is drawn, a ``figures`` folder that is a symbolic link or
+    not a folder, and a figure's path that is not a regular file (``results.check_output``)."""
+    from models import InputError
+
+    from .results import check_not_linked, check_output
+
+    check_not_linked(folder, "plot:")
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"plot: {folder}: not a folder")
+    if not folder.is_dir():
+        return
+    stems = ["plan_time"]
+    for entry in figure_entries(suite):
+        stems += [figure_stem("mse", entry.label), figure_stem("mse_vs_horizon", entry.label)]
+        stems += [figure_stem("trajectory", entry.label, p.label, max(p.horizons) if p.takes_horizon else None)
+                  for p in suite.planners]
+    for stem in stems:
+        for fmt in ("png", "pdf") if pdf else ("png",):
+            check_output(folder / f"{stem}.{fmt}", "plot:")
 
 
 def figure_entries(suite) -> list:
@@ -390,6 +427,7 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
         raise InputError(f"{out}: no finished runs under the estimator {suite.estimators[0].label}")
     steps = choose_steps(results.runs, steps)  # checked before anything is written
     folder = Path(out) / "figures"
+    _check_figure_paths(folder, suite, pdf)
     folder.mkdir(exist_ok=True)
     metrics = results.metrics
     written = []

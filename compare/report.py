@@ -34,7 +34,7 @@ from models import InputError
 from . import family_tables, plots
 from .metrics import plan_time_summary
 from .reading import read_results
-from .results import write_atomic
+from .results import check_output, write_output
 from .tables import EXPOSED_MARK, build_tables, choose_steps, format_html, series_label
 
 REPORT_NAME = "report.html"
@@ -313,27 +313,34 @@ def report_html(results, steps: list | None = None, trajectories: bool = True, m
             + "\n".join(p for p in parts if p) + f"\n<script>{SCRIPT}</script>\n</body>\n</html>\n")
 
 
-STORE_FILES = ("suite.json", "runs.csv", "metrics.csv", "failures.csv")  # what --out must not replace
+STORE_FILES = ("suite.json", "runs.csv", "metrics.csv", "failures.csv", ".lock")  # what --out must not replace
 
 
-def _check_out(root: Path, path: Path) -> None:
-    """``--out``: a file to write in a folder that exists, and not one of the store's own."""
-    if not path.parent.is_dir():
-        raise InputError(f"--out {path}: its folder {path.parent} does not exist")
-    if path.is_dir():
-        raise InputError(f"--out {path}: a folder; give the file to write, e.g. {path / REPORT_NAME}")
-    inside = path.resolve().parent
-    if (inside == root.resolve() and path.name in STORE_FILES) or inside == (root / "runs").resolve():
-        raise InputError(f"--out {path}: one of the results folder's own files; give another name")
+def _check_out(root: Path, path: Path, flag: str = "--out") -> None:
+    """``--out``: a regular file (or none yet) to write in a folder that exists, and not
+    one of the store's own (its files, its lock, its temporary files, anything in runs/)."""
+    if path.is_dir() and not path.is_symlink():
+        raise InputError(f"{flag} {path}: a folder; give the file to write, e.g. {path / REPORT_NAME}")
+    inside = path.parent.resolve() if path.parent.is_dir() else None
+    own = path.name in STORE_FILES or (path.name.startswith(".") and path.name.endswith(".tmp"))
+    if inside is not None and ((inside == root.resolve() and own) or inside == (root / "runs").resolve()):
+        raise InputError(f"{flag} {path}: one of the results folder's own files; give another name")
+    check_output(path, flag)
 
 
-def write_report(root, out=None, steps: list | None = None, trajectories: bool = True) -> tuple:
+def write_report(root, out=None, steps: list | None = None, trajectories: bool = True,
+                 trust_planners: bool = False) -> tuple:
     """Write the report of the store at ``root`` to ``out`` (default ``root/report.html``)
-    atomically; every check is made before anything is written.  Returns the path and
-    the ``reading.Results`` it was made of."""
+    atomically; every check is made before anything is written (a failed write is a
+    ``results.WriteError``).  ``trust_planners``: a planner of the store that is neither
+    built in nor an installed plugin may be imported for its trajectories.  Returns the
+    path and the ``reading.Results`` it was made of."""
     path = Path(root) / REPORT_NAME if out is None else Path(out)
     if out is not None:
         _check_out(Path(root), path)
     results = read_results(root, live=True)
-    write_atomic(path, report_html(results, steps, trajectories))
+    if out is None:  # checked once the folder is known to be a store
+        _check_out(Path(root), path, "report")
+    results.trust_planners = trust_planners
+    write_output(path, report_html(results, steps, trajectories))
     return path, results

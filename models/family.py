@@ -119,6 +119,8 @@ def family_from_dict(table: dict, base: Scenario) -> Family:
             raise ScenarioError(name, f"is not finite: {value!r}")
         if lo > hi:
             raise ScenarioError(name, f"is inverted: lo {lo} > hi {hi}")
+        if not math.isfinite(hi - lo):  # the uniform draw would overflow
+            raise ScenarioError(name, f"is too wide: hi - lo of {value!r} is not a finite number")
         out[name] = (lo, hi)
     if out["target_range_m"][0] <= 0:
         raise ScenarioError("target_range_m", f"must be positive, got {list(out['target_range_m'])}")

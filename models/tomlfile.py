@@ -7,6 +7,7 @@ and nest at most ``MAX_TOML_DEPTH`` arrays and tables deep; anything else is a
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 
@@ -38,8 +39,39 @@ def read_toml(path) -> dict:
     return parse_toml(text)
 
 
+# the tokens of TOML text that matter to its keys' depth: strings (whose dots are text),
+# comments, the characters that end a key, and everything else in runs
+_TOKENS = re.compile(r'''"""(?:[^\\]|\\.)*?"""|\'\'\'.*?\'\'\'|"(?:[^"\\\n]|\\.)*"|'[^'\n]*'|#[^\n]*|[=\[\]{},\n]|[^"'#=\[\]{},\n]+|["']''',
+                     re.S)
+
+
+def _key_depth_problem(text: str) -> str | None:
+    """Why ``text`` holds a dotted key (``a.b.c = 1``, ``[a.b.c]``) of more than
+    ``MAX_TOML_DEPTH`` parts, or None: found by counting the dots between the characters
+    that end a key, outside strings and comments, before any parsing (a parser builds a
+    table per part and takes time and memory that grow faster than the text).  A float's
+    one dot never reaches the bound."""
+    dots = 0
+    for match in _TOKENS.finditer(text):
+        token = match.group()
+        first = token[0]
+        if first in "\"'":
+            continue  # a string (a quoted part of a key, or a value) goes on the same key
+        if first == "#" or first in "=[]{},\n":
+            dots = 0
+            continue
+        dots += token.count(".")
+        if dots >= MAX_TOML_DEPTH:
+            return f"a dotted key of more than {MAX_TOML_DEPTH} parts (nested more than {MAX_TOML_DEPTH} tables deep)"
+    return None
+
+
 def parse_toml(text: str) -> dict:
-    """The table of TOML ``text``; too deep a nesting is refused, not a RecursionError."""
+    """The table of TOML ``text``; too deep a nesting is refused, not a RecursionError,
+    and too deep a dotted key before the text is parsed."""
+    problem = _key_depth_problem(text)
+    if problem:
+        raise TomlError("toml", problem)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

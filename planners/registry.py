@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
+import sys
 from importlib.metadata import entry_points
 
 from models import InputError
@@ -51,6 +53,28 @@ def planner_source(name: str) -> str:
     return _distribution(ep) if ep is not None else name
 
 
+def is_registered(name: str) -> bool:
+    """Whether ``name`` is built in or registered by an installed package's entry point
+    (not ``module:Class``, which imports whatever module of that name is found)."""
+    return name in BUILTIN or name in _entry_points()
+
+
+def _import(module_name: str, direct: bool):
+    """The module ``module_name``; for a ``module:Class`` given directly (``direct``) the
+    working folder is searched too, after everything else on the path, and only for this
+    import: the working folder is never first on the path, so a ``pandas.py`` there is
+    never taken for pandas."""
+    cwd = os.getcwd()
+    added = direct and "" not in sys.path and cwd not in sys.path
+    if added:
+        sys.path.append(cwd)
+    try:
+        return importlib.import_module(module_name)
+    finally:
+        if added and cwd in sys.path:
+            sys.path.remove(cwd)
+
+
 def planner_names() -> list[str]:
     """Every planner name that ``make_planner`` accepts (``module:Class`` aside)."""
     return sorted(set(BUILTIN) | set(_plugins()))
@@ -70,7 +94,7 @@ def planner_class(name: str) -> type[Planner]:
     if not (sep and module_name and attr):
         raise InputError(f"{where}: {target!r} is not of the form module:Class")
     try:
-        module = importlib.import_module(module_name)
+        module = _import(module_name, direct=target == name)
     except Exception as exc:  # any failure of a plugin's import is one line, never a traceback
         raise InputError(f"{where}: cannot import {module_name!r}: {_one_line(exc)}") from None
     cls = module

@@ -143,19 +143,18 @@ def test_row4_report_html_a_folder_is_one_line(store, capsys):
     one_line_error(capsys, "report.html")
 
 
-def test_row4_a_failed_write_of_the_report_is_one_line_status_1(store, monkeypatch, capsys):
-    import errno
+def test_row4_a_failed_write_of_the_report_is_one_line_status_1(store, capsys):
+    import resource
 
-    import compare.results as results
-
-    def full(path, data):
-        raise OSError(errno.EFBIG, os.strerror(errno.EFBIG))
-
-    monkeypatch.setattr(results, "write_atomic", full)
-    monkeypatch.setattr("compare.report.write_atomic", full)
-    assert main(["report", str(store), "--no-trajectories"]) == 1
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (10 * 1024, hard))  # `ulimit -f 10` (Python ignores SIGXFSZ)
+    try:
+        status = main(["report", str(store), "--no-trajectories"])
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert status == 1
     one_line_error(capsys, "cannot write", "report.html")
-    assert not (store / "report.html").exists()
+    assert not (store / "report.html").exists() and not list(store.glob(".report.html.*"))
 
 
 # ---------------------------------------------------------------- row 5: store files that are not regular files
