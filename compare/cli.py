@@ -11,7 +11,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from models import InputError, load_scenario, shipped_scenarios
-from models.limits import MAX_PLATFORMS, MAX_ROWS, MAX_STEPS, count_problem
+from models.limits import MAX_HORIZON, MAX_PLATFORMS, MAX_ROWS, MAX_STEPS, count_problem
 from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from models.safety import SAFETY_RULES
 from models.tomlfile import TomlError, parse_toml
@@ -228,8 +228,8 @@ def _check_bench_frameworks(args, horizons: list) -> None:
 
     check_steps(args.steps)
     for h in horizons:
-        if horizon_problem(h):
-            raise InputError(f"--horizons: {horizon_problem(h)}")
+        if count_problem(h, MAX_HORIZON):
+            raise InputError(f"--horizons: {count_problem(h, MAX_HORIZON)}")
     if not (math.isfinite(args.budget) and args.budget > 0):
         raise InputError(f"--budget: must be a positive number of seconds, got {args.budget!r}")
     if Path(args.out).exists() and not Path(args.out).is_dir():

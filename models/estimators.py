@@ -74,8 +74,9 @@ class UKF(EKF):
         kappa: float = 0.0
 
     # the range of each option ([lo, hi]; make_estimator refuses a value outside): beyond
-    # them the weights overflow or the covariances stop being positive definite
-    option_bounds = {"alpha": (1e-3, 10.0), "beta": (0.0, 100.0), "kappa": (-4.0, 100.0)}
+    # them the weights overflow or the covariances stop being positive definite (a kappa
+    # too low is refused below, by alpha^2 (4 + kappa) > 0)
+    option_bounds = {"alpha": (1e-3, 10.0), "beta": (0.0, 100.0), "kappa": (-math.inf, 100.0)}
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario)

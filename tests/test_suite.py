@@ -249,7 +249,7 @@ def test_a_baseline_horizon_that_failed_everywhere_pairs_nothing(tmp_path, capsy
 
 def test_plot_writes_the_figures(tiny, capsys):
     _, out = tiny
-    assert main(["plot", str(out), "--steps", "6,12"]) == 0
+    assert main(["plot", str(out), "--steps", "6,12", "--trust-planners"]) == 0  # its toy is module:Class
     figures = {p.name for p in (out / "figures").iterdir()}
     for s in ("paper-a", "paper-c"):
         for name in (f"trajectory__{s}__greedy", f"trajectory__{s}__lookahead-toy__H3", f"mse__{s}",
