@@ -320,7 +320,8 @@ def _check_out(root: Path, path: Path, flag: str = "--out") -> None:
     """``--out``: a regular file (or none yet) to write in a folder that exists, and not
     one of the store's own (its files, its lock, its temporary files, anything in runs/)."""
     if path.is_dir() and not path.is_symlink():
-        raise InputError(f"{flag} {path}: a folder; give the file to write, e.g. {path / REPORT_NAME}")
+        hint = f"e.g. {path / REPORT_NAME}" if flag == "--out" else "remove it, or give --out FILE"
+        raise InputError(f"{flag} {path}: a folder; give the file to write ({hint})")
     inside = path.parent.resolve() if path.parent.is_dir() else None
     own = path.name in STORE_FILES or (path.name.startswith(".") and path.name.endswith(".tmp"))
     if inside is not None and ((inside == root.resolve() and own) or inside == (root / "runs").resolve()):

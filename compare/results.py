@@ -182,5 +182,5 @@ def check_not_linked(folder, flag: str = "--out") -> None:
     from models import InputError
 
     if Path(folder).is_symlink():
-        raise InputError(f"{flag} {folder}: a symbolic link; a store's folders must be its own, "
+        raise InputError(f"{flag} {folder}: a symbolic link; a store's files and folders must be its own, "
                          "not links to another place")

@@ -45,12 +45,17 @@ _TOKENS = re.compile(r'''"""(?:[^\\]|\\.)*?"""|\'\'\'.*?\'\'\'|"(?:[^"\\\n]|\\.)
                      re.S)
 
 
+_DOTTY_LINE = re.compile(r"^(?:[^\n.]*\.){%d}" % MAX_TOML_DEPTH, re.M)  # a line with MAX_TOML_DEPTH dots
+
+
 def _key_depth_problem(text: str) -> str | None:
     """Why ``text`` holds a dotted key (``a.b.c = 1``, ``[a.b.c]``) of more than
     ``MAX_TOML_DEPTH`` parts, or None: found by counting the dots between the characters
     that end a key, outside strings and comments, before any parsing (a parser builds a
     table per part and takes time and memory that grow faster than the text).  A float's
     one dot never reaches the bound."""
+    if _DOTTY_LINE.search(text) is None:  # a key is on one line: no line that long, no key that deep
+        return None
     dots = 0
     for match in _TOKENS.finditer(text):
         token = match.group()
