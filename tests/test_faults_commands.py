@@ -63,9 +63,8 @@ def test_row4_reproduce_where_a_figure_is_a_folder_is_refused_before_the_work(tm
 # ---------------------------------------------------------------- row 9: --dry-run --workers
 
 
-@pytest.mark.parametrize("workers", [10**7, 10**20])
-def test_row9_dry_run_workers_are_capped_at_the_tasks(suite_file, capsys, workers):
-    assert main(["run", str(suite_file), "--dry-run", "--workers", str(workers)]) == 0
+def test_row9_dry_run_workers_are_capped_at_the_tasks(suite_file, capsys):
+    assert main(["run", str(suite_file), "--dry-run", "--workers", str(10**20)]) == 0  # 10**9: 8 GB before
     out = capsys.readouterr().out
     assert "capped" in out and "on 4 workers" in out
 

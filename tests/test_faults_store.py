@@ -65,6 +65,23 @@ def aoa(*args, cwd=None, timeout=30, limit_as=None):
                           text=True, timeout=timeout, env=env, preexec_fn=limits)
 
 
+def main_unless_it_hangs(argv, fifo: Path, seconds: float = 20.0):
+    """``main(argv)`` in a thread; if it is still blocked on ``fifo`` after ``seconds``, the
+    FIFO is opened for writing (which frees a reader blocked on it) and the test fails."""
+    import threading
+
+    outcome = {}
+    thread = threading.Thread(target=lambda: outcome.update(status=main(argv)), daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)  # a reader is waiting: this never blocks
+        os.close(fd)
+        thread.join()
+        pytest.fail(f"aoa-compare {' '.join(argv[:1])} hung on the FIFO {fifo.name}")
+    return outcome.get("status")
+
+
 def run_files(root):
     return sorted(p for p in (root / "runs").iterdir() if p.name.endswith(".csv"))
 
@@ -160,23 +177,22 @@ def test_row4_a_failed_write_of_the_report_is_one_line_status_1(store, capsys):
 # ---------------------------------------------------------------- row 5: store files that are not regular files
 
 
-def test_row5_a_run_file_that_is_a_fifo_is_damaged_and_run_again(store, tiny):
+def test_row5_a_run_file_that_is_a_fifo_is_damaged_and_run_again(store, tiny, capsys):
     victim = run_files(store)[0]
     victim.unlink()
     os.mkfifo(victim)
-    done = aoa("run", tiny[0], "--out", store, timeout=30)
-    assert done.returncode == 0, done.stderr
-    assert "damaged" in done.stderr and victim.name in done.stderr
+    assert main_unless_it_hangs(["run", str(tiny[0]), "--out", str(store)], victim) == 0
+    err = capsys.readouterr().err
+    assert "damaged" in err and victim.name in err
     assert victim.is_file() and not victim.is_fifo()
 
 
-def test_row5_report_of_a_store_with_a_fifo_run_file_does_not_hang(store):
+def test_row5_report_of_a_store_with_a_fifo_run_file_does_not_hang(store, capsys):
     victim = run_files(store)[0]
     victim.unlink()
     os.mkfifo(victim)
-    done = aoa("report", store, "--no-trajectories", timeout=30)
-    assert done.returncode == 0, done.stderr
-    assert "damaged" in done.stderr
+    assert main_unless_it_hangs(["report", str(store), "--no-trajectories"], victim) == 0
+    assert "damaged" in capsys.readouterr().err
 
 
 def test_row5_a_huge_run_file_is_damaged_without_reading_it(store, tiny):
@@ -200,7 +216,7 @@ def test_row5_a_run_file_linked_elsewhere_is_damaged(store, tiny, tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["fifo", "symlink"])
-def test_row5_suite_json_that_is_not_a_regular_file_is_refused(store, tiny, tmp_path, kind):
+def test_row5_suite_json_that_is_not_a_regular_file_is_refused(store, tiny, tmp_path, capsys, kind):
     manifest = store / "suite.json"
     if kind == "fifo":
         manifest.unlink()
@@ -208,10 +224,9 @@ def test_row5_suite_json_that_is_not_a_regular_file_is_refused(store, tiny, tmp_
     else:
         shutil.move(manifest, tmp_path / "real.json")
         manifest.symlink_to(tmp_path / "real.json")
-    for command in (["run", tiny[0], "--out", store], ["table", store]):
-        done = aoa(*command, timeout=30)
-        assert done.returncode == 2, done.stderr
-        assert len(done.stderr.strip().splitlines()) == 1 and "suite.json" in done.stderr
+    for command in (["run", str(tiny[0]), "--out", str(store)], ["table", str(store)]):
+        assert main_unless_it_hangs(command, manifest) == 2
+        one_line_error(capsys, "suite.json")
 
 
 # ---------------------------------------------------------------- rows 6-7: suite.json's values re-checked
