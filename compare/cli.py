@@ -20,7 +20,7 @@ from planners import make_planner, planner_class, planner_names
 from .executors import BATCH
 from .results import WriteError, check_output, runs_csv_text, write_output
 from .simulate import RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
-from .store import create_folder, ensure_folder, refuse_suite_folder
+from .store import create_folder, refuse_suite_folder
 from .suite import horizon_problem, seed_list
 
 

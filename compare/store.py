@@ -40,7 +40,7 @@ from models import InputError, Scenario
 from models.estimators import DEFAULT_ESTIMATOR
 from models.limits import MAX_ROWS
 
-from .results import COLUMNS, HEADER, check_not_linked, write_atomic
+from .results import COLUMNS, HEADER, check_not_linked, check_output, write_atomic
 from .suite import FORMAT
 
 if TYPE_CHECKING:
@@ -171,6 +171,8 @@ class Store:
         manifest = self.root / "suite.json"
         for name in ("runs", ".lock", "suite.json"):  # a write through a link lands in another place
             check_not_linked(self.root / name, "--out")
+        for name in ("runs.csv", "metrics.csv", "failures.csv"):  # written at the end: checked now
+            check_output(self.root / name, "--out")
         others = sorted(p.name for p in self.root.iterdir() if not _leftover(p))
         if others and not manifest.exists():  # never write over what is not a suite's (simulate's runs.csv)
             raise InputError(f"--out {self.root}: not empty and not a suite's folder (holds {others[0]}); "
