@@ -313,11 +313,11 @@ def _dry_run(suite, args) -> int:
         workers = len(specs)
     recorded = {}
     if args.out is not None and (Path(args.out) / "suite.json").is_file():  # a store: time from its runs
-        from .store import Store, read_manifest, run_text_problem
+        from .store import Store, read_manifest
 
         read_manifest(args.out)  # one line if it is damaged or of another format
         store = Store(args.out)
-        done = [s for s in specs if store.run_path(s.key).is_file() and _sound_run_file(store, s)]
+        done = [s for s in specs if _sound_run_file(store, s)]  # damaged ones left out
         recorded = costs.recorded_from_store(store, done, specs)
     scenarios = {e.label: e.scenario for e in suite.scenarios}
     start = time.perf_counter()

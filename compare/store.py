@@ -18,6 +18,11 @@ against its run (``run_text_problem``, ``failure_problem``); a damaged one is
 said in one line, removed and run again, never trusted.  ``suite.json`` is
 written before ``runs/``, so a folder interrupted at any moment resumes.
 ``.lock`` keeps two processes off one folder.
+
+Every file read from a store is opened without following a link or blocking and
+read up to a size cap (``read_store_file``): a FIFO, a device, a link or a file
+too long is damaged, never read.  ``runs/``, ``.lock`` and ``suite.json`` are
+never symbolic links, so no write lands outside the folder.
 """
 
 from __future__ import annotations
