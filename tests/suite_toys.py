@@ -95,5 +95,8 @@ class BadToy(GreedyPlanner):
         if bad == "exit":
             os._exit(0)
         if bad == "segv":
+            import faulthandler
+
+            faulthandler.disable()  # the crash is deliberate: no traceback dump in the tests' output
             os.kill(os.getpid(), signal.SIGSEGV)
         return plan
