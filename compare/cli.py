@@ -17,9 +17,8 @@ from models.safety import SAFETY_RULES
 from models.tomlfile import TomlError, parse_toml
 from planners import make_planner, planner_class, planner_names
 
-from .executors import BATCH
 from .results import runs_csv_text, write_atomic
-from .simulate import RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
+from .simulate import BATCH, RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
 from .store import ensure_folder, refuse_suite_folder
 from .suite import horizon_problem, seed_list
 
@@ -110,7 +109,7 @@ def cmd_simulate(args) -> int:
             runs.extend(results)
             bar.update(len(chunk))
     if out is not None:
-        from . import plots
+        from .report import plots
 
         write_atomic(out / "runs.csv", runs_csv_text(runs, options.get("horizon"), args.estimator))
         write_atomic(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
@@ -179,14 +178,14 @@ def cmd_planners(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_nlp, bench_planner
+    from .bench.planners import bench_nlp, bench_planner
 
     default = "1,3" if args.planner in ("nlp", "convex", "frameworks") else "1,3,10"
     counts = _parse_list(args.platforms or default, "--platforms", int)
     if any(n < 1 or n > MAX_PLATFORMS for n in counts):
         raise InputError(f"--platforms: each count must be in [1, {MAX_PLATFORMS}], got {args.platforms!r}")
     if args.planner == "frameworks":
-        from .frameworks import bench_frameworks
+        from .bench.frameworks import bench_frameworks
 
         bench_frameworks(counts=counts, horizons=_parse_list(args.horizons or "1,5,10,20", "--horizons", int),
                          steps=args.steps, jit=args.jit, out=args.out,
@@ -195,7 +194,7 @@ def cmd_bench(args) -> int:
     elif args.planner == "nlp":
         bench_nlp(counts=counts)
     elif args.planner == "convex":
-        from .bench import bench_convex
+        from .bench.planners import bench_convex
 
         bench_convex(counts=counts)
     else:
@@ -216,7 +215,7 @@ def _parse_list(text: str | None, flag: str, convert=str) -> list | None:
 
 
 def cmd_run(args) -> int:
-    from .runner import run_suite
+    from .run.runner import run_suite
     from .store import ensure_folder
     from .suite import load_suite
 
@@ -269,7 +268,7 @@ def cmd_run(args) -> int:
 def _dry_run(suite, args) -> int:
     """What ``run`` would do, from the cost model (``compare.costs``), without running:
     runs, tasks, estimated CPU time and the projected wall time on the workers."""
-    from . import costs, executors
+    from .run import executors, taskcost
 
     workers = args.workers or args.jobs
     specs = suite.runs()
@@ -281,10 +280,10 @@ def _dry_run(suite, args) -> int:
         store = Store(args.out)
         done = [s for s in specs if store.run_path(s.key).is_file()
                 and run_text_problem(store.run_path(s.key).read_bytes(), s) is None]  # damaged ones left out
-        recorded = costs.recorded_from_store(store, done, specs)
+        recorded = taskcost.recorded_from_store(store, done, specs)
     scenarios = {e.label: e.scenario for e in suite.scenarios}
     start = time.perf_counter()
-    model = costs.TaskCosts(suite, specs, min(args.batch, len(suite.seeds)), recorded)
+    model = taskcost.TaskCosts(suite, specs, min(args.batch, len(suite.seeds)), recorded)
     probe_s = time.perf_counter() - start
     cut = model.task if workers > 1 else None  # as run cuts them
     batches = executors.batches(specs, args.batch, workers, scenarios, cut, suite.baseline)
@@ -295,17 +294,17 @@ def _dry_run(suite, args) -> int:
     source = f"{measured} timed from the runs in {args.out}, " if measured else ""
     print(f"{suite.name}: {len(specs)} runs in {len(tasks)} tasks; estimated CPU {total:.1f} s "
           f"({len(cells)} cells: {source}{len(cells) - measured} probed, in {probe_s:.1f} s)")
-    startup = costs.probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
-    print(f"projected wall on {workers} workers: {startup + costs.project(tasks, workers):.1f} s "
+    startup = taskcost.probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
+    print(f"projected wall on {workers} workers: {startup + taskcost.project(tasks, workers):.1f} s "
           f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
           f"CPU / workers {total / workers:.1f} s)")
     return 0
 
 
 def cmd_table(args) -> int:
-    from . import family_tables
-    from .reading import read_results
-    from .tables import FORMATS, build_tables, choose_steps, csv_table, estimator_tables
+    from .report import family_tables
+    from .report.reading import read_results
+    from .report.tables import FORMATS, build_tables, choose_steps, csv_table, estimator_tables
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
@@ -337,8 +336,8 @@ def cmd_table(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import suite_figures
-    from .reading import read_results
+    from .report.plots import suite_figures
+    from .report.reading import read_results
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
@@ -348,7 +347,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import write_report
+    from .report.page import write_report
 
     path, results = write_report(args.dir, out=args.out, steps=_parse_list(args.steps, "--steps", int),
                                  trajectories=not args.no_trajectories)
@@ -358,7 +357,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .report.reproduce import reproduce
 
     if args.steps is not None and args.steps < 1:
         raise InputError(f"--steps: must be at least 1, got {args.steps}")

@@ -132,6 +132,7 @@ def _measure(scenario, target_xy, positions, normals, noise_scale):
     return bearings(target_xy, positions) + noise_scale * (normals * np.sqrt(r_var))
 
 
+BATCH = 50  # runs of a cell simulated together in lockstep, at most (the results do not depend on it)
 LOCKSTEP_BYTES = 256 * 2**20  # the arrays of one lockstep batch, at most (see lockstep_limit)
 
 

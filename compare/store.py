@@ -36,7 +36,7 @@ from models import InputError, Scenario
 from models.estimators import DEFAULT_ESTIMATOR
 
 from .results import COLUMNS, HEADER, write_atomic
-from .suite import FORMAT
+from .suite_model import FORMAT
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -23,16 +23,57 @@ import numpy as np
 
 from models import load_scenario
 from models.safety import step_positions
-from planners import Planner
+from planners import Planner, make_planner
 from planners.testing import (DEFAULT_SCENARIOS, check_plan, check_planner, check_step, fresh_planner,
                               sample_requests)
 
 from .simulate import simulate, simulate_batch
 
-__all__ = ["DEFAULT_SCENARIOS", "check_lockstep", "check_plan", "check_planner", "check_run", "check_step",
-           "check_threads", "sample_requests"]
+__all__ = ["DEFAULT_SCENARIOS", "RequestRecorder", "bench_scenario", "check_lockstep", "check_plan", "check_planner",
+           "check_run", "check_step", "check_threads", "replayed_requests", "sample_requests"]
 
 COMPARED = ("positions", "estimate", "objective")  # what two runs of one seed must share to the bit
+
+
+# ---------------------------------------------------------------- recorded requests
+
+
+class RequestRecorder:
+    """Wraps a planner in a closed-loop run and keeps every request it is handed."""
+
+    def __init__(self, planner):
+        self.planner, self.requests, self.name = planner, [], planner.name
+
+    def reset(self, scenario, seed=0):
+        self.planner.reset(scenario, seed=seed)
+
+    def plan(self, request):
+        self.requests.append(request)
+        return self.planner.plan(request)
+
+
+def bench_scenario(n_platforms: int, base: str = "paper-a"):
+    """``base`` with ``n_platforms`` platforms spread on an arc 4 km from the target."""
+    scenario = load_scenario(base)
+    if n_platforms == scenario.n_platforms:
+        return scenario
+    angles = np.linspace(0.6 * np.pi, 1.4 * np.pi, n_platforms)
+    target = scenario.target_state0[[0, 2]]
+    positions = target + 4000.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    return scenario.replace(name=f"{base}-N{n_platforms}", platform_positions0=positions,
+                            platform_headings0=None)
+
+
+def replayed_requests(planner_name: str, scenario, steps: int = 100, **options):
+    """The requests of one closed-loop run (seed 0) of ``planner_name``: what the tests
+    and the benchmarks replay."""
+    recorder = RequestRecorder(make_planner(planner_name, **options))
+    simulate(scenario, recorder, seed=0, steps=steps)
+    return recorder.requests
+
+
+
+# ---------------------------------------------------------------- the checks
 
 
 def check_run(run, scenario) -> None:

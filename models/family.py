@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ScenarioError
-from .scenario import Scenario, convert_units
+from .scenario import Scenario
+from .units import convert_units
 
 # canonical range -> (base name in a file, unit dimension or None for a pure number)
 RANGE_FIELDS = {

@@ -23,14 +23,7 @@ from .limits import MAX_DISTANCE_M, MAX_PLATFORMS, MAX_STEPS, count_problem
 from .motion import process_noise, transition_matrix
 from .safety import PAPER_RULE, SAFETY_RULES
 from .tomlfile import TomlError, read_toml
-
-UNITS = {
-    "length": {"m": 1.0, "km": 1e3},
-    "area": {"m2": 1.0, "km2": 1e6},
-    "angle": {"rad": 1.0, "deg": math.pi / 180.0},
-    "time": {"s": 1.0, "ms": 1e-3, "min": 60.0},
-    "speed": {"mps": 1.0, "kmps": 1e3, "kmh": 1.0 / 3.6},
-}
+from .units import convert_units
 
 # canonical field -> (base name in a file, dimension); a field whose canonical
 # name carries no suffix (the arrays) is SI when written without one.
@@ -352,6 +345,21 @@ def scenario_from_dict(data: dict, default_name: str = "scenario") -> Scenario:
     return Scenario(**kwargs)
 
 
+def scenario_to_dict(s: Scenario) -> dict:
+    """A scenario's fields in SI as plain data; ``Scenario(**d)`` rebuilds it exactly."""
+    out = {}
+    for f in dataclasses.fields(Scenario):
+        v = getattr(s, f.name)
+        if f.name == "threats":
+            v = [{"center_m": t.center_m.tolist(), "kappa_m2": t.kappa_m2} for t in v]
+        elif isinstance(v, np.ndarray):
+            v = v.tolist()
+        out[f.name] = v
+    return out
+
+
+
+
 def _has_default(name: str) -> bool:
     f = {f.name: f for f in dataclasses.fields(Scenario)}[name]
     return f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
@@ -369,38 +377,3 @@ def _threat_from_dict(table, i: int) -> Threat:
         return Threat(**kwargs)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"threats[{i}]", str(exc)) from None
-
-
-def convert_units(table: dict, known: set, unit_fields: dict, prefix: str = "") -> dict:
-    """Map a table's keys to canonical fields (``unit_fields``: canonical name -> (base
-    name, dimension)), multiplying by the unit factor once; an unknown key or suffix is
-    a ``ScenarioError`` naming ``prefix + key``."""
-    by_base = {base: (canon, dim) for canon, (base, dim) in unit_fields.items()}
-    out: dict = {}
-    for key, value in table.items():
-        canon, factor = _resolve_key(key, known, by_base, prefix)
-        if canon in out:
-            raise ScenarioError(prefix + key, f"gives {prefix + canon} a second time")
-        out[canon] = value if factor == 1.0 else _scale(value, factor, prefix + key)
-    return out
-
-
-def _resolve_key(key: str, known: set, by_base: dict, prefix: str):
-    if key in known:
-        return key, 1.0
-    for base, (canon, dim) in by_base.items():
-        if key.startswith(base + "_"):
-            suffix = key[len(base) + 1:]
-            if suffix in UNITS[dim]:
-                return canon, UNITS[dim][suffix]
-            raise ScenarioError(prefix + key, f"unknown unit suffix '{suffix}' for {prefix + canon} "
-                                f"(use one of: {', '.join(UNITS[dim])})")
-    raise ScenarioError(prefix + key, "unknown key")
-
-
-def _scale(value, factor: float, key: str):
-    try:
-        with np.errstate(over="ignore"):  # an overflow is an infinity, refused as not finite
-            return (np.asarray(value, dtype=float) * factor).tolist()
-    except (TypeError, ValueError):
-        raise ScenarioError(key, f"must be a number or an array of numbers, got {value!r}") from None

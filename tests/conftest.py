@@ -2,7 +2,7 @@
 
 import pytest
 
-from compare.bench import replayed_requests
+from compare.testing import replayed_requests
 from models import load_scenario
 
 

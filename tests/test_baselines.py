@@ -22,6 +22,7 @@ import pytest
 
 from compare import simulate
 from compare.cli import main
+from compare.testing import replayed_requests
 from models import EKF, InputError, load_scenario
 from models.bearings import wrap_angle
 from models.ops import NUMPY
@@ -32,25 +33,9 @@ from planners.lattice import heading_offsets, one_step_objective, safe_candidate
 from planners.testing import sample_requests
 
 
-class _Recorder:
-    """Wraps a planner in a closed-loop run and keeps every request it is handed."""
-
-    def __init__(self, planner):
-        self.planner, self.name, self.requests = planner, planner.name, []
-
-    def reset(self, scenario, seed=0):
-        self.planner.reset(scenario, seed=seed)
-
-    def plan(self, request):
-        self.requests.append(request)
-        return self.planner.plan(request)
-
-
 def replayed(scenario, steps, every=1):
     """Requests along a closed-loop greedy run (seed 0), every ``every``-th."""
-    recorder = _Recorder(make_planner("greedy"))
-    simulate(scenario, recorder, seed=0, steps=steps)
-    return recorder.requests[::every]
+    return replayed_requests("greedy", scenario, steps)[::every]
 
 
 class _CountingCost:

@@ -39,7 +39,7 @@ def test_greedy_paper_a_never_below_geometry_bound(paper_a_runs):
 def test_filter_is_consistent_by_the_end_on_a_stationary_target(paper_a_runs):
     """With no process noise the EKF is consistent by the end: the mean position NEES at
     k = 200 lies in the chi-square band of a consistent filter over these seeds."""
-    from compare.metrics import nees_band
+    from compare.report.metrics import nees_band
     from compare.results import position_nees
 
     nees = np.mean([position_nees(r)[-1] for r in paper_a_runs])

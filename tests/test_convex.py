@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from compare import simulate
-from compare.bench import replayed_requests
+from compare.testing import replayed_requests
 from models import InputError, load_scenario
 from models.bearings import wrap_angle
 from models.ops import NUMPY

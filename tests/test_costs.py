@@ -7,7 +7,7 @@ import re
 import pandas as pd
 import pytest
 
-from compare import costs, executors
+from compare.run import executors, taskcost
 from compare.cli import main
 from compare.suite import load_suite
 
@@ -16,16 +16,16 @@ TINY = 'name = "tiny"\nseeds = "0:3"\nsteps = 5\nscenarios = ["paper-a", "paper-
 
 
 def test_project_hands_each_task_to_the_first_free_worker():
-    assert costs.project([3.0, 2.0, 2.0], 2) == 4.0  # 3 | 2 + 2
-    assert costs.project([3.0, 2.0, 2.0], 1) == 7.0
-    assert costs.project([1.0, 1.0, 5.0], 2) == 6.0  # in the given order: 1 | 1, then 5 after a 1
-    assert costs.project([], 3) == 0.0
+    assert taskcost.project([3.0, 2.0, 2.0], 2) == 4.0  # 3 | 2 + 2
+    assert taskcost.project([3.0, 2.0, 2.0], 1) == 7.0
+    assert taskcost.project([1.0, 1.0, 5.0], 2) == 6.0  # in the given order: 1 | 1, then 5 after a 1
+    assert taskcost.project([], 3) == 0.0
 
 
 def test_recorded_plan_steps_are_means_per_cell():
     runs = pd.DataFrame({"scenario": ["a"] * 4, "planner": ["p"] * 4, "horizon": pd.array([1, 1, 1, None], "Int64"),
                          "estimator": ["ekf"] * 4, "plan_time_s": [1.0, 2.0, 6.0, 4.0]})
-    assert costs.recorded_plan_steps(runs) == {("a", "p", 1, "ekf"): 3.0, ("a", "p", None, "ekf"): 4.0}
+    assert taskcost.recorded_plan_steps(runs) == {("a", "p", 1, "ekf"): 3.0, ("a", "p", None, "ekf"): 4.0}
 
 
 def test_dry_run_counts_the_runs_and_tasks_and_writes_nothing(tmp_path, capsys):
@@ -46,9 +46,9 @@ def test_a_task_costs_its_runs_and_one_build():
     suite = load_suite("quick", planners=["greedy"], seeds="0:2", steps=4)
     specs = suite.runs()
     cells = {(s.scenario_label, s.planner_label, s.horizon, s.estimator_label):
-             costs.CellCost(plan_step_s=0.5, build_s=2.0, loop_step_s=0.25, measured=False) for s in specs}
+             taskcost.CellCost(plan_step_s=0.5, build_s=2.0, loop_step_s=0.25, measured=False) for s in specs}
     batch = specs[:2]
-    assert costs.task_cost_s(batch, cells) == pytest.approx(2.0 + 2 * 4 * 0.75)
+    assert taskcost.task_cost_s(batch, cells) == pytest.approx(2.0 + 2 * 4 * 0.75)
 
 
 @pytest.mark.parametrize("argv, message", [(["--workers", "0"], "--workers: must be at least 1"),
@@ -98,7 +98,7 @@ def test_tasks_are_cut_by_cost_with_the_baseline_first():
 
 
 def test_the_progress_bar_counts_the_models_seconds_and_says_the_runs(tmp_path, capsys):
-    from compare.runner import run_suite
+    from compare.run.runner import run_suite
 
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)

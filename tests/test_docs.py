@@ -281,7 +281,7 @@ def _table_names(doc: Path, heading: str) -> set[str]:
 
 def test_documented_columns_cover_the_files():
     """Every column runs.csv and metrics.csv have is in docs/suites.md."""
-    from compare.metrics import METRIC_COLUMNS
+    from compare.report.metrics import METRIC_COLUMNS
     from compare.results import COLUMNS
 
     doc = ROOT / "docs" / "suites.md"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from compare import executors
+from compare.run import executors
 from compare.cli import main
 
 TESTS = Path(__file__).parent

@@ -15,12 +15,12 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
-from compare.tables import EXPOSED_MARK
-from compare.metrics import step_metrics
+from compare.report.tables import EXPOSED_MARK
+from compare.report.metrics import step_metrics
 from compare.results import COLUMNS, HEADER, run_columns, runs_csv_text
 from compare.simulate import simulate
 from compare.store import load_store, read_run_csv, run_text_problem
-from compare.suite import RunSpec
+from compare.suite_model import RunSpec
 from models import load_scenario
 from models.scenario import Threat
 from planners import make_planner

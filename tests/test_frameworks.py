@@ -7,7 +7,7 @@ import csv
 import pytest
 
 from compare.cli import main
-from compare.frameworks import COLUMNS, bench_frameworks
+from compare.bench.frameworks import COLUMNS, bench_frameworks
 
 
 def test_rows_table_and_csv_agree(tmp_path, capsys):

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from compare.bench import replayed_requests
+from compare.testing import replayed_requests
 from models import EKF, load_scenario
 from models.safety import apply_safety, step_positions
 from planners import make_planner

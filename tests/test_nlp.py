@@ -104,9 +104,9 @@ def test_sqp_iterated_reaches_the_ipopt_optimum(paper_a, requests_a, horizon):
 def test_one_real_time_iteration_keeps_near_the_optimum_in_closed_loop(paper_a):
     """On the requests of its own closed loop (warm start consistent with the platforms),
     one iteration a step stays within 0.1% of IPOPT's objective at the median step."""
-    from compare.bench import _Recorder
+    from compare.testing import RequestRecorder
 
-    class Keeper(_Recorder):  # keeps the plans as well as the requests
+    class Keeper(RequestRecorder):  # keeps the plans as well as the requests
         def plan(self, request):
             plans.append(super().plan(request))
             return plans[-1]

@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
-from compare.reading import read_results
+from compare.report.reading import read_results
 from compare.store import Store, read_run_csv
 from compare.suite import load_suite
-from compare.tables import CELL_DIGITS, EXPOSED_MARK, number_text
+from compare.report.tables import CELL_DIGITS, EXPOSED_MARK, number_text
 
 
 class Page(HTMLParser):
@@ -298,7 +298,7 @@ def test_the_threat_exposure_is_beside_the_mse(tmp_path, capsys):
 
 
 def test_no_browser_is_said(monkeypatch, tmp_path):
-    from compare.browser import browser_problem, open_page
+    from compare.report.browser import browser_problem, open_page
     from models import InputError
 
     monkeypatch.setenv("AOA_CHROMIUM", str(tmp_path / "no-chromium"))
@@ -329,7 +329,7 @@ name = "straight"
 
 
 def test_a_family_is_reported_over_its_geometries(tmp_path, capsys):
-    from compare.family_tables import family_metrics
+    from compare.report.family_tables import family_metrics
 
     path = tmp_path / "fam.toml"
     path.write_text(FAMILY)
@@ -371,7 +371,8 @@ def test_a_format_1_store_is_read_from_its_runs_csv(report_store, tmp_path, caps
 
 
 def test_the_typed_suite_is_rebuilt_from_suite_json():
-    from compare.suite import shipped_suites, suite_from_resolved
+    from compare.suite import shipped_suites
+    from compare.suite_model import suite_from_resolved
 
     for name in shipped_suites():
         suite = load_suite(name)

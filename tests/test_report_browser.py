@@ -13,9 +13,9 @@ import struct
 
 import pytest
 
-from compare.browser import browser_problem, open_page
+from compare.report.browser import browser_problem, open_page
 from compare.cli import main
-from compare.tables import CELL_DIGITS, number_text
+from compare.report.tables import CELL_DIGITS, number_text
 
 REQUIRED = os.environ.get("AOA_REQUIRE_BROWSER") == "1" or os.environ.get("CI") == "true"
 

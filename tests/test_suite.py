@@ -22,7 +22,7 @@ from scipy import stats
 from compare.cli import main
 from compare.store import Store
 from compare.suite import SuiteError, load_suite, shipped_suites
-from compare.tables import number_text
+from compare.report.tables import number_text
 
 TESTS = Path(__file__).parent
 TOY = "suite_toys:LookaheadToy"  # a planner with a horizon, whatever is registered
@@ -148,8 +148,8 @@ def test_table_markdown_has_a_row_per_horizon_and_no_empty_cell(tiny, capsys):
 def test_a_paired_difference_counts_the_seeds_paired(tiny):
     """Without the baseline's first seed the paired differences rest on two seeds of
     three, and their cells say so; the MSE itself still has all three."""
-    from compare.reading import Results, read_results
-    from compare.tables import build_tables
+    from compare.report.reading import Results, read_results
+    from compare.report.tables import build_tables
 
     _, out = tiny
     whole = read_results(out)
@@ -199,9 +199,9 @@ def test_metrics_csv_and_nees(tiny):
 
 def metrics_from_runs_csv(out: Path) -> str:
     """metrics.csv as computed from runs.csv in one go (what `table` does)."""
-    from compare.reading import suite_metrics
+    from compare.report.reading import suite_metrics
     from compare.store import load_store
-    from compare.suite import suite_from_resolved
+    from compare.suite_model import suite_from_resolved
 
     suite, runs = load_store(out)
     return suite_metrics(suite_from_resolved(suite, "test"), runs).to_csv(index=False, lineterminator="\n")
@@ -266,8 +266,8 @@ def test_the_mse_figure_has_a_panel_per_horizon_planner_and_two_bands_at_most(ti
     the baseline's and the panel's best series' bands."""
     from matplotlib.collections import PolyCollection
 
-    from compare.plots import mse_evolution_figure
-    from compare.reading import read_results
+    from compare.report.plots import mse_evolution_figure
+    from compare.report.reading import read_results
 
     _, out = tiny
     results = read_results(out)
@@ -284,7 +284,7 @@ def test_the_mse_figure_has_a_panel_per_horizon_planner_and_two_bands_at_most(ti
 def test_plot_pdf_on_request(tmp_path):
     import matplotlib.pyplot as plt
 
-    from compare.plots import _save
+    from compare.report.plots import _save
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [1, 2])
@@ -586,7 +586,7 @@ def test_step_metrics_on_hand_made_rows():
     """Every metric of one cell, against numbers worked out by hand."""
     import pandas as pd
 
-    from compare.metrics import step_metrics
+    from compare.report.metrics import step_metrics
 
     def rows(planner, horizon, sq, status, clear_true, clear_est):
         return [{"scenario": "s", "planner": planner, "horizon": horizon, "estimator": "ekf", "seed": seed, "step": 0,

@@ -12,7 +12,7 @@ fails, saying why, if the page logs an error, fetches anything or shows a broken
 import argparse
 import sys
 
-from compare.browser import open_page
+from compare.report.browser import open_page
 from models import InputError
 
 

@@ -1,6 +1,6 @@
 """The closed loop's own cost per step against the planner's (a benchmark, never a test).
 
-    python -m compare.loopbench [--planner greedy] [--scenario paper-a] [--seeds 50] [--steps 200] [--batch 50]
+    python -m compare.bench.loop [--planner greedy] [--scenario paper-a] [--seeds 50] [--steps 200] [--batch 50]
 
 Per step of a run: the planner (``plan_time_s``, timed inside the loop), the
 rest of the loop (truth, bearings, EKF, safety layer, bookkeeping, the
@@ -21,8 +21,8 @@ import numpy as np
 from models import load_scenario
 from planners import make_planner
 
-from .results import runs_csv_text, write_atomic
-from .simulate import simulate_batch
+from ..results import runs_csv_text, write_atomic
+from ..simulate import simulate_batch
 
 
 def loop_cost(planner: str = "greedy", scenario: str = "paper-a", seeds: int = 50, steps: int = 200,
@@ -52,7 +52,7 @@ def loop_cost(planner: str = "greedy", scenario: str = "paper-a", seeds: int = 5
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m compare.loopbench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m compare.bench.loop", description=__doc__.splitlines()[0])
     parser.add_argument("--planner", default="greedy")
     parser.add_argument("--scenario", default="paper-a")
     parser.add_argument("--seeds", type=int, default=50)

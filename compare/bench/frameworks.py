@@ -22,7 +22,7 @@ from models.bearings import wrap_angle
 from models.ops import NUMPY
 from planners import FALLBACK, make_planner
 
-from .bench import bench_scenario, replayed_requests
+from ..testing import bench_scenario, replayed_requests
 
 CONVERGED_ITERATIONS = 50  # SCP iterations at most for "converged" (it stops when the model's decrease vanishes)
 COLUMNS = ("backend", "N", "H", "build_s", "median_ms", "p95_ms", "ours", "casadi", "modelling", "solver",

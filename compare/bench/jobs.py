@@ -1,6 +1,6 @@
 """Wall time of ``aoa-compare run`` with ``--jobs 1`` against ``--jobs N`` (a benchmark, never a test).
 
-    python -m compare.jobsbench [--suite paper] [--planners greedy] [--jobs 2] [--repeats 5]
+    python -m compare.bench.jobs [--suite paper] [--planners greedy] [--jobs 2] [--repeats 5]
 
 Each repeat runs the whole command in a fresh interpreter (start-up, imports,
 the runs, runs.csv and metrics.csv: what a user waits for), into a new
@@ -93,7 +93,7 @@ def _show(runs) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m compare.jobsbench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m compare.bench.jobs", description=__doc__.splitlines()[0])
     parser.add_argument("--suite", default="paper")
     parser.add_argument("--planners", default="greedy", help="comma-separated; '' for every planner")
     parser.add_argument("--jobs", type=int, default=2)

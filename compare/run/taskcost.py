@@ -44,7 +44,7 @@ def probe_planner(scenario, name: str, options: tuple, steps: int) -> tuple[floa
     first ``PROBE_STEPS`` steps of a closed-loop run on ``scenario`` (so that a planner
     warm-started from its last plan is timed as it runs); the first step's excess over the
     mean is the build.  Means, not medians: a run's time is the sum of its steps'."""
-    from .simulate import simulate
+    from ..simulate import simulate
 
     run = simulate(scenario, make_planner(name, **dict(options)), seed=0, steps=min(steps, PROBE_STEPS))
     times = run.plan_time_s
@@ -55,8 +55,8 @@ def probe_planner(scenario, name: str, options: tuple, steps: int) -> tuple[floa
 def probe_loop(scenario, runs: int, steps: int) -> float:
     """The closed loop's own time a run-step on ``scenario`` in a lockstep batch of ``runs``
     runs (the `straight` baseline), its CSV text included: a warm-up batch, then one timed."""
-    from .results import runs_csv_text
-    from .simulate import simulate_batch
+    from ..results import runs_csv_text
+    from ..simulate import simulate_batch
 
     k = min(steps, LOOP_PROBE_STEPS)
     for timed in (False, True):
@@ -75,7 +75,7 @@ def probe_startup() -> float:
     import subprocess
     import sys
 
-    code = "import compare.cli, compare.runner, compare.executors, planners.nlp, planners.convex, pandas, scipy.special"
+    code = "import compare.cli, compare.run.runner, compare.run.executors, planners.nlp, planners.convex, pandas, scipy.special"
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True)
     return time.perf_counter() - start
@@ -133,8 +133,8 @@ def recorded_from_store(store, done_specs, todo_specs) -> dict:
     (``done_specs``) in ``store``: a few of each cell's run files, read and timed."""
     import io
 
-    from .results import HEADER
-    from .store import read_run_csv
+    from ..results import HEADER
+    from ..store import read_run_csv
 
     wanted = {_cell_of(s) for s in todo_specs}
     taken: dict = {}

@@ -116,7 +116,7 @@ EXPOSED_LABEL = " (in a threat radius)"  # legend suffix of a series that flew i
 
 
 def _save(fig, folder, stem: str, pdf: bool) -> list:
-    from .results import write_atomic
+    from ..results import write_atomic
 
     paths = []
     for fmt in ("png", "pdf") if pdf else ("png",):
@@ -318,7 +318,7 @@ def first_seed_run(suite, entry, planner, horizon):
     spec, so this is the stored run)."""
     from planners import make_planner
 
-    from .simulate import simulate
+    from ..simulate import simulate
 
     options = dict(planner.options) if horizon is None else {**planner.options, "horizon": horizon}
     estimator = suite.estimators[0]

@@ -29,10 +29,8 @@ from typing import Iterator
 
 from models import InputError, Scenario
 
-from .results import runs_csv_text
-from .simulate import RunFailure, lockstep_limit, simulate_batch
-
-BATCH = 50  # runs of a cell simulated together, at most; see batches()
+from ..results import runs_csv_text
+from ..simulate import BATCH, RunFailure, lockstep_limit, simulate_batch
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from models import InputError
 from . import family_tables, plots
 from .metrics import plan_time_summary
 from .reading import read_results
-from .results import write_atomic
+from ..results import write_atomic
 from .tables import EXPOSED_MARK, build_tables, choose_steps, format_html, series_label
 
 REPORT_NAME = "report.html"

@@ -10,40 +10,8 @@ import numpy as np
 from models import load_scenario
 from planners import make_planner
 
-from .simulate import simulate
-
-
-class _Recorder:
-    """Wraps a planner and keeps every request it is handed."""
-
-    def __init__(self, planner):
-        self.planner, self.requests, self.name = planner, [], planner.name
-
-    def reset(self, scenario, seed=0):
-        self.planner.reset(scenario, seed=seed)
-
-    def plan(self, request):
-        self.requests.append(request)
-        return self.planner.plan(request)
-
-
-def bench_scenario(n_platforms: int, base: str = "paper-a"):
-    """``base`` with ``n_platforms`` platforms spread on an arc 4 km from the target."""
-    scenario = load_scenario(base)
-    if n_platforms == scenario.n_platforms:
-        return scenario
-    angles = np.linspace(0.6 * np.pi, 1.4 * np.pi, n_platforms)
-    target = scenario.target_state0[[0, 2]]
-    positions = target + 4000.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    return scenario.replace(name=f"{base}-N{n_platforms}", platform_positions0=positions,
-                            platform_headings0=None)
-
-
-def replayed_requests(planner_name: str, scenario, steps: int = 100, **options):
-    """The requests of one closed-loop run (seed 0)."""
-    recorder = _Recorder(make_planner(planner_name, **options))
-    simulate(scenario, recorder, seed=0, steps=steps)
-    return recorder.requests
+from ..simulate import simulate
+from ..testing import bench_scenario, replayed_requests
 
 
 def time_plan(planner, requests, repeat: int = 20) -> np.ndarray:

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 from tqdm import tqdm
 
-from . import costs, executors
+from . import executors, taskcost
 from .assembly import Assembly
-from .store import Store, package_versions
-from .suite import Suite
+from ..store import Store, package_versions
+from ..suite_model import Suite
 
 
 @dataclass
@@ -54,8 +54,8 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
         shown = sys.stderr.isatty() if progress is None else progress
         model = None
         if todo and (workers > 1 or shown):  # tasks sized by cost, and an ETA the cost model makes
-            recorded = costs.recorded_from_store(store, [s for s in specs if s.key in done], todo)
-            model = costs.TaskCosts(suite, todo, min(batch, len(suite.seeds)), recorded)
+            recorded = taskcost.recorded_from_store(store, [s for s in specs if s.key in done], todo)
+            model = taskcost.TaskCosts(suite, todo, min(batch, len(suite.seeds)), recorded)
         cut = model.task if model and workers > 1 else None
         batches = executors.batches(todo, batch, workers, scenarios, cut, suite.baseline)
         tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import io
 
-from .results import HEADER, write_atomic
-from .store import read_run_csv
+from ..results import HEADER, write_atomic
+from ..store import read_run_csv
 
 
 def _cell(spec) -> tuple:
@@ -78,7 +78,7 @@ class Assembly:
         base_cells = [c for c in cells if c[1] == self.suite.baseline]
         if any(c not in self.frames for c in base_cells):
             return
-        from .metrics import step_metrics
+        from ..report.metrics import step_metrics
 
         base = self._baseline_rows(group, base_cells)
         for cell in cells:
@@ -107,7 +107,7 @@ class Assembly:
         failed = [s for s in self.specs if s.key not in self.finished]  # settled, not finished: failed
         self.store.write_failures(failed)
         bodies = (self.metrics[c] for c in self.cells if c in self.metrics)
-        from .metrics import METRIC_COLUMNS
+        from ..report.metrics import METRIC_COLUMNS
 
         header = ",".join(METRIC_COLUMNS) + "\n"  # alone if no run finished
         write_atomic(self.store.root / "metrics.csv", header + "".join(bodies))

@@ -19,9 +19,8 @@ from models import load_scenario
 from models.safety import PAPER_RULE, RECOVER_RULE
 from planners import make_planner
 
-from .executors import BATCH
-from .results import write_atomic
-from .simulate import RunFailure, simulate_batch
+from ..results import write_atomic
+from ..simulate import BATCH, RunFailure, simulate_batch
 
 DIVERGENCE_M = 1000.0  # a run whose final error exceeds this has diverged (as the suites' default)
 SUMMARY_STEPS = (50, 100, 200)

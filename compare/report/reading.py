@@ -14,7 +14,7 @@ import pandas as pd
 
 from models import InputError
 
-from .suite import FORMAT, Suite, suite_from_resolved
+from ..suite_model import FORMAT, Suite, suite_from_resolved
 
 
 def suite_metrics(suite: Suite, runs: pd.DataFrame) -> pd.DataFrame:
@@ -73,7 +73,7 @@ def read_results(root, live: bool = False) -> Results:
     store of an earlier format names its run files otherwise: its runs.csv is read).
     One line, an ``InputError``, for a folder that is not a store and a store without a
     finished run."""
-    from .store import READABLE_FORMATS, load_store, read_manifest
+    from ..store import READABLE_FORMATS, load_store, read_manifest
 
     root = Path(root)
     if not (root / "suite.json").is_file():
@@ -96,8 +96,8 @@ def read_results(root, live: bool = False) -> Results:
 def _from_run_files(root: Path, specs) -> tuple:
     """The rows of the finished runs of ``specs`` in the suite's order (as runs.csv would
     hold them), the runs that failed, and the newest run file's time."""
-    from .results import HEADER
-    from .store import Store, failure_problem, read_run_csv, run_text_problem
+    from ..results import HEADER
+    from ..store import Store, failure_problem, read_run_csv, run_text_problem
 
     store = Store(root)
     names = {p.name for p in store.runs_dir.iterdir()} if store.runs_dir.is_dir() else set()

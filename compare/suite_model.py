@@ -1,0 +1,190 @@
+"""A comparison suite as data: its scenarios, planners, estimators and seeds, and the
+runs it asks for (``Suite.runs()``, each a ``RunSpec``).  ``compare.suite`` reads one
+from a TOML file; ``suite_from_resolved`` rebuilds one from the plain data a store
+keeps (``Suite.resolved()``).
+
+Each run is ``simulate(scenario, make_planner(name, **options, horizon=H), seed, steps)``,
+a pure function of its ``RunSpec``; nothing else decides its result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass
+
+from models import InputError, Scenario
+from models.estimators import DEFAULT_ESTIMATOR
+from models.scenario import scenario_to_dict
+
+# scenario and planner labels are columns of runs.csv, table headings and parts of figure
+# names; "__" joins them in a run's key and in figure names, so no label holds it
+LABEL = re.compile(r"(?!.*__)[A-Za-z0-9][A-Za-z0-9._-]*")
+MAX_LABEL = 64  # characters
+LABEL_RULE = (f"at most {MAX_LABEL} letters, digits, '.', '_' or '-', starting with a letter or digit, "
+              "without '__'")
+
+
+def label_ok(label) -> bool:
+    """Whether ``label`` may name a scenario or a planner of a suite (``LABEL_RULE``): the
+    whole string is checked, so a final newline or any other character is refused."""
+    return isinstance(label, str) and len(label) <= MAX_LABEL and LABEL.fullmatch(label) is not None
+
+
+# of the resolved suite kept in the store (2: run files named by a digest of their key;
+# 3: run files and runs.csv with the threat exposure columns)
+FORMAT = 3
+
+
+@dataclass(frozen=True)
+class ScenarioEntry:
+    label: str  # the `scenario` column; the scenario's own name unless overridden
+    source: str  # where it came from (a shipped name or a file), for people only
+    scenario: Scenario
+    family: str | None = None  # the family it was drawn from, if any
+    geometry: int | None = None  # and its geometry seed
+
+    def resolved(self) -> dict:
+        out = {"label": self.label, "source": self.source, "scenario": scenario_to_dict(self.scenario)}
+        if self.family is not None:
+            out.update(family=self.family, geometry=self.geometry)
+        return out
+
+
+@dataclass(frozen=True)
+class PlannerEntry:
+    label: str  # the `planner` column
+    name: str  # a registered name or module:Class
+    options: dict  # without `horizon` unless the entry fixes it
+    horizons: tuple  # (None,) for a planner that takes no horizon
+    defaults: dict = dataclasses.field(default_factory=dict)  # every option as resolved, `horizon` aside
+
+    @property
+    def takes_horizon(self) -> bool:
+        return self.horizons != (None,)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run; its result depends on these fields and nothing else."""
+
+    scenario_label: str
+    planner_label: str
+    planner_name: str
+    options: tuple  # sorted (key, value) pairs, `horizon` included when the planner takes one
+    horizon: int | None
+    seed: int
+    steps: int
+    noise_scale: float
+    estimator_label: str = DEFAULT_ESTIMATOR  # the `estimator` column
+    estimator_name: str = DEFAULT_ESTIMATOR  # models.estimators name
+    estimator_options: tuple = ()  # sorted (key, value) pairs
+
+    @property
+    def key(self) -> str:
+        h = "-" if self.horizon is None else str(self.horizon)
+        return f"{self.scenario_label}__{self.planner_label}__H{h}__E{self.estimator_label}__s{self.seed}"
+
+
+@dataclass(frozen=True)
+class EstimatorEntry:
+    label: str  # the `estimator` column
+    name: str  # models.estimators name
+    options: dict
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    source: str
+    scenarios: tuple  # of ScenarioEntry
+    planners: tuple  # of PlannerEntry
+    seeds: tuple
+    steps: int | None  # None: each scenario's own
+    horizons: tuple
+    baseline: str
+    divergence_m: float
+    noise_scale: float
+    estimators: tuple = (EstimatorEntry(DEFAULT_ESTIMATOR, DEFAULT_ESTIMATOR, {}),)
+
+    def scenario(self, label: str) -> Scenario:
+        return next(e.scenario for e in self.scenarios if e.label == label)
+
+    def planner(self, label: str) -> PlannerEntry:
+        return next(p for p in self.planners if p.label == label)
+
+    def steps_of(self, label: str) -> int:
+        return self.steps if self.steps is not None else self.scenario(label).steps
+
+    @property
+    def pairs_by_horizon(self) -> bool:
+        """Whether the baseline pairs horizon by horizon: it has several horizons in the
+        suite.  Decided by the suite, not by which runs finished: if every baseline run at
+        one horizon failed, that horizon's cells have no paired difference rather than one
+        against another horizon."""
+        return len(self.planner(self.baseline).horizons) > 1
+
+    @property
+    def d_min_m(self) -> dict:
+        """Scenario label -> its clearance radius d_min (m)."""
+        return {e.label: e.scenario.d_min_m for e in self.scenarios}
+
+    @property
+    def horizon_planners(self) -> list:
+        """The planners that take a horizon, in the suite's order."""
+        return [p for p in self.planners if p.takes_horizon]
+
+    @property
+    def reference_planners(self) -> list:
+        """The planners without a horizon: greedy first, the rest in the suite's order."""
+        return sorted((p for p in self.planners if not p.takes_horizon), key=lambda p: p.label != "greedy")
+
+    def runs(self) -> list[RunSpec]:
+        """Every run, in the suite's order: scenario, planner, horizon, estimator, seed."""
+        out = []
+        for s in self.scenarios:
+            for p in self.planners:
+                for h in p.horizons:
+                    options = dict(p.options) if h is None else {**p.options, "horizon": h}
+                    for e in self.estimators:
+                        out += [RunSpec(s.label, p.label, p.name, tuple(sorted(options.items())), h, seed,
+                                        self.steps_of(s.label), self.noise_scale, e.label, e.name,
+                                        tuple(sorted(e.options.items())))
+                                for seed in self.seeds]
+        return out
+
+    def resolved(self) -> dict:
+        """The suite as plain data (JSON): everything a run depends on, scenarios in SI."""
+        return {
+            "format": FORMAT, "name": self.name, "description": self.description,
+            "seeds": list(self.seeds), "steps": self.steps, "horizons": list(self.horizons),
+            "baseline": self.baseline, "divergence_m": self.divergence_m, "noise_scale": self.noise_scale,
+            "scenarios": [e.resolved() for e in self.scenarios],
+            "estimators": [{"label": e.label, "name": e.name, "options": e.options} for e in self.estimators],
+            "planners": [{"label": p.label, "name": p.name, "options": p.options,
+                          "horizons": list(p.horizons), "resolved_options": p.defaults} for p in self.planners],
+        }
+
+
+def suite_from_resolved(data: dict, source: str) -> Suite:
+    """The typed suite of a resolved one (``Suite.resolved()``, the ``suite`` of a store's
+    suite.json, as ``store.read_manifest`` checked it): its ``runs()`` are the store's runs
+    and its ``resolved()`` is ``data`` again.  A field of another shape is an
+    ``InputError`` of one line naming ``source``."""
+    try:
+        scenarios = tuple(ScenarioEntry(e["label"], e.get("source", ""), Scenario(**e["scenario"]),
+                                        e.get("family"), e.get("geometry")) for e in data["scenarios"])
+        planners = tuple(PlannerEntry(p["label"], p["name"], dict(p["options"]), tuple(p["horizons"]),
+                                      dict(p.get("resolved_options", {}))) for p in data["planners"])
+        estimators = tuple(EstimatorEntry(e["label"], e["name"], dict(e["options"]))
+                           for e in data.get("estimators", [{"label": DEFAULT_ESTIMATOR, "name": DEFAULT_ESTIMATOR,
+                                                             "options": {}}]))
+        if data["baseline"] not in [p.label for p in planners]:
+            raise ValueError(f"baseline {data['baseline']!r} is none of the planners")
+        return Suite(data["name"], data.get("description", ""), source, scenarios, planners, tuple(data["seeds"]),
+                     data["steps"], tuple(data["horizons"]), data["baseline"], float(data["divergence_m"]),
+                     float(data["noise_scale"]), estimators)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{source}: damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:80]}); "
+                         "use a new --out, or restore the file") from None
