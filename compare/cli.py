@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -232,7 +231,10 @@ def cmd_run(args) -> int:
                        seeds=args.seeds, steps=args.steps,
                        safety_rule=args.safety_rule)  # every check before DIR is touched
     if args.dry_run:
-        return _dry_run(suite, args)
+        from .run.taskcost import dry_run
+
+        print(*dry_run(suite, args.workers or args.jobs, args.batch, args.out), sep="\n")
+        return 0
     if args.scheduler is not None:
         try:
             import distributed  # noqa: F401
@@ -265,46 +267,10 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _dry_run(suite, args) -> int:
-    """What ``run`` would do, from the cost model (``compare.costs``), without running:
-    runs, tasks, estimated CPU time and the projected wall time on the workers."""
-    from .run import executors, taskcost
-
-    workers = args.workers or args.jobs
-    specs = suite.runs()
-    recorded = {}
-    if args.out is not None and (Path(args.out) / "suite.json").is_file():  # a store: time from its runs
-        from .store import Store, read_manifest, run_text_problem
-
-        read_manifest(args.out)  # one line if it is damaged or of another format
-        store = Store(args.out)
-        done = [s for s in specs if store.run_path(s.key).is_file()
-                and run_text_problem(store.run_path(s.key).read_bytes(), s) is None]  # damaged ones left out
-        recorded = taskcost.recorded_from_store(store, done, specs)
-    scenarios = {e.label: e.scenario for e in suite.scenarios}
-    start = time.perf_counter()
-    model = taskcost.TaskCosts(suite, specs, min(args.batch, len(suite.seeds)), recorded)
-    probe_s = time.perf_counter() - start
-    cut = model.task if workers > 1 else None  # as run cuts them
-    batches = executors.batches(specs, args.batch, workers, scenarios, cut, suite.baseline)
-    tasks = [model.task(b) for b in batches]
-    total = sum(tasks)
-    cells = model.cells
-    measured = sum(c.measured for c in cells.values())
-    source = f"{measured} timed from the runs in {args.out}, " if measured else ""
-    print(f"{suite.name}: {len(specs)} runs in {len(tasks)} tasks; estimated CPU {total:.1f} s "
-          f"({len(cells)} cells: {source}{len(cells) - measured} probed, in {probe_s:.1f} s)")
-    startup = taskcost.probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
-    print(f"projected wall on {workers} workers: {startup + taskcost.project(tasks, workers):.1f} s "
-          f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
-          f"CPU / workers {total / workers:.1f} s)")
-    return 0
-
-
 def cmd_table(args) -> int:
     from .report import family_tables
     from .report.reading import read_results
-    from .report.tables import FORMATS, build_tables, choose_steps, csv_table, estimator_tables
+    from .report.tables import FORMATS, build_tables, csv_table, estimator_tables
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
@@ -326,12 +292,7 @@ def cmd_table(args) -> int:
     if not args.families:
         print(text, end="")
     if families and (args.families or args.format == "md"):
-        runs = results.runs
-        members = runs["scenario"].isin([label for labels in families.values() for label in labels])
-        fm = family_tables.family_metrics(results, [int(runs["step"][members].max())] if args.last
-                                          else choose_steps(runs, steps))
-        print(family_tables.format_csv(fm) if args.format == "csv"
-              else family_tables.format_markdown(fm, results.suite), end="")
+        print(family_tables.family_table_text(results, steps, args.last, args.format), end="")
     return 0
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .metrics import t_half_width
-from .tables import EXPOSED_MARK, EXPOSED_NOTE, number_text, series_label, symbols
+from .tables import EXPOSED_MARK, EXPOSED_NOTE, choose_steps, number_text, series_label, symbols
 
 COLUMNS = ["family", "estimator", "step", "planner", "horizon", "geometries", "mse", "mse_lo", "mse_hi",
            "ratio", "ratio_lo", "ratio_hi", "better", "exposed"]
@@ -127,3 +127,13 @@ def format_csv(metrics: pd.DataFrame) -> str:
     buf = io.StringIO()
     metrics.to_csv(buf, index=False, lineterminator="\n")
     return buf.getvalue()
+
+
+def family_table_text(results, steps: list[int] | None, last: bool, fmt: str) -> str:
+    """The family tables of ``aoa-compare table``: at ``steps`` (or the families' last
+    step with ``last``), as CSV for ``fmt == "csv"`` and as Markdown otherwise."""
+    runs = results.runs
+    families = families_of(results.suite)
+    members = runs["scenario"].isin([label for labels in families.values() for label in labels])
+    fm = family_metrics(results, [int(runs["step"][members].max())] if last else choose_steps(runs, steps))
+    return format_csv(fm) if fmt == "csv" else format_markdown(fm, results.suite)

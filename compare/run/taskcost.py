@@ -19,6 +19,7 @@ from __future__ import annotations
 import heapq
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -179,3 +180,39 @@ def project(task_costs: list, workers: int) -> float:
     for cost in task_costs:
         heapq.heappush(free, heapq.heappop(free) + cost)
     return max(free)
+
+
+def dry_run(suite, workers: int, batch: int, out=None) -> list[str]:
+    """What ``run`` would do (``aoa-compare run --dry-run``), from this cost model, without
+    running: two lines with the runs, tasks, estimated CPU time and the projected wall
+    time on ``workers``; a store at ``out`` times the cells it has runs of."""
+    from . import executors
+
+    specs = suite.runs()
+    recorded = {}
+    if out is not None and (Path(out) / "suite.json").is_file():  # a store: time from its runs
+        from ..store import Store, read_manifest, run_text_problem
+
+        read_manifest(out)  # one line if it is damaged or of another format
+        store = Store(out)
+        done = [s for s in specs if store.run_path(s.key).is_file()
+                and run_text_problem(store.run_path(s.key).read_bytes(), s) is None]  # damaged ones left out
+        recorded = recorded_from_store(store, done, specs)
+    scenarios = {e.label: e.scenario for e in suite.scenarios}
+    start = time.perf_counter()
+    model = TaskCosts(suite, specs, min(batch, len(suite.seeds)), recorded)
+    probe_s = time.perf_counter() - start
+    cut = model.task if workers > 1 else None  # as run cuts them
+    batches = executors.batches(specs, batch, workers, scenarios, cut, suite.baseline)
+    tasks = [model.task(b) for b in batches]
+    total = sum(tasks)
+    cells = model.cells
+    measured = sum(c.measured for c in cells.values())
+    source = f"{measured} timed from the runs in {out}, " if measured else ""
+    lines = [f"{suite.name}: {len(specs)} runs in {len(tasks)} tasks; estimated CPU {total:.1f} s "
+             f"({len(cells)} cells: {source}{len(cells) - measured} probed, in {probe_s:.1f} s)"]
+    startup = probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
+    lines.append(f"projected wall on {workers} workers: {startup + project(tasks, workers):.1f} s "
+                 f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
+                 f"CPU / workers {total / workers:.1f} s)")
+    return lines
