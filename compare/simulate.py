@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models import Belief, CostModel
+from models import CostModel
 from models.estimators import DEFAULT_ESTIMATOR, make_estimator
 from models.limits import MAX_NOISE_SCALE, MAX_STEPS, count_problem
 from models.bearings import bearing_variance, bearings
@@ -16,7 +16,7 @@ from models.bounds import geometry_bound, posterior_crlb
 from models.motion import propagate, sample_process_noise, truth_transitions
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
-from planners import FAILED, STATUSES, PlanRequest
+from planners import FAILED, STATUSES, plan_request
 
 
 @dataclass(eq=False)
@@ -256,7 +256,7 @@ def _said(plan) -> tuple:
     return status, objective, plan.diagnostics
 
 
-def _plan_all(k, planners, prior, posterior, positions, headings, scenario, costs, state, failures):
+def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state, failures):
     """Ask each live run's planner for its headings at step k; (S, N) wanted headings.
 
     Arrays handed to the planners are read-only views of the batch, and each
@@ -269,20 +269,17 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     their headings and its results are dropped.
     """
     shape = headings.shape[1:]
-    clock, new = time.perf_counter, object.__new__
+    clock = time.perf_counter
     wanted = np.array(headings)
     unusable = []
-    views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, positions, headings, costs)
-    for i, (planner, x0, P0, x1, P1, p, h, cost) in enumerate(views):
+    prior, posterior, predicted = beliefs
+    views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, predicted.x, predicted.P, positions, headings,
+                costs)
+    for i, (planner, x0, P0, x1, P1, x2, P2, p, h, cost) in enumerate(views):
         if i in failures:
             continue
-        # the frozen dataclasses filled as their __init__ would, without __post_init__'s checks and
-        # read-only copies: the views are read-only already (and the copies cost more than a greedy step)
-        before, after, request = new(Belief), new(Belief), new(PlanRequest)
-        before.__dict__.update(x=x0, P=P0)
-        after.__dict__.update(x=x1, P=P1)
-        request.__dict__.update(step=k, prior=before, posterior=after, positions_m=p, headings_rad=h,
-                                scenario=scenario, cost=cost)
+        # read-only views of the batch, taken as they are (copies would cost more than a greedy step)
+        request = plan_request(k, (x0, P0), (x1, P1), (x2, P2), p, h, scenario, cost)
         try:
             start = clock()
             plan = planner.plan(request)
@@ -373,7 +370,8 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
             break
         belief_state = filt.predict(belief_state)
         predicted = filt.belief(belief_state)
-        wanted = _plan_all(k, planners, prior, posterior, positions, headings, scenario, costs, state, failures)
+        wanted = _plan_all(k, planners, (prior, posterior, predicted), positions, headings, scenario, costs, state,
+                           failures)
         safety = apply_safety(positions, headings, wanted, predicted.position, scenario)
         state.record_safety(k, safety)
         positions = _frozen(step_positions(positions, safety.headings, scenario.speed_mps, scenario.dt_s))

@@ -86,10 +86,11 @@ class CostModel:
         floor = self.threat_weight_m2 * len(self.threats) * self.n_platforms * len(steps)
         return sum(self.threat_term(ops, px, py) for px, py in steps) - floor
 
-    def predicted_mse(self, posterior) -> float:
-        """``tr_pos P_{k+1|k}`` (m^2) from the posterior belief: the planners' objective scale."""
-        P = self.F @ posterior.P @ self.F.T + self.Q
-        return max(float(P[0, 0] + P[2, 2]), 1e-12)
+    @staticmethod
+    def predicted_mse(predicted) -> float:
+        """``tr_pos P_{k+1|k}`` (m^2) of the predicted belief (``PlanRequest.predicted``): the
+        planners' objective scale, never below 1e-12."""
+        return max(float(predicted.P[0, 0] + predicted.P[2, 2]), 1e-12)
 
     # ------------------------------------------------------------ numpy entry points
 

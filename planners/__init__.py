@@ -3,7 +3,7 @@
 ``planners`` imports ``models`` only, never ``compare``.
 """
 
-from .base import FAILED, FALLBACK, INACCURATE, OK, STATUSES, Plan, Planner, PlanRequest
+from .base import FAILED, FALLBACK, INACCURATE, OK, STATUSES, Plan, Planner, PlanRequest, plan_request
 from .registry import ENTRY_POINT_GROUP, make_planner, planner_class, planner_names
 
 __all__ = [
@@ -17,6 +17,7 @@ __all__ = [
     "PlanRequest",
     "Planner",
     "make_planner",
+    "plan_request",
     "planner_class",
     "planner_names",
 ]

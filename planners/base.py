@@ -21,16 +21,21 @@ STATUSES = (OK, INACCURATE, FALLBACK, FAILED)
 
 @dataclass(frozen=True, eq=False)
 class PlanRequest:
-    """Everything a planner may know at step k (arrays are read-only).
+    """Everything a planner may know at step k (arrays are read-only); built by
+    ``plan_request``.
 
     ``prior`` is ``(x_{k|k-1}, P_{k|k-1})``, ``posterior`` is ``(x_{k|k}, P_{k|k})``
-    after the bearings taken at ``positions_m`` (N, 2); ``headings_rad`` (N,) are
-    the headings flown into those positions (the turn-rate reference).
+    after the bearings taken at ``positions_m`` (N, 2); ``predicted`` is
+    ``(x_{k+1|k}, P_{k+1|k})`` (eqs. 8a-8b), the filter's prediction of where the
+    target is when the platforms arrive, the one the safety layer steers around;
+    ``headings_rad`` (N,) are the headings flown into ``positions_m`` (the turn-rate
+    reference).
     """
 
     step: int
     prior: Belief
     posterior: Belief
+    predicted: Belief
     positions_m: np.ndarray
     headings_rad: np.ndarray
     scenario: Scenario
@@ -69,11 +74,32 @@ def option_docs(options_class) -> dict[str, str]:
     return {f.name: f.metadata["doc"] for f in dataclasses.fields(options_class) if "doc" in f.metadata}
 
 
-def predicted_belief(request: PlanRequest) -> Belief:
-    """``(x_{k+1|k}, P_{k+1|k})``: where the target is expected when the platforms arrive."""
-    from models import EKF
+def _read_only(a) -> np.ndarray:
+    """``a`` itself if it is a read-only float array already (the loop's views of its
+    batch), else a read-only copy."""
+    if isinstance(a, np.ndarray) and not a.flags.writeable and a.dtype == np.float64:
+        return a
+    return read_only(a)
 
-    return EKF(request.scenario).predict(request.posterior)
+
+def _belief(belief) -> Belief:
+    x, P = (belief.x, belief.P) if isinstance(belief, Belief) else belief
+    out = object.__new__(Belief)  # filled as its __init__ would, without copying read-only arrays
+    out.__dict__.update(x=_read_only(x), P=_read_only(P))
+    return out
+
+
+def plan_request(step: int, prior, posterior, predicted, positions_m, headings_rad, scenario: Scenario,
+                 cost: CostModel) -> PlanRequest:
+    """The one constructor of a ``PlanRequest`` (the closed loop, ``planners.testing``, the
+    tests and benchmarks): ``prior``, ``posterior`` and ``predicted`` are ``Belief``s or
+    ``(x, P)`` pairs.  Arrays that are read-only already are taken as they are and the
+    others copied read-only, so nothing a planner is handed can be written."""
+    request = object.__new__(PlanRequest)
+    request.__dict__.update(step=step, prior=_belief(prior), posterior=_belief(posterior),
+                            predicted=_belief(predicted), positions_m=_read_only(positions_m),
+                            headings_rad=_read_only(headings_rad), scenario=scenario, cost=cost)
+    return request
 
 
 class Planner:

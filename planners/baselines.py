@@ -23,7 +23,7 @@ from models import InputError
 from models.bearings import wrap_angle
 from models.safety import CLEARANCE_RTOL, clear_arc
 
-from .base import OK, Plan, Planner, PlanRequest, predicted_belief
+from .base import OK, Plan, Planner, PlanRequest
 
 
 def _bearing_from(center_m, positions_m) -> np.ndarray:
@@ -128,7 +128,7 @@ class OrbitPlanner(Planner):
         start = time.perf_counter()
         s = request.scenario
         n = s.n_platforms
-        center = predicted_belief(request).position
+        center = request.predicted.position
         radius = s.d_min_m * (1.0 + self.options.margin)
         sense = -1.0 if self.options.clockwise else 1.0
         beta = _bearing_from(center, request.positions_m)  # angle of each platform around the estimate
@@ -190,7 +190,7 @@ class RandomPlanner(Planner):
         phi = s.max_turn_rad
         turns = phi * (2.0 * u - 1.0)
         if self.options.keep_clear:
-            center = predicted_belief(request).position
+            center = request.predicted.position
             step_m = s.speed_mps * s.dt_s
             away, half = clear_arc(request.positions_m, center, s.d_min_m * (1.0 + CLEARANCE_RTOL), step_m)
             for i in range(s.n_platforms):

@@ -14,7 +14,7 @@ from models import Belief, InputError
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
 
-from .base import FALLBACK, OK, Plan, Planner, PlanRequest, predicted_belief
+from .base import FALLBACK, OK, Plan, Planner, PlanRequest
 
 
 CHUNK = 1 << 16  # joint candidates per call of the cost model (bounds the memory)
@@ -92,7 +92,7 @@ def one_step_objective(request: PlanRequest, headings_rad) -> float:
     any planner's heading can be scored the same way.
     """
     s = request.scenario
-    predicted = predicted_belief(request)
+    predicted = request.predicted
     flown = apply_safety(request.positions_m, request.headings_rad, np.asarray(headings_rad, dtype=float),
                          predicted.position, s).headings
     nxt = step_positions(request.positions_m, flown, s.speed_mps, s.dt_s)
@@ -110,8 +110,8 @@ class LatticePlanner(Planner):
 
     Objective (horizon 1): the planner chooses the next positions ``p_{k+1}``,
     which take the next bearings, so it scores ``J_c`` (eq. 26 with eq. 15) of
-    bearings at ``p_{k+1}`` from the predicted belief ``(x_{k+1|k}, P_{k+1|k}) =
-    EKF(scenario).predict(posterior)``, i.e. ``tr_pos P_{k+2|k+1}`` plus the
+    bearings at ``p_{k+1}`` from the predicted belief ``(x_{k+1|k}, P_{k+1|k})`` of the request
+    (``request.predicted``), i.e. ``tr_pos P_{k+2|k+1}`` plus the
     threat penalty at ``p_{k+1}`` (``one_step_objective``).  This is the
     NLP planner's horizon-1 objective.  (The greedy planner instead evaluates J
     at ``pi_k`` from the prior, the paper's eq. 15.)  The MSE part is not
@@ -191,7 +191,7 @@ class LatticePlanner(Planner):
         s = request.scenario
         self._check_size(s)
         first, second, _ = self.lattice(s)
-        predicted = predicted_belief(request)  # (x_{k+1|k}, P_{k+1|k})
+        predicted = request.predicted  # (x_{k+1|k}, P_{k+1|k})
         headings1, next1 = safe_candidates(request.positions_m, request.headings_rad, first,
                                            predicted.position, s)
         if second is None:

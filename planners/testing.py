@@ -29,7 +29,7 @@ from models import EKF, CostModel, load_scenario
 from models.bearings import bearings, wrap_angle
 from models.safety import CLEARANCE_RTOL, RECOVER_RULE, apply_safety, step_positions
 
-from .base import STATUSES, Plan, Planner, PlanRequest
+from .base import STATUSES, Plan, Planner, PlanRequest, plan_request
 from .registry import make_planner
 
 TURN_ATOL_RAD = 1e-9
@@ -58,7 +58,7 @@ def sample_requests(scenario, count: int = 12, seed: int = 0) -> list[PlanReques
             prior = ekf.predict(ekf.update(prior, z, positions))
         z = bearings(target, positions) + scenario.bearing_sigma_rad * rng.standard_normal(len(positions))
         posterior = ekf.update(prior, z, positions)
-        requests.append(PlanRequest(i, prior, posterior, positions, headings, scenario, cost))
+        requests.append(plan_request(i, prior, posterior, ekf.predict(posterior), positions, headings, scenario, cost))
     return requests
 
 
@@ -71,7 +71,8 @@ def fresh_planner(factory) -> Planner:
 
 def _snapshot(request: PlanRequest) -> list[np.ndarray]:
     return [np.array(a, copy=True) for a in (request.prior.x, request.prior.P, request.posterior.x,
-                                             request.posterior.P, request.positions_m, request.headings_rad)]
+                                             request.posterior.P, request.predicted.x, request.predicted.P,
+                                             request.positions_m, request.headings_rad)]
 
 
 def check_plan(plan, request: PlanRequest, label: str = "") -> None:
@@ -83,7 +84,7 @@ def check_plan(plan, request: PlanRequest, label: str = "") -> None:
     assert h.shape == (n,), f"{label}headings have shape {h.shape}, expected ({n},)"
     assert np.all(np.isfinite(h)), f"{label}headings are not finite: {h}"
     assert plan.status in STATUSES, f"{label}status {plan.status!r} is not one of {STATUSES}"
-    center = EKF(s).predict(request.posterior).position
+    center = request.predicted.position
     safety = apply_safety(request.positions_m, request.headings_rad, h, center, s)
     check_step(request.positions_m, request.headings_rad, safety.headings, s, label)
     if s.safety_rule == RECOVER_RULE:  # the paper's rule may leave a breach the turn limit allows

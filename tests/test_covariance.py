@@ -16,7 +16,7 @@ from models import EKF, Belief, CostModel, Threat, load_scenario
 from models.covariance import (joseph_update, measurement_model, one_step_covariance, position_information,
                                predict_covariance, predicted_position_mse)
 from models.ops import NUMPY
-from planners import PlanRequest, make_planner
+from planners import make_planner, plan_request
 
 # ---------------------------------------------------------------- the paper, written here
 
@@ -318,7 +318,8 @@ def test_greedy_fd_and_exact_headings_agree(paper_a, beliefs, which):
     prior, positions, headings, posterior = beliefs[which]
     if posterior is None:
         posterior = EKF(paper_a).update(prior, np.zeros(3), positions)
-    request = PlanRequest(which, prior, posterior, positions, headings, paper_a, CostModel(paper_a))
+    request = plan_request(which, prior, posterior, EKF(paper_a).predict(posterior), positions, headings, paper_a,
+                           CostModel(paper_a))
     fd = make_planner("greedy")
     exact = make_planner("greedy", gradient="exact")
     fd.reset(paper_a)
