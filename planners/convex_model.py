@@ -156,7 +156,7 @@ def information(request, params, H: int, m, dm):
     information is I): ``S_j = E F^j W / sqrt(scale)``, and ``Y_j = C_j + B_j d`` with
     ``C_j`` the information at the nominal plan and ``B_j`` its linear increments."""
     cost = request.cost
-    P_pred = cost.F @ request.posterior.P @ cost.F.T + cost.Q
+    P_pred = request.predicted.P
     W = np.linalg.cholesky(0.5 * (P_pred + P_pred.T))
     powers = [np.eye(4)]
     for _ in range(H):

@@ -86,7 +86,7 @@ def rollout(p0, psi, step_m: float, horizon: int, n_platforms: int) -> list:
 def parameter_vector(request: PlanRequest, horizon: int, objective: str = "mse", stage: str = "sum") -> np.ndarray:
     """The numeric values of ``symbolic_parameters``; the scales make the objective about 1
     whatever the MSE (the tracking term is divided by the stages times the MSE now)."""
-    mse_scale = request.cost.predicted_mse(request.posterior)
+    mse_scale = request.cost.predicted_mse(request.predicted)
     stages = horizon if stage == "sum" else 1
     scale = stages * (mse_scale if objective == "mse" else 1.0)
     return np.concatenate([request.positions_m.ravel(), request.headings_rad, request.posterior.x,
@@ -95,8 +95,8 @@ def parameter_vector(request: PlanRequest, horizon: int, objective: str = "mse",
 
 def clearance_centres(request: PlanRequest, horizon: int) -> np.ndarray:
     """The predicted target positions ``F^j x_{k|k}``, j = 1..H (H, 2): the clearance centres."""
-    x, out = request.posterior.x, []
-    for _ in range(horizon):
+    x, out = request.predicted.x, [request.predicted.position]
+    for _ in range(horizon - 1):
         x = request.cost.F @ x
         out.append(x[[0, 2]])
     return np.array(out)
