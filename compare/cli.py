@@ -145,20 +145,20 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def _print_options(options_class) -> None:
+    """The options of a planner or estimator with their defaults, then what each means."""
+    from models.options import option_defaults, option_docs
+
+    opts = ", ".join(f"{name}={default}" for name, default in option_defaults(options_class).items())
+    print(f"{'':10s} options: {opts or 'none'}")
+    for option, doc in option_docs(options_class).items():
+        print(f"{'':12s} {option}: {doc}")
+
+
 def cmd_planners(args) -> int:
     """Each planner: name, provider, one-line description, then its options and defaults.
     A plugin that cannot be loaded is one line saying why; the others are listed."""
-    import dataclasses
-
-    from planners.base import option_docs
     from planners.registry import planner_source
-
-    def default(f):
-        if f.default is not dataclasses.MISSING:
-            return repr(f.default)
-        if f.default_factory is not dataclasses.MISSING:
-            return repr(f.default_factory())
-        return "(required)"
 
     for name in planner_names():
         source = planner_source(name)
@@ -169,10 +169,16 @@ def cmd_planners(args) -> int:
             continue
         description = (cls.description or (cls.__doc__ or "").strip()).splitlines()
         print(f"{name:10s} [{source}] {description[0] if description else ''}")
-        opts = ", ".join(f"{f.name}={default(f)}" for f in dataclasses.fields(cls.Options))
-        print(f"{'':10s} options: {opts or 'none'}")
-        for option, doc in option_docs(cls.Options).items():
-            print(f"{'':12s} {option}: {doc}")
+        _print_options(cls.Options)
+    return 0
+
+
+def cmd_estimators(args) -> int:
+    """Each estimator (``simulate --estimator``, a suite's ``estimators``): name,
+    one-line description, then its options and defaults."""
+    for name, cls in ESTIMATORS.items():
+        print(f"{name:10s} {cls.description}{'  (the default)' if name == DEFAULT_ESTIMATOR else ''}")
+        _print_options(cls.Options)
     return 0
 
 
@@ -353,6 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
     sub.add_parser("scenarios", help="list the shipped scenarios").set_defaults(func=cmd_scenarios)
     sub.add_parser("planners", help="list the registered planners").set_defaults(func=cmd_planners)
+    sub.add_parser("estimators", help="list the estimators").set_defaults(func=cmd_estimators)
     bench = sub.add_parser("bench", help="time one planning step")
     bench.add_argument("planner", help="a registered planner name, or 'frameworks' (every horizon backend side by side)")
     bench.add_argument("--platforms", default=None, help="platform counts, comma-separated (default 1,3,10; nlp and convex 1,3)")

@@ -14,6 +14,11 @@ weights), for a batch of runs in lockstep (leading axis S):
 * ``belief(state)``: the Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and
   the metrics see.
 
+``Estimator`` is this interface as a protocol; an estimator declares its options in an
+``Options`` dataclass with ``models.options.option`` and ``make_estimator`` checks
+what a user gives with ``models.options.make_options`` (``aoa-compare estimators``
+lists them).
+
 Every estimator assumes the paper's model: nearly constant velocity with the
 scenario's ``ekf_accel_var`` (eqs. 1-4) and bearings with the range-dependent
 noise of eq. 7, its variance evaluated at the estimator's own mean.
@@ -21,9 +26,9 @@ noise of eq. 7, its variance evaluated at the estimator's own mean.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -31,12 +36,33 @@ from .bearings import bearings as bearing_model
 from .bearings import wrap_angle
 from .ekf import EKF, Belief
 from .errors import InputError
+from .options import make_options, option
+
+
+class Estimator(Protocol):
+    """What the closed loop asks of an estimator (batched over S runs in lockstep)."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+
+    def start(self, seeds) -> Any:
+        """The state of ``len(seeds)`` runs before the first bearings (eq. 12)."""
+
+    def update(self, state, bearings_rad, positions_m) -> Any:
+        """The posterior state after ``bearings_rad`` (S, N) taken at ``positions_m`` (S, N, 2)."""
+
+    def predict(self, state) -> Any:
+        """The state one step ahead."""
+
+    def belief(self, state) -> Belief:
+        """The Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and the metrics see."""
 
 
 class PaperEKF(EKF):
     """The paper's extended Kalman filter (eqs. 8a-8f, 12); its state is its belief."""
 
     name = "ekf"
+    description = "the paper's extended Kalman filter (eqs. 8a-8f, 12)"
 
     @dataclass(frozen=True)
     class Options:
@@ -66,12 +92,13 @@ class UKF(EKF):
     """
 
     name = "ukf"
+    description = "unscented Kalman filter, scaled sigma points (van der Merwe 2004)"
 
     @dataclass(frozen=True)
     class Options:
-        alpha: float = 1.0  # spread of the sigma points
-        beta: float = 2.0  # 2 is optimal for a Gaussian prior
-        kappa: float = 0.0
+        alpha: float = option(1.0, "spread of the sigma points")
+        beta: float = option(2.0, "prior knowledge of the distribution; 2 is optimal for a Gaussian")
+        kappa: float = option(0.0, "secondary scaling; alpha^2 (4 + kappa) must be positive")
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario)
@@ -144,11 +171,12 @@ class RangeBank(EKF):
     """
 
     name = "rp-ekf"
+    description = "range-parametrised bank of EKFs (Peach 1995), started from the scenario's prior"
 
     @dataclass(frozen=True)
     class Options:
-        components: int = 8  # filters in the bank
-        spread_sd: float = 3.0  # the range interval, in prior standard deviations either side
+        components: int = option(8, "filters in the bank, 2..64")
+        spread_sd: float = option(3.0, "the range interval, in prior standard deviations either side")
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario)
@@ -241,21 +269,4 @@ def make_estimator(name: str, scenario, **options):
     cls = ESTIMATORS.get(name)
     if cls is None:
         raise InputError(f"unknown estimator {name!r} (one of: {', '.join(ESTIMATORS)})")
-    known = {f.name for f in dataclasses.fields(cls.Options)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise InputError(f"estimator {name}: unknown option {unknown[0]!r} "
-                         f"(options: {', '.join(sorted(known)) or 'none'})")
-    for f in dataclasses.fields(cls.Options):
-        if f.name in options and not _number_like(options[f.name], f.default):
-            raise InputError(f"estimator {name}: option {f.name} must be {type(f.default).__name__}, "
-                             f"got {options[f.name]!r}")
-    return cls(scenario, cls.Options(**options))
-
-
-def _number_like(value, default) -> bool:
-    """Whether ``value`` may stand for an option whose default is ``default`` (a whole
-    number for an int; any finite real for a float)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    return isinstance(value, int) if isinstance(default, int) else math.isfinite(value)
+    return cls(scenario, make_options(f"estimator {name}", cls.Options, options))

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from models import Belief, CostModel, InputError, Scenario
+from models import Belief, CostModel, Scenario
 from models.ekf import read_only
+from models.options import make_options, option, option_docs  # noqa: F401 - option() here too, for plugins
 
 # The one status vocabulary of every planner (tables never special-case a solver).
 OK = "ok"  # solved as asked
@@ -64,16 +64,6 @@ class Plan:
     diagnostics: dict = field(default_factory=dict)
 
 
-def option(default, doc: str):
-    """A dataclass field with its documentation (``aoa-compare planners`` prints it)."""
-    return field(default=default, metadata={"doc": doc})
-
-
-def option_docs(options_class) -> dict[str, str]:
-    """name -> documentation of each option of a planner's ``Options`` that has one."""
-    return {f.name: f.metadata["doc"] for f in dataclasses.fields(options_class) if "doc" in f.metadata}
-
-
 def _read_only(a) -> np.ndarray:
     """``a`` itself if it is a read-only float array already (the loop's views of its
     batch), else a read-only copy."""
@@ -106,8 +96,8 @@ class Planner:
     """Base class: subclasses set ``name``, ``description``, an ``Options`` dataclass,
     and implement ``plan``.
 
-    ``Planner(**options)`` validates the options (unknown ones are an
-    ``InputError``); ``reset(scenario, seed)`` is called once before each run;
+    ``Planner(**options)`` validates the options (``models.options.make_options``:
+    an unknown one, or one of the wrong kind, is an ``InputError``); ``reset(scenario, seed)`` is called once before each run;
     ``plan(request)`` must not modify the request.
     """
 
@@ -119,12 +109,7 @@ class Planner:
         pass
 
     def __init__(self, **options: Any):
-        known = [f.name for f in dataclasses.fields(self.Options)]
-        unknown = sorted(set(options) - set(known))
-        if unknown:
-            raise InputError(f"planner {self.name or type(self).__name__}: unknown option "
-                             f"{unknown[0]!r} (options: {', '.join(known) or 'none'})")
-        self.options = self.Options(**options)
+        self.options = make_options(f"planner {self.name or type(self).__name__}", self.Options, options)
 
     def reset(self, scenario: Scenario, seed: int = 0) -> None:
         """Prepare for a run on ``scenario``; ``seed`` fixes any randomness of the planner."""

@@ -23,7 +23,7 @@ from models import InputError
 from models.bearings import wrap_angle
 from models.safety import CLEARANCE_RTOL, clear_arc
 
-from .base import OK, Plan, Planner, PlanRequest
+from .base import OK, Plan, Planner, PlanRequest, option
 
 
 def _bearing_from(center_m, positions_m) -> np.ndarray:
@@ -109,15 +109,12 @@ class OrbitPlanner(Planner):
 
     @dataclass(frozen=True)
     class Options:
-        margin: float = 0.1  # orbit radius R = d_min * (1 + margin)
-        clockwise: bool = False  # direction of the orbit
+        margin: float = option(0.1, "orbit radius R = d_min (1 + margin), margin in [0, 10]")
+        clockwise: bool = option(False, "direction of the orbit")
 
         def __post_init__(self):
-            if isinstance(self.margin, bool) or not isinstance(self.margin, (int, float)) \
-                    or not 0.0 <= self.margin <= 10.0:
+            if not 0.0 <= self.margin <= 10.0:
                 raise InputError(f"planner orbit: margin must be a number in [0, 10], got {self.margin!r}")
-            if not isinstance(self.clockwise, bool):
-                raise InputError(f"planner orbit: clockwise must be true or false, got {self.clockwise!r}")
 
     _ranks = None
 
@@ -170,11 +167,7 @@ class RandomPlanner(Planner):
 
     @dataclass(frozen=True)
     class Options:
-        keep_clear: bool = True  # draw only among headings that keep d_min, where there are any
-
-        def __post_init__(self):
-            if not isinstance(self.keep_clear, bool):
-                raise InputError(f"planner random: keep_clear must be true or false, got {self.keep_clear!r}")
+        keep_clear: bool = option(True, "draw only among headings that keep d_min, where there are any")
 
     def __init__(self, **options):
         super().__init__(**options)

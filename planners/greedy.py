@@ -9,7 +9,7 @@ import numpy as np
 
 from models import InputError
 
-from .base import OK, Plan, Planner, PlanRequest
+from .base import OK, Plan, Planner, PlanRequest, option
 
 
 class GreedyPlanner(Planner):
@@ -28,7 +28,7 @@ class GreedyPlanner(Planner):
 
     @dataclass(frozen=True)
     class Options:
-        gradient: str = "fd"  # "fd" (paper, eqs. 20-22) or "exact" (CasADi AD)
+        gradient: str = option("fd", '"fd" (the paper\'s finite differences, eqs. 20-22) or "exact" (CasADi AD)')
 
         def __post_init__(self):
             if self.gradient not in ("fd", "exact"):

@@ -14,7 +14,7 @@ from models import Belief, InputError
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
 
-from .base import FALLBACK, OK, Plan, Planner, PlanRequest
+from .base import FALLBACK, OK, Plan, Planner, PlanRequest, option
 
 
 CHUNK = 1 << 16  # joint candidates per call of the cost model (bounds the memory)
@@ -142,24 +142,23 @@ class LatticePlanner(Planner):
 
     @dataclass(frozen=True)
     class Options:
-        grid_deg: float = 5.0  # lattice step of the (first) heading, degrees
-        horizon: int = 1  # 1 or 2 steps searched
-        grid2_deg: float = 20.0  # lattice step of the second heading (horizon 2), degrees
-        stage: str = "sum"  # horizon 2: "sum" of both steps' tr_pos, or "terminal" (second only)
-        max_evaluations: int = 2_000_000  # refuse a lattice larger than this
+        grid_deg: float = option(5.0, "lattice step of the (first) heading, degrees, in (0, 360]")
+        horizon: int = option(1, "steps searched, 1 or 2")
+        grid2_deg: float = option(20.0, "lattice step of the second heading (horizon 2), degrees")
+        stage: str = option("sum", 'horizon 2: "sum" of both steps\' tr_pos, or "terminal" (the second only)')
+        max_evaluations: int = option(2_000_000, "refuse a lattice larger than this")
 
         def __post_init__(self):
             for field_name in ("grid_deg", "grid2_deg"):
                 value = getattr(self, field_name)
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 360.0:
+                if not 0.0 < value <= 360.0:
                     raise InputError(f"planner lattice: {field_name} must be a number in (0, 360] degrees, "
                                      f"got {value!r}")
             if self.horizon not in (1, 2) or isinstance(self.horizon, bool):
                 raise InputError(f"planner lattice: horizon must be 1 or 2, got {self.horizon!r}")
             if self.stage not in ("sum", "terminal"):
                 raise InputError(f"planner lattice: stage must be 'sum' or 'terminal', got {self.stage!r}")
-            if isinstance(self.max_evaluations, bool) or not isinstance(self.max_evaluations, int) \
-                    or self.max_evaluations < 1:
+            if self.max_evaluations < 1:
                 raise InputError(f"planner lattice: max_evaluations must be an integer >= 1, "
                                  f"got {self.max_evaluations!r}")
 
