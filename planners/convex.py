@@ -13,8 +13,9 @@ import numpy as np
 
 from models import CostModel, InputError
 from models.bearings import wrap_angle
+from models.options import option
 
-from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
+from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
 from .conic import BACKENDS, Subproblem, make_backend
 from .convex_model import Linearisation, Nominal, evaluate, subproblem_values
 from .horizon import (CONSTRAINT_MARGIN, SHIFTED_PLAN, SLACK_USED, HorizonOptions, HorizonPlanner, ProblemCache, clamp_plan,

@@ -15,8 +15,9 @@ import numpy as np
 
 from models import InputError
 from models.bearings import wrap_angle
+from models.options import option
 
-from .base import FALLBACK, Plan, Planner, PlanRequest, option
+from .base import FALLBACK, Plan, Planner, PlanRequest
 from .greedy import GreedyPlanner
 
 # The problem's turn and clearance limits sit this far (relative) inside the shared

@@ -12,9 +12,10 @@ import numpy as np
 from models import CostModel
 from models.bearings import wrap_angle
 from models.ops import casadi_ops
+from models.options import option
 from models.safety import rollout_positions
 
-from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
+from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
                       SHIFTED_PLAN, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
