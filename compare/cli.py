@@ -249,7 +249,7 @@ def cmd_run(args) -> int:
     created = not Path(args.out).exists()
     out = ensure_folder(args.out)
     try:
-        report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
+        counts = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, batch=args.batch)
     except BaseException as exc:
         if created and not any(p.name != ".lock" for p in out.iterdir()):  # nothing half-written
@@ -264,11 +264,11 @@ def cmd_run(args) -> int:
                   "kept: run the same command again to resume", file=sys.stderr)
             return 1
         raise
-    print(f"{suite.name}: {report.total} runs ({report.written} new, {report.skipped} already in {out}, "
-          f"{report.failed_total} failed) in {report.seconds:.1f} s; wrote {out / 'runs.csv'}, "
+    print(f"{suite.name}: {counts.total} runs ({counts.written} new, {counts.skipped} already in {out}, "
+          f"{counts.failed_total} failed) in {counts.seconds:.1f} s; wrote {out / 'runs.csv'}, "
           f"{out / 'metrics.csv'}")
-    if report.failed_total:
-        print(f"aoa-compare: {report.failed_total} runs failed: see {out / 'failures.csv'}", file=sys.stderr)
+    if counts.failed_total:
+        print(f"aoa-compare: {counts.failed_total} runs failed: see {out / 'failures.csv'}", file=sys.stderr)
         return 1
     return 0
 

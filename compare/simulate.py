@@ -238,7 +238,7 @@ class PlanError(TypeError):
     """A planner returned a plan the loop cannot record (its status or objective)."""
 
 
-def _said(plan) -> tuple:
+def _checked_plan(plan) -> tuple:
     """What ``plan`` says besides its headings, checked: ``(status, objective, diagnostics)``
     with a status of the vocabulary and the objective a float (NaN for none).  Raises
     ``PlanError`` otherwise, inside the planner's own guard, so only its run fails."""
@@ -264,7 +264,7 @@ def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state,
     change another run.  A plan whose headings are unusable (wrong shape, not
     finite, not numbers) keeps the previous headings, with status FAILED.  A
     planner that raises (``SystemExit`` included), returns something that is
-    not a plan, or a plan whose status or objective is not one (``_said``),
+    not a plan, or a plan whose status or objective is not one (``_checked_plan``),
     fails its run (recorded in ``failures``); the run's platforms then hold
     their headings and its results are dropped.
     """
@@ -284,7 +284,7 @@ def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state,
             start = clock()
             plan = planner.plan(request)
             state.plan_time_s[i].append(clock() - start)
-            said = _said(plan)  # as they are now
+            said = _checked_plan(plan)  # as they are now
             answer = plan.headings_rad
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - the run fails (also if no Plan came back)
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())

@@ -81,6 +81,11 @@ class RunSpec:
     estimator_options: tuple = ()  # sorted (key, value) pairs
 
     @property
+    def cell(self) -> tuple:
+        """``(scenario, planner, horizon, estimator)`` labels: the table cell the run belongs to."""
+        return self.scenario_label, self.planner_label, self.horizon, self.estimator_label
+
+    @property
     def key(self) -> str:
         h = "-" if self.horizon is None else str(self.horizon)
         return f"{self.scenario_label}__{self.planner_label}__H{h}__E{self.estimator_label}__s{self.seed}"

@@ -58,7 +58,7 @@ class Estimator(Protocol):
         """The Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and the metrics see."""
 
 
-class PaperEKF(EKF):
+class EKFEstimator(EKF):
     """The paper's extended Kalman filter (eqs. 8a-8f, 12); its state is its belief."""
 
     name = "ekf"
@@ -114,8 +114,8 @@ class UKF(EKF):
         self.wm[0] = lam / self.scale
         self.wc[0] = lam / self.scale + (1.0 - o.alpha**2 + o.beta)
 
-    start = PaperEKF.start
-    belief = PaperEKF.belief
+    start = EKFEstimator.start
+    belief = EKFEstimator.belief
 
     def sigma_points(self, belief: Belief) -> np.ndarray:
         """(S, 9, 4): the mean, then ``mean +- columns of chol((n + lambda) P)``."""
@@ -259,8 +259,8 @@ def _bank(scenario, prior: Belief, options) -> tuple:
     return x, P, log_w - _log_sum_exp(log_w)
 
 
-ESTIMATORS = {cls.name: cls for cls in (PaperEKF, UKF, RangeBank)}
-DEFAULT_ESTIMATOR = PaperEKF.name
+ESTIMATORS = {cls.name: cls for cls in (EKFEstimator, UKF, RangeBank)}
+DEFAULT_ESTIMATOR = EKFEstimator.name
 
 
 def make_estimator(name: str, scenario, **options):

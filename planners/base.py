@@ -97,7 +97,8 @@ class Planner:
     and implement ``plan``.
 
     ``Planner(**options)`` validates the options (``models.options.make_options``:
-    an unknown one, or one of the wrong kind, is an ``InputError``); ``reset(scenario, seed)`` is called once before each run;
+    an unknown one, or one of the wrong kind, is an ``InputError``); ``reset(scenario, seed)``
+    is called once before each run;
     ``plan(request)`` must not modify the request.
     """
 

@@ -150,7 +150,7 @@ def _select(m: pd.DataFrame, planner: str, horizon, step: int):
     return None if s.empty else s.iloc[0]
 
 
-def _cell(row, metric: str) -> Cell | None:
+def _metric_cell(row, metric: str) -> Cell | None:
     if row is None:
         return None
     value, interval, _, _ = METRICS[metric]
@@ -198,13 +198,14 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
     takes = suite.horizon_planners
     if takes:
         horizons = sorted({h for p in takes for h in p.horizons})
-        rows = [([str(k), str(h)], [(_cell(_select(ms, p.label, h, k), metric) or NO_RUNS) if h in p.horizons
+        rows = [([str(k), str(h)], [(_metric_cell(_select(ms, p.label, h, k), metric) or NO_RUNS) if h in p.horizons
                                     else None for p in takes]) for k in steps for h in horizons]
         grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], [p.label for p in takes], rows, seeds,
                           kind="horizon"))
     refs = suite.reference_planners
     if refs:
-        rows = [([p.label], [_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps]) for p in refs]
+        rows = [([p.label], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
+                for p in refs]
         grids.append(Grid(f"{heading}: {what}, planners without a horizon", ["planner"],
                           [f"k = {k}" for k in steps], rows, seeds, kind="reference"))
     grids.append(_details(suite, heading, ms, steps, threats))
@@ -271,7 +272,7 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
         rows = []
         for k in sorted(int(k) for k in ms["step"].unique()):
             for planner, h in series:
-                values = [_cell(_select(ms[ms["estimator"] == e], planner, h, k), metric) for e in estimators]
+                values = [_metric_cell(_select(ms[ms["estimator"] == e], planner, h, k), metric) for e in estimators]
                 if any(v is not None for v in values):
                     rows.append(([str(k), series_label(planner, h)], [v or NO_RUNS for v in values]))
         title = f"{entry.label}: {label}{f' ({unit})' if unit else ''} by estimator"

@@ -17,16 +17,12 @@ from ..results import HEADER, write_atomic
 from ..store import read_run_csv
 
 
-def _cell(spec) -> tuple:
-    return spec.scenario_label, spec.planner_label, spec.horizon, spec.estimator_label
-
-
 def _group(cell) -> tuple:
     """The cells that share a baseline: one scenario under one estimator."""
     return cell[0], cell[3]
 
 
-class Assembly:
+class ResultsWriter:
     """Tell it each run as it is settled (``add``); ``finish`` writes the three files.
 
     A run is settled when its file is in the store (finished now, or before
@@ -39,8 +35,8 @@ class Assembly:
         self.cells: dict[tuple, list] = {}
         self.cell_of: dict[str, tuple] = {}
         for spec in self.specs:
-            self.cells.setdefault(_cell(spec), []).append(spec)
-            self.cell_of[spec.key] = _cell(spec)
+            self.cells.setdefault(spec.cell, []).append(spec)
+            self.cell_of[spec.key] = spec.cell
         self.unsettled = {cell: len(runs) for cell, runs in self.cells.items()}
         self.texts: dict[str, str] = {}  # key -> CSV of a run finished in this call (header included)
         self.finished: set[str] = set()  # keys whose run is in the store
@@ -101,7 +97,7 @@ class Assembly:
         """Write runs.csv (the run files' bytes in the suite's order), failures.csv and
         metrics.csv (the cells' rows in the suite's order); returns the number of failed runs."""
         if any(self.unsettled.values()):
-            raise RuntimeError("Assembly.finish: some runs are not settled")
+            raise RuntimeError("ResultsWriter.finish: some runs are not settled")
         runs_text = HEADER + "".join(self._text(s.key)[len(HEADER):] for s in self.specs if s.key in self.finished)
         write_atomic(self.store.root / "runs.csv", runs_text)
         failed = [s for s in self.specs if s.key not in self.finished]  # settled, not finished: failed

@@ -49,7 +49,7 @@ class Outcome:
     error: dict | None = None
 
 
-def _cell(spec):
+def _batch_key(spec):
     return (spec.scenario_label, spec.planner_label, spec.planner_name, spec.options, spec.horizon,
             spec.estimator_label, spec.estimator_name, spec.estimator_options, spec.steps, spec.noise_scale)
 
@@ -68,7 +68,7 @@ def batches(specs, batch: int = BATCH, workers: int = 1, scenarios: dict | None 
     planner ``first`` (the baseline, whose runs every metric waits for) ahead of
     the rest; the results do not depend on the cut or the order.
     """
-    cells = [tuple(group) for _, group in groupby(specs, key=_cell)]
+    cells = [tuple(group) for _, group in groupby(specs, key=_batch_key)]
     pieces = max(1, -(-2 * workers // max(1, len(cells))))  # per cell
     limit = sum(task_cost(c) for c in cells) / max(1, workers) if task_cost else None
     out = []

@@ -10,13 +10,13 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from . import executors, taskcost
-from .assembly import Assembly
+from .assembly import ResultsWriter
 from ..store import Store, package_versions
 from ..suite_model import Suite
 
 
 @dataclass
-class Report:
+class RunCounts:
     total: int
     skipped: int  # finished (or failed) before this call
     written: int
@@ -27,7 +27,7 @@ class Report:
 
 def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
               retry_failed: bool = False, progress: bool | None = None,
-              batch: int = executors.BATCH) -> Report:
+              batch: int = executors.BATCH) -> RunCounts:
     """Run what ``out`` does not hold yet, write each run as it finishes, then
     runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a
     terminal.  Runs of a cell are simulated ``batch`` seeds at a time in lockstep
@@ -39,7 +39,7 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
-def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Report:
+def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> RunCounts:
     try:
         store.open(suite.resolved(), package_versions())
         specs = suite.runs()
@@ -65,7 +65,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
             outcomes = executors.run_processes(tasks, min(workers, len(batches)))
         else:
             outcomes = executors.run_serial(tasks)
-        assembly = Assembly(suite, specs, store)
+        assembly = ResultsWriter(suite, specs, store)
         for spec in specs:
             if spec.key in skip:
                 assembly.add(spec.key, finished=spec.key in done)
@@ -96,7 +96,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
             if hasattr(outcomes, "close"):
                 outcomes.close()
         failed_total = assembly.finish()
-        return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
+        return RunCounts(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
                       time.perf_counter() - start)
     finally:
         store.close()

@@ -76,7 +76,8 @@ def probe_startup() -> float:
     import subprocess
     import sys
 
-    code = "import compare.cli, compare.run.runner, compare.run.executors, planners.nlp, planners.convex, pandas, scipy.special"
+    code = ("import compare.cli, compare.run.runner, compare.run.executors, planners.nlp, planners.convex, pandas, "
+            "scipy.special")
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True)
     return time.perf_counter() - start
@@ -101,7 +102,7 @@ def cell_costs(suite, specs, recorded: dict | None = None, batch_runs: int = 50)
     recorded = recorded or {}
     loops, probes, out = {}, {}, {}
     for spec in specs:
-        cell = _cell_of(spec)
+        cell = spec.cell
         if cell in out:
             continue
         scenario = suite.scenario(spec.scenario_label)
@@ -137,11 +138,11 @@ def recorded_from_store(store, done_specs, todo_specs) -> dict:
     from ..results import HEADER
     from ..store import read_run_csv
 
-    wanted = {_cell_of(s) for s in todo_specs}
+    wanted = {s.cell for s in todo_specs}
     taken: dict = {}
     bodies = []
     for spec in done_specs:
-        cell = _cell_of(spec)
+        cell = spec.cell
         if cell in wanted and taken.get(cell, 0) < RECORDED_RUNS_PER_CELL:
             taken[cell] = taken.get(cell, 0) + 1
             bodies.append(store.run_text(spec.key)[len(HEADER):])
@@ -159,17 +160,13 @@ class TaskCosts:
         return task_cost_s(batch, self.cells)
 
     def run(self, spec) -> float:
-        return self.cells[_cell_of(spec)].run_s(spec.steps)
-
-
-def _cell_of(spec) -> tuple:
-    return spec.scenario_label, spec.planner_label, spec.horizon, spec.estimator_label
+        return self.cells[spec.cell].run_s(spec.steps)
 
 
 def task_cost_s(batch, costs: dict) -> float:
     """The cost of one task (a lockstep batch of one cell): its runs and one build."""
     first = batch[0]
-    c = costs[_cell_of(first)]
+    c = costs[first.cell]
     return c.build_s + len(batch) * c.run_s(first.steps)
 
 
