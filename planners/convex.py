@@ -70,7 +70,7 @@ class ConvexOptions(HorizonOptions):
                                  f"(installed: {', '.join(cp.installed_solvers())})")
 
 
-class _Problem:
+class _ConvexProblem:
     """The linearisation, the subproblem and its backend of one (scenario, options), built once."""
 
     def __init__(self, scenario, options: ConvexOptions):
@@ -128,7 +128,7 @@ class ConvexPlanner(HorizonPlanner):
     name = "convex"
     description = "receding-horizon SCP (CVXPY + Clarabel): QP or SDP subproblems about the shifted plan"
     Options = ConvexOptions
-    cache = ProblemCache(_Problem)
+    cache = ProblemCache(_ConvexProblem)
 
     def reset(self, scenario, seed: int = 0) -> None:
         super().reset(scenario, seed)  # self._previous: headings (H, N) of the last plan

@@ -125,7 +125,7 @@ def shift_blocks(values: np.ndarray, horizon: int, n_platforms: int) -> np.ndarr
     return np.concatenate([np.concatenate([b[n:], b[-n:]]) for b in values.reshape(-1, horizon * n)])
 
 
-def clamp_turn(heading: np.ndarray, last: np.ndarray, limit_rad: float) -> np.ndarray:
+def turn_limited(heading: np.ndarray, last: np.ndarray, limit_rad: float) -> np.ndarray:
     """One step of headings (N,) turned from ``last`` by at most ``limit_rad``."""
     return last + np.clip(wrap_angle(heading - last), -limit_rad, limit_rad)
 
@@ -209,7 +209,7 @@ class HorizonPlanner(Planner):
         repeated along its own predicted path, can start a loop that warm starts then
         keep; holding the first heading does not; docs/planners.md.)"""
         limit_rad = request.scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)  # the problems' turn bound
-        heading = clamp_turn(self._greedy_heading(request), request.headings_rad, limit_rad)
+        heading = turn_limited(self._greedy_heading(request), request.headings_rad, limit_rad)
         psi = np.tile(heading, (self.options.horizon, 1))
         return anchor(psi, request.headings_rad), FIRST_GUESS
 

@@ -76,7 +76,7 @@ def _jit_options(options: NLPOptions) -> dict:
     return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
-class _Problem:
+class _NlpProblem:
     """The NLP for one (scenario, options), built once and re-solved with new parameters.
 
     Parameters: platform positions p_k (2N), last headings (N), x_{k|k} (4),
@@ -205,7 +205,7 @@ class NLPPlanner(HorizonPlanner):
     name = "nlp"
     description = "receding-horizon NLP (CasADi; IPOPT or real-time SQP) with turn-rate and clearance constraints"
     Options = NLPOptions
-    cache = ProblemCache(lambda scenario, options: _Problem(scenario, CostModel(scenario), options))
+    cache = ProblemCache(lambda scenario, options: _NlpProblem(scenario, CostModel(scenario), options))
 
     def reset(self, scenario, seed: int = 0) -> None:
         super().reset(scenario, seed)  # self._previous: (psi (H, N), lam_x, lam_g) of the last solve
