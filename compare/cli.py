@@ -276,20 +276,16 @@ def cmd_run(args) -> int:
 def cmd_table(args) -> int:
     from .report import family_tables
     from .report.reading import read_results
-    from .report.tables import FORMATS, build_tables, csv_table, estimator_tables
+    from .report.render import FORMATS
+    from .report.tables import build_tables, csv_table, estimator_tables
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
     families = family_tables.families_of(results.suite)
     if args.families and not families:
         raise InputError(f"--families: the suite of {args.dir} has no [[families]]")
-    if args.families and args.format not in ("md", "csv"):
-        raise InputError("--families: family tables come as --format md or csv")
     if args.last and steps is not None:
         raise InputError("--last: give --steps or --last, not both")
-    if args.format in ("latex", "html") and all(e.family is not None for e in results.suite.scenarios):
-        raise InputError(f"--format {args.format}: every scenario of {args.dir} is a family's geometry, and family "
-                         "tables come as --format md or --families --format csv")
     if args.format == "csv":  # one tidy table, every estimator in it
         text = csv_table(results, steps, args.metric, last=args.last)  # checks the metric and the steps
     else:
@@ -297,7 +293,7 @@ def cmd_table(args) -> int:
         text = FORMATS[args.format](build(results, steps, args.metric, last=args.last), args.metric)
     if not args.families:
         print(text, end="")
-    if families and (args.families or args.format == "md"):
+    if families and (args.families or args.format != "csv"):
         print(family_tables.family_table_text(results, steps, args.last, args.format), end="")
     return 0
 
@@ -406,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--by-estimator", action="store_true",
                        help="a column per estimator, a row per planner (the suite's estimators side by side)")
     table.add_argument("--families", action="store_true",
-                       help="only the tables over each family's geometries (md or csv; md shows them anyway)")
+                       help="only the tables over each family's geometries (md, latex and html show them anyway)")
     table.set_defaults(func=cmd_table)
     plot = sub.add_parser("plot", help="figures of a results folder (into DIR/figures)")
     plot.add_argument("dir", help="a folder written by aoa-compare run")

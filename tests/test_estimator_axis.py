@@ -10,7 +10,7 @@ import pytest
 
 from compare import simulate
 from compare.cli import main
-from compare.report.tables import number_text
+from compare.report.render import number_text
 from compare.suite import SuiteError, load_suite
 from models import load_scenario
 from planners import make_planner

@@ -18,7 +18,8 @@ from compare.cli import main
 from compare.report.reading import read_results
 from compare.store import Store, read_run_csv
 from compare.suite import load_suite
-from compare.report.tables import CELL_DIGITS, EXPOSED_MARK, number_text
+from compare.report.render import CELL_DIGITS, number_text
+from compare.report.tables import EXPOSED_MARK
 
 
 class Page(HTMLParser):
@@ -105,7 +106,7 @@ def test_the_report_of_a_finished_store(report_store, finished):
         assert shown(metric_of(out, "nlp", "2", 4, column)) in text  # run's metrics.csv, in the page
     manifest = json.loads((out / "suite.json").read_text())
     for name, version in manifest["versions"].items():
-        assert f"<td>{name}</td><td>{version}</td>" in text
+        assert f'<th scope="row">{name}</th><td>{version}</td>' in text
     assert "<details><summary>The resolved suite (suite.json)" in text
 
 
@@ -338,10 +339,11 @@ def test_a_family_is_reported_over_its_geometries(tmp_path, capsys):
     text = report_of(out, capsys, "--no-trajectories")
     assert "<h2>family ap</h2>" in text
     straight = family_metrics(read_results(out), [3]).query("planner == 'straight'").iloc[0]
-    assert f"{straight.better} of 3" in text and number_text(straight.mse) in text
-    for form in ("latex", "html"):  # family tables come as md or csv only
-        assert main(["table", str(out), "--format", form]) == 2
-        assert "family's geometry" in one_line(capsys)
+    assert f"{straight.better} of 3" in text and number_text(straight.mse, digits=CELL_DIGITS) in text
+    for form, mark in (("latex", r"\caption{family ap, k = 3"), ("html", "<caption>family ap, k = 3")):
+        assert main(["table", str(out), "--format", form]) == 0  # the family tables, rendered as any table
+        printed = capsys.readouterr().out
+        assert mark in printed and number_text(straight.mse, latex=form == "latex", digits=CELL_DIGITS) in printed
 
 
 def test_a_damaged_run_file_is_said_and_left_out(report_store, tmp_path, capsys):

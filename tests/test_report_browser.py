@@ -15,7 +15,7 @@ import pytest
 
 from compare.report.browser import browser_problem, open_page
 from compare.cli import main
-from compare.report.tables import CELL_DIGITS, number_text
+from compare.report.render import CELL_DIGITS, number_text
 
 REQUIRED = os.environ.get("AOA_REQUIRE_BROWSER") == "1" or os.environ.get("CI") == "true"
 

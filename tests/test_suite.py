@@ -22,7 +22,7 @@ from scipy import stats
 from compare.cli import main
 from compare.store import Store
 from compare.suite import SuiteError, load_suite, shipped_suites
-from compare.report.tables import number_text
+from compare.report.render import number_text
 
 TESTS = Path(__file__).parent
 TOY = "suite_toys:LookaheadToy"  # a planner with a horizon, whatever is registered

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .metrics import t_half_width
-from .tables import EXPOSED_MARK, EXPOSED_NOTE, choose_steps, number_text, series_label, symbols
+from .tables import Cell, Grid, Section, choose_steps, series_label
 
 COLUMNS = ["family", "estimator", "step", "planner", "horizon", "geometries", "mse", "mse_lo", "mse_hi",
            "ratio", "ratio_lo", "ratio_hi", "better", "exposed"]
@@ -85,37 +85,37 @@ def _row(step, planner, horizon, g: pd.DataFrame) -> list:
             float(mse.mean()) + half, ratio, lo, hi, better, exposed_geometries]
 
 
-def format_markdown(metrics: pd.DataFrame, suite) -> str:
-    """A table per family and step, rows ranked by the ratio to the baseline; an MSE is
-    marked when the planner flew inside a threat's keep-out radius on some geometry."""
-    out = []
+def family_sections(metrics: pd.DataFrame, suite) -> list:
+    """A ``Section`` per family, of a ``Grid`` per estimator and step: the planners ranked
+    by the ratio to the baseline; an MSE is marked when the planner flew inside a
+    threat's keep-out radius on some geometry.  Any renderer of ``render`` prints them."""
     several = metrics["estimator"].nunique() > 1
-    for (family, estimator, step), t in metrics.groupby(["family", "estimator", "step"], sort=False):
-        seeds, base = len(suite.seeds), suite.baseline
-        under = f", estimator {estimator}" if several else ""
-        out += [f"### family {family}{under}, k = {step}: MSE over {int(t['geometries'].max())} geometries "
-                f"({seeds} seeds each), ratio to {base} on the same geometry\n",
-                "| rank | planner | MSE, mean over geometries [95% CI over geometries] (m²) "
-                f"| MSE / {base}, geometric mean [95% CI] | better than {base} | geometries exposed |",
-                "|---:|---|---:|---:|---:|---:|"]
-        for rank, r in enumerate(t.itertuples(index=False), start=1):
-            out.append(f"| {rank} | {row_label(r)} | {mse_text(r)} | {r.ratio:.3g} [{r.ratio_lo:.3g}, "
-                       f"{r.ratio_hi:.3g}] | {r.better} of {r.geometries} | {exposed_text(r)} |")
-        if (t["exposed"] > 0).any():
-            out += ["", symbols(f"{EXPOSED_MARK} {EXPOSED_NOTE} on some geometry")]
-        out.append("")
-    return "\n".join(out)
+    base = suite.baseline
+    columns = ["geometries", "MSE, mean over geometries [95% CI over geometries] (m^2)",
+               f"MSE / {base}, geometric mean [95% CI]", f"better than {base}", "geometries exposed"]
+    sections = []
+    for family, f in metrics.groupby("family", sort=False):
+        grids = []
+        for (estimator, step), t in f.groupby(["estimator", "step"], sort=False):
+            under = f", estimator {estimator}" if several else ""
+            title = (f"family {family}{under}, k = {step}: MSE over {int(t['geometries'].max())} geometries "
+                     f"({len(suite.seeds)} seeds each), ratio to {base} on the same geometry")
+            rows = [([str(rank), row_label(r)], _family_values(r)) for rank, r in
+                    enumerate(t.itertuples(index=False), start=1)]
+            grids.append(Grid(title, ["rank", "planner"], columns, rows, 0, kind="family"))
+        sections.append(Section(f"family {family}", grids, family))
+    return sections
+
+
+def _family_values(r) -> list:
+    g = int(r.geometries)
+    return [g, Cell(r.mse, r.mse_lo, r.mse_hi, g, bool(r.exposed > 0)), Cell(r.ratio, r.ratio_lo, r.ratio_hi, g),
+            f"{r.better} of {g}", exposed_text(r)]
 
 
 def row_label(r) -> str:
     """A row's planner with its horizon (``tables.series_label``)."""
     return series_label(r.planner, None if pd.isna(r.horizon) else int(r.horizon))
-
-
-def mse_text(r) -> str:
-    """A row's MSE with its interval over geometries, marked when exposed."""
-    mark = EXPOSED_MARK if r.exposed > 0 else ""
-    return f"{number_text(r.mse)} [{number_text(r.mse_lo)}, {number_text(r.mse_hi)}]{mark}"
 
 
 def exposed_text(r) -> str:
@@ -131,9 +131,13 @@ def format_csv(metrics: pd.DataFrame) -> str:
 
 def family_table_text(results, steps: list[int] | None, last: bool, fmt: str) -> str:
     """The family tables of ``aoa-compare table``: at ``steps`` (or the families' last
-    step with ``last``), as CSV for ``fmt == "csv"`` and as Markdown otherwise."""
+    step with ``last``), as tidy CSV, or rendered as ``fmt`` (md, latex, html)."""
     runs = results.runs
     families = families_of(results.suite)
     members = runs["scenario"].isin([label for labels in families.values() for label in labels])
     fm = family_metrics(results, [int(runs["step"][members].max())] if last else choose_steps(runs, steps))
-    return format_csv(fm) if fmt == "csv" else format_markdown(fm, results.suite)
+    if fmt == "csv":
+        return format_csv(fm)
+    from .render import FORMATS
+
+    return FORMATS[fmt](family_sections(fm, results.suite))

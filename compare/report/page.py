@@ -23,7 +23,6 @@ import base64
 import datetime as dt
 import html
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -35,7 +34,8 @@ from . import family_tables, plots
 from .metrics import plan_time_summary
 from .reading import read_results
 from ..results import write_atomic
-from .tables import EXPOSED_MARK, build_tables, choose_steps, format_html, series_label
+from .render import format_html
+from .tables import EXPOSED_MARK, Grid, Section, build_tables, choose_steps, series_label
 
 REPORT_NAME = "report.html"
 
@@ -45,26 +45,10 @@ def _e(text) -> str:
     return html.escape(str(text), quote=True)
 
 
-def _html_table(head: list, rows: list, caption: str = "", numeric_from: int | None = None) -> str:
-    """A sortable ``<table>`` with a ``<thead>`` of ``head`` and a ``<tbody>`` of ``rows``.
-    Every text is escaped here; a cell may be ``(text, sort_value)`` to sort by a number
-    other than the one shown.  Columns from ``numeric_from`` on (if given) are right-aligned."""
-    out = ['<table class="sortable">']
-    if caption:
-        out.append(f"<caption>{_e(caption)}</caption>")
-    out.append("<thead><tr>" + "".join(f'<th scope="col">{_e(h)}</th>' for h in head) + "</tr></thead>")
-    out.append("<tbody>")
-    for row in rows:
-        cells = []
-        for i, cell in enumerate(row):
-            text, key = cell if isinstance(cell, tuple) else (cell, None)
-            attrs = ' class="num"' if numeric_from is not None and i >= numeric_from else ""
-            if isinstance(key, (int, float)) and math.isfinite(key):
-                attrs += f' data-sort="{float(key)!r}"'
-            cells.append(f"<td{attrs}>{_e(text)}</td>")
-        out.append("<tr>" + "".join(cells) + "</tr>")
-    out.append("</tbody></table>")
-    return "\n".join(out)
+def _table_html(title: str, keys: list, columns: list, rows: list) -> str:
+    """A table of text (a ``Grid`` of kind "page", not numeric) as the renderer prints every table."""
+    return format_html([Section("", [Grid(title, keys, columns, rows, 0, kind="page", numeric=False)])],
+                       headings=False)
 
 
 def _horizon_text(h) -> str:
@@ -120,7 +104,8 @@ def _header_html(results, made_s: float) -> str:
     out = [f"<h1>{_e(suite.name)}: aoa-compare report</h1>", _status_html(results), '<dl class="facts">']
     out += [f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in facts]
     out += ["</dl>", "<h3>Package versions</h3>",
-            _html_table(["package", "version"], [[k, "" if v is None else v] for k, v in results.versions.items()]),
+            _table_html("package versions", ["package"], ["version"],
+                        [([k], ["" if v is None else v]) for k, v in results.versions.items()]),
             "<details><summary>The resolved suite (suite.json)</summary>",
             f"<pre>{_e(json.dumps(results.resolved, indent=2))}</pre></details>"]
     return "\n".join(out)
@@ -138,9 +123,10 @@ def _status_html(results) -> str:
 def _failures_html(results) -> str:
     if not results.failed:
         return ""
-    rows = [[s, p, _horizon_text(h), e, seed, error] for s, p, h, e, seed, error in results.failed]
+    rows = [([s, p, _horizon_text(h), e, str(seed)], [error]) for s, p, h, e, seed, error in results.failed]
     return ('<section id="failures"><h2>Failed runs</h2>'
-            + _html_table(["scenario", "planner", "H", "estimator", "seed", "error"], rows) + "</section>")
+            + _table_html("failed runs", ["scenario", "planner", "H", "estimator", "seed"], ["error"], rows)
+            + "</section>")
 
 
 # ---------------------------------------------------------------- the scenarios
@@ -210,9 +196,7 @@ def _family_sections(results, steps: list, families: list) -> list:
     to the baseline's on the same geometry (``family_tables.family_metrics``)."""
     suite = results.suite
     fm = family_tables.family_metrics(results, steps)
-    base = suite.baseline
-    head = ["rank", "planner", "geometries", "MSE, mean over geometries [95% CI] (m\u00b2)",
-            f"MSE / {base}, geometric mean [95% CI]", f"better than {base}", "geometries exposed"]
+    sections = {section.scenario: section for section in family_tables.family_sections(fm, suite)}
     out = []
     for i, family in enumerate(families):
         body = [f'<section id="family-{i}"><h2>family {_e(family)}</h2>',
@@ -220,15 +204,10 @@ def _family_sections(results, steps: list, families: list) -> list:
                 "then over the geometries, with 95% intervals over the geometries; geometries exposed: those "
                 f"on which a run flew a platform inside a threat's keep-out radius by step k ({EXPOSED_MARK} "
                 "on the MSE).</p>"]
-        mine = fm[fm["family"] == family]
-        if mine.empty:
+        if family not in sections:
             body.append("<p>No finished runs of this family yet.</p>")
-        for (estimator, step), t in mine.groupby(["estimator", "step"], sort=False):
-            rows = [[rank, family_tables.row_label(r), r.geometries, (family_tables.mse_text(r), r.mse),
-                     (f"{r.ratio:.3g} [{r.ratio_lo:.3g}, {r.ratio_hi:.3g}]", r.ratio),
-                     (f"{r.better} of {r.geometries}", r.better), (family_tables.exposed_text(r), r.exposed)]
-                    for rank, r in enumerate(t.itertuples(index=False), start=1)]
-            body.append(_html_table(head, rows, caption=f"k = {step}, estimator {estimator}", numeric_from=2))
+        else:
+            body.append(format_html([sections[family]], headings=False))
         out.append("\n".join(body) + "</section>")
     return out
 

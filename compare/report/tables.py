@@ -18,13 +18,12 @@ tables at the chosen steps k:
 A metric's cell is marked † when the planner flew inside a threat's keep-out radius
 by step k in at least one run, so that a low MSE bought by ignoring the threats
 shows next to the number.  A scenario without threats has no exposure columns.
-Families are tabulated over their geometries by ``compare.family_tables``;
+Families are tabulated over their geometries by ``compare.report.family_tables``;
 ``estimator_tables`` sets the estimators side by side.
 """
 
 from __future__ import annotations
 
-import html
 import io
 import math
 from dataclasses import dataclass, field
@@ -68,9 +67,11 @@ class Cell:
 
 @dataclass
 class Grid:
-    """One printed table: ``keys`` head the row-label columns, ``columns`` the value
-    columns; each row is (its labels, its values: a ``Cell``, a number, a text, or None
-    for a combination the suite does not run)."""
+    """One printed table (every table of ``table``, ``report`` and the family tables):
+    ``keys`` head the row-label columns, ``columns`` the value columns; each row is (its
+    labels, its values: a ``Cell``, a number, a text, or None for a combination the
+    suite does not run).  ``seeds`` (0: none) is said in the title and marks a cell of
+    fewer runs; ``numeric`` columns are right-aligned."""
 
     title: str
     keys: list
@@ -78,7 +79,12 @@ class Grid:
     rows: list
     seeds: int
     notes: list = field(default_factory=list)
-    kind: str = ""  # "horizon", "reference", "details" or "estimators"
+    kind: str = ""  # "horizon", "reference", "details", "estimators", "family" or "page"
+    numeric: bool = True
+
+    @property
+    def caption(self) -> str:
+        return f"{self.title}; {self.seeds} seeds" if self.seeds else self.title
 
     @property
     def marked(self) -> bool:
@@ -281,147 +287,6 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
     return sections
 
 
-# ---------------------------------------------------------------- numbers as text
-
-
-def number_text(v: float, latex: bool = False, digits: int = 4) -> str:
-    """A number as tables print it: ``digits`` significant digits, exponent form outside
-    [1e-3, 1e5), "-" (LaTeX "--") when it is not finite."""
-    if v is None or not math.isfinite(v):
-        return "--" if latex else "-"
-    a = abs(v)
-    if a != 0 and (a >= 1e5 or a < 1e-3):
-        mant, exp = f"{v:.{digits - 1}e}".split("e")
-        mant = mant.rstrip("0").rstrip(".")
-        return f"${mant}\\times10^{{{int(exp)}}}$" if latex else f"{mant}e{int(exp)}"
-    if a >= 10 ** digits:
-        return f"{v:.0f}"
-    return f"{v:.{digits}g}"
-
-
-CELL_DIGITS = 3  # significant digits of a value with its interval, so that four planners fit a line
-
-
-def value_text(v, seeds: int, latex: bool = False, mark: str = EXPOSED_MARK) -> str:
-    """One printed value: a ``Cell`` as ``value [lo, hi]`` (with ``(n=..)`` when fewer
-    seeds than the suite's finished, and ``mark`` when exposed), a number, or a text."""
-    if v is None:
-        return NOT_RUN if not latex else "$\\cdot$"
-    if isinstance(v, str):
-        return v
-    if not isinstance(v, Cell):
-        return number_text(v, latex, CELL_DIGITS)
-    text = number_text(v.value, latex, CELL_DIGITS)
-    if math.isfinite(v.lo) and math.isfinite(v.hi):
-        text += f" [{number_text(v.lo, latex, CELL_DIGITS)}, {number_text(v.hi, latex, CELL_DIGITS)}]"
-    if v.n < seeds:
-        text += f" (n={v.n})"
-    return text + (mark if v.exposed else "")
-
-
-def _notes(g: Grid) -> list:
-    """The notes under a table: what its mark means (where a cell is marked), then its own."""
-    where = " (see the details table)" if g.kind in ("horizon", "reference") else ""
-    return ([f"{EXPOSED_MARK} {EXPOSED_NOTE}{where}"] if g.marked else []) + list(g.notes)
-
-
-# ---------------------------------------------------------------- formats
-
-
-def symbols(text: str) -> str:
-    """Units and the keep-out radius as a reader writes them (Markdown and HTML)."""
-    return text.replace("m^2", "m\u00b2").replace("sqrt(kappa)", "\u221a\u03ba")
-
-
-def format_markdown(sections: list, metric: str = "mse") -> str:
-    """A ``###`` heading and a pipe table per table, its notes below it."""
-    out = []
-    for section in sections:
-        for g in section.grids:
-            out += [f"### {symbols(g.title)}; {g.seeds} seeds\n", "| " + " | ".join(g.keys + g.columns) + " |",
-                    "|" + "|".join(["---"] * len(g.keys) + ["---:"] * len(g.columns)) + "|"]
-            for labels, values in g.rows:
-                out.append("| " + " | ".join(labels + [value_text(v, g.seeds) for v in values]) + " |")
-            out += [""] + [f"{symbols(note)}  " for note in _notes(g)] + ([""] if _notes(g) else [])
-    return "\n".join(out)
-
-
-def _tex(text: str) -> str:
-    text = text.replace("\\", r"\textbackslash{}")
-    for char in "_&%#$":
-        text = text.replace(char, "\\" + char)
-    text = text.replace("sqrt(kappa)", r"$\sqrt{\kappa}$").replace("m^2", r"m$^2$")
-    return text.replace(EXPOSED_MARK, r"$^\dagger$")
-
-
-def _tex_head(text: str, stacked: bool) -> str:
-    """A column heading; ``stacked``: on two lines at its first space, so that a wide
-    table fits a page."""
-    if not stacked or " " not in text:
-        return _tex(text)
-    first, rest = text.split(" ", 1)
-    return rf"\shortstack{{{_tex(first)}\\{_tex(rest)}}}"
-
-
-def format_latex(sections: list, metric: str = "mse") -> str:
-    """One booktabs ``table`` per table (needs ``\\usepackage{booktabs}``)."""
-    out = []
-    for section in sections:
-        for g in section.grids:
-            out += [r"\begin{table}[t]", r"\centering", r"\small", rf"\caption{{{_tex(g.title)}; {g.seeds} seeds}}",
-                    r"\begin{tabular}{" + "l" * len(g.keys) + "r" * len(g.columns) + "}", r"\toprule",
-                    " & ".join(_tex_head(c, g.kind == "details") for c in g.keys + g.columns) + r" \\",
-                    r"\midrule"]
-            previous = None
-            for labels, values in g.rows:
-                if previous is not None and labels[0] != previous and g.keys[0] == "k":
-                    out.append(r"\midrule")
-                shown = [("" if labels[0] == previous and g.keys[0] == "k" else labels[0])] + labels[1:]
-                previous = labels[0]
-                texts = [value_text(v, g.seeds, latex=True, mark=r"$^\dagger$") for v in values]
-                out.append(" & ".join([_tex(t) for t in shown] + texts) + r" \\")
-            out += [r"\bottomrule", r"\end{tabular}"]
-            out += [rf"\par\smallskip{{\footnotesize {_tex(note)}}}" for note in _notes(g)]
-            out += [r"\end{table}", ""]
-    return "\n".join(out)
-
-
-def format_html(sections: list, metric: str = "mse", headings: bool = True) -> str:
-    """HTML fragments: a ``<section>`` per scenario (headed by an ``<h3>`` if
-    ``headings``), a ``<table>`` (``thead``/``tbody``) per table, every label escaped;
-    a number's cell holds its value as ``data-sort`` (for a sorting script) and a
-    marked cell carries the note as its title."""
-    out = []
-
-    def e(text: str) -> str:
-        return html.escape(symbols(text))
-
-    for section in sections:
-        out.append('<section class="tables">' + (f"<h3>{e(section.heading)}</h3>" if headings else ""))
-        for g in section.grids:
-            out += [f'<table class="results sortable"><caption>{e(g.title)}; {g.seeds} seeds</caption><thead><tr>']
-            out.append("".join(f'<th scope="col">{e(c)}</th>' for c in g.keys + g.columns) + "</tr></thead><tbody>")
-            for labels, values in g.rows:
-                cells = "".join(f'<th scope="row">{e(t)}</th>' for t in labels)
-                for v in values:
-                    marked = isinstance(v, Cell) and v.exposed
-                    text = e(value_text(v, g.seeds, mark=""))
-                    if marked:
-                        text += f'<sup class="exposed" title="{e(EXPOSED_NOTE)}">{EXPOSED_MARK}</sup>'
-                    cells += f'<td class="num{" exposed" if marked else ""}"{_sort_key(v)}>{text}</td>'
-                out.append(f"<tr>{cells}</tr>")
-            out.append("</tbody></table>")
-            out += [f'<p class="note">{e(note)}</p>' for note in _notes(g)]
-        out.append("</section>")
-    return "\n".join(out) + "\n"
-
-
-def _sort_key(v) -> str:
-    """The ``data-sort`` attribute of a value: a cell's or a number's value, if finite."""
-    number = v.value if isinstance(v, Cell) else v if isinstance(v, (int, float)) else math.nan
-    return f' data-sort="{float(number)!r}"' if math.isfinite(number) else ""
-
-
 # the columns of the CSV format: the key, the metric's value and interval, then these
 CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_rate_true", "fallback_plans",
                "exposed_steps", "exposure_rate", "closest_threat_m", "threat_penalty", "plan_time_median_s",
@@ -443,5 +308,3 @@ def csv_table(results, steps: list[int] | None = None, metric: str = "mse", last
     m.to_csv(buf, index=False, lineterminator="\n", float_format=lambda v: repr(float(v)))
     return buf.getvalue()
 
-
-FORMATS = {"md": format_markdown, "latex": format_latex, "html": format_html}
