@@ -47,123 +47,22 @@ import math
 from importlib import resources
 from pathlib import Path
 
-from models import InputError, ScenarioError, load_scenario, shipped_scenarios
+from models import InputError
 from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
-from models.family import MAX_GEOMETRIES, family_from_dict
-from models.limits import MAX_HORIZON, MAX_ROWS, MAX_SEED, MAX_SEEDS, MAX_STEPS, count_problem
+from models.limits import MAX_ROWS, MAX_STEPS, count_problem
 from models.safety import SAFETY_RULES
-from models.scenario import UNIT_FIELDS, scenario_from_dict
 from models.tomlfile import TomlError, read_toml
 from planners import planner_class, planner_names
 
 from .simulate import noise_scale_problem
-from .suite_model import LABEL_RULE, EstimatorEntry, PlannerEntry, ScenarioEntry, Suite, label_ok
+from .suite_model import (LABEL_RULE, EstimatorEntry, PlannerEntry, Suite, SuiteError, horizon_problem, label_ok,
+                          seed_list)
+from .suite_scenarios import family_entries, scenario_entry
 
 SUITE_KEYS = {"name", "description", "seeds", "steps", "horizons", "baseline", "divergence_m",
               "divergence_km", "noise_scale", "safety_rule", "scenarios", "families", "planners",
               "estimators"}
 PLANNER_KEYS = {"name", "label", "options", "horizons"}
-FAMILY_KEYS = {"name", "base", "geometries"}  # and the ranges of models.family.RANGE_FIELDS
-class SuiteError(InputError):
-    """A suite that cannot be run: ``suite <source>: <field>: <problem>``."""
-
-    def __init__(self, source: str, field: str, problem: str):
-        super().__init__(f"suite {source}: {field}: {problem}")
-
-
-
-def _raw_scenario_table(ref: str, base: Path | None) -> tuple[dict, str]:
-    """The TOML table of a scenario file or shipped name, and where it came from."""
-    path = _relative(ref, base)
-    if path.is_file():
-        return read_toml(path), str(path)
-    shipped = resources.files("models") / "scenarios" / f"{ref}.toml"
-    if shipped.is_file():
-        return read_toml(shipped), f"{ref} (shipped)"
-    raise ScenarioError("scenario", f"not a file and not a shipped scenario "
-                        f"(shipped: {', '.join(shipped_scenarios())})", source=ref)
-
-
-def _canonical(key: str) -> str:
-    """The Scenario field a file key sets (``d_min_km`` -> ``d_min_m``)."""
-    for canon, (base, _dim) in UNIT_FIELDS.items():
-        if key == canon or key.startswith(base + "_"):
-            return canon
-    return key
-
-
-def _relative(ref: str, base: Path | None) -> Path:
-    path = Path(ref)
-    if not path.is_absolute() and base is not None and (base / path).is_file():
-        return base / path
-    return path
-
-
-def _scenario_entry(entry, i: int, source: str, base: Path | None) -> ScenarioEntry:
-    where = f"scenarios[{i}]"
-    if isinstance(entry, str):
-        try:
-            path = _relative(entry, base)
-            scenario = load_scenario(path if path.is_file() else entry)
-        except InputError as exc:
-            raise SuiteError(source, where, str(exc)) from None
-        return ScenarioEntry(scenario.name, str(path) if path.is_file() else f"{entry} (shipped)", scenario)
-    if not isinstance(entry, dict):
-        raise SuiteError(source, where, f"must be a scenario name, a file, or a table with base = ..., got {entry!r}")
-    table = dict(entry)
-    ref = table.pop("base", None)
-    label = table.pop("name", None)
-    if not isinstance(ref, str):
-        raise SuiteError(source, where, "a scenario table needs base = \"<shipped name or file>\"")
-    if table and not isinstance(label, str):
-        raise SuiteError(source, where, f"a scenario with overrides needs its own name = \"...\" (base {ref!r})")
-    try:
-        raw, origin = _raw_scenario_table(ref, base)
-        overridden = {_canonical(k) for k in table}
-        merged = {k: v for k, v in raw.items() if _canonical(k) not in overridden}
-        merged.update(table)
-        merged["name"] = label or raw.get("name", Path(ref).stem)
-        scenario = scenario_from_dict(merged, default_name=Path(ref).stem)
-    except InputError as exc:
-        raise SuiteError(source, f"{where} ({label or ref})", str(exc)) from None
-    except TomlError as exc:
-        raise SuiteError(source, f"{where} ({ref})", str(exc)) from None
-    changed = ", ".join(f"{k} = {v!r}" for k, v in table.items())
-    return ScenarioEntry(scenario.name, f"{origin} with {changed}" if changed else origin, scenario)
-
-
-def _family_entries(table, i: int, source: str, base: Path | None) -> list:
-    """The scenarios of one ``[[families]]`` table, one per geometry seed."""
-    where = f"families[{i}]"
-    if not isinstance(table, dict):
-        raise SuiteError(source, where, f"must be a table with name, base, geometries and ranges, got {table!r}")
-    name, ref, geometries = table.get("name"), table.get("base"), table.get("geometries")
-    if not label_ok(name):
-        raise SuiteError(source, f"{where}.name", f"must be {LABEL_RULE}, got {name!r:.80}")
-    where = f"{where} ({name})"
-    if not isinstance(ref, str):
-        raise SuiteError(source, f"{where}.base", "needs base = \"<shipped scenario or file>\"")
-    seeds = _geometry_seeds(geometries, source, f"{where}.geometries")
-    try:
-        path = _relative(ref, base)
-        family = family_from_dict({k: v for k, v in table.items() if k not in FAMILY_KEYS},
-                                  load_scenario(path if path.is_file() else ref))
-        drawn = [(g, family.draw(g, f"{name}-g{g}")) for g in seeds]
-    except InputError as exc:
-        raise SuiteError(source, where, str(exc)) from None
-    origin = f"family {name} (base {ref})"
-    return [ScenarioEntry(s.name, f"{origin}, geometry {g}", s, name, g) for g, s in drawn]
-
-
-def _geometry_seeds(value, source: str, field: str) -> tuple:
-    """A family's geometry seeds, read as a suite's seeds are (``seed_list``)."""
-    try:
-        seeds = seed_list(value)
-    except ValueError as exc:
-        raise SuiteError(source, field, str(exc)) from None
-    if len(seeds) > MAX_GEOMETRIES:
-        raise SuiteError(source, field, f"at most {MAX_GEOMETRIES} geometries, got {len(seeds)}")
-    return seeds
 
 
 # ---------------------------------------------------------------- planners
@@ -237,59 +136,12 @@ def _horizon_list(horizons, source: str, field: str) -> tuple:
     return tuple(horizons)
 
 
-def horizon_problem(h) -> str | None:
-    """Why ``h`` is not a planner's horizon (a whole number in [1, ``MAX_HORIZON``]), or None:
-    the one check of a suite's horizons and of ``simulate -o horizon=H``."""
-    if isinstance(h, bool) or not isinstance(h, int) or h < 1:
-        return f"a horizon must be a whole number >= 1, got {h!r}"
-    if h > MAX_HORIZON:
-        return f"a horizon must be at most {MAX_HORIZON}, got {h:,}"
-    return None
-
-
 def _check_horizon(h, source: str, field: str) -> None:
     if horizon_problem(h):
         raise SuiteError(source, field, horizon_problem(h))
 
 
 # ---------------------------------------------------------------- the suite
-
-
-def seed_list(value) -> tuple:
-    """``"0:50"`` (a half-open range), ``"7"``, ``"1,3,5"``, a list of whole numbers or one
-    whole number -> the seeds, checked: ``ValueError`` saying what is wrong.  The one reading
-    of seeds, for ``--seeds`` and a suite's ``seeds`` alike: at most ``MAX_SEEDS`` of them,
-    each in [0, ``MAX_SEED``], none twice (a range is sized before it is built)."""
-    if isinstance(value, str):
-        seeds = _seed_text(value)
-    elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        seeds = list(value)
-    elif isinstance(value, int) and not isinstance(value, bool):
-        seeds = [value]
-    else:
-        raise ValueError(f"must be \"lo:hi\" or a list of whole numbers, got {value!r}")
-    if not seeds:
-        raise ValueError(f"{value!r} is an empty seed range")
-    if len(seeds) > MAX_SEEDS:
-        raise ValueError(f"{len(seeds):,} seeds; at most {MAX_SEEDS:,}")
-    if min(seeds) < 0 or max(seeds) > MAX_SEED:
-        raise ValueError(f"seeds must be >= 0 and <= {MAX_SEED}, got {value!r}")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"a seed is given twice in {value!r}")
-    return tuple(seeds)
-
-
-def _seed_text(text: str) -> list[int]:
-    """The seeds ``"0:50"``, ``"7"`` or ``"1,3,5"`` say; a range is sized before it is built."""
-    try:
-        if ":" not in text:
-            return [int(v) for v in text.split(",")]
-        lo, hi = (int(v) for v in text.split(":"))
-    except ValueError:
-        raise ValueError(f"cannot read {text!r} (use 0:50, 7 or 1,3,5)") from None
-    if hi - lo > MAX_SEEDS:
-        raise ValueError(f"{text!r} holds {hi - lo:,} seeds; at most {MAX_SEEDS:,}")
-    return list(range(lo, hi))
 
 
 def _seeds(value, source: str) -> tuple:
@@ -355,8 +207,8 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
             scenario_list or family_list):
         raise SuiteError(source, "scenarios", "must be a non-empty list of names, files or tables "
                          "(or give [[families]])")
-    scenarios = tuple(_scenario_entry(e, i, source, base) for i, e in enumerate(scenario_list))
-    scenarios += tuple(e for i, f in enumerate(family_list) for e in _family_entries(f, i, source, base))
+    scenarios = tuple(scenario_entry(e, i, source, base) for i, e in enumerate(scenario_list))
+    scenarios += tuple(e for i, f in enumerate(family_list) for e in family_entries(f, i, source, base))
     rule = safety_rule if safety_rule is not None else data.get("safety_rule")
     if rule is not None:
         scenarios = _with_safety_rule(scenarios, rule, source)

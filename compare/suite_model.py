@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from models import InputError, Scenario
 from models.estimators import DEFAULT_ESTIMATOR
+from models.limits import MAX_HORIZON, MAX_SEED, MAX_SEEDS
 from models.scenario import scenario_to_dict
 
 # scenario and planner labels are columns of runs.csv, table headings and parts of figure
@@ -193,3 +194,60 @@ def suite_from_resolved(data: dict, source: str) -> Suite:
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{source}: damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:80]}); "
                          "use a new --out, or restore the file") from None
+
+
+# ---------------------------------------------------------------- the rules of its values
+
+
+class SuiteError(InputError):
+    """A suite that cannot be run: ``suite <source>: <field>: <problem>``."""
+
+    def __init__(self, source: str, field: str, problem: str):
+        super().__init__(f"suite {source}: {field}: {problem}")
+
+
+def horizon_problem(h) -> str | None:
+    """Why ``h`` is not a planner's horizon (a whole number in [1, ``MAX_HORIZON``]), or None:
+    the one check of a suite's horizons and of ``simulate -o horizon=H``."""
+    if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+        return f"a horizon must be a whole number >= 1, got {h!r}"
+    if h > MAX_HORIZON:
+        return f"a horizon must be at most {MAX_HORIZON}, got {h:,}"
+    return None
+
+
+def seed_list(value) -> tuple:
+    """``"0:50"`` (a half-open range), ``"7"``, ``"1,3,5"``, a list of whole numbers or one
+    whole number -> the seeds, checked: ``ValueError`` saying what is wrong.  The one reading
+    of seeds, for ``--seeds`` and a suite's ``seeds`` alike: at most ``MAX_SEEDS`` of them,
+    each in [0, ``MAX_SEED``], none twice (a range is sized before it is built)."""
+    if isinstance(value, str):
+        seeds = _seed_text(value)
+    elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        seeds = list(value)
+    elif isinstance(value, int) and not isinstance(value, bool):
+        seeds = [value]
+    else:
+        raise ValueError(f"must be \"lo:hi\" or a list of whole numbers, got {value!r}")
+    if not seeds:
+        raise ValueError(f"{value!r} is an empty seed range")
+    if len(seeds) > MAX_SEEDS:
+        raise ValueError(f"{len(seeds):,} seeds; at most {MAX_SEEDS:,}")
+    if min(seeds) < 0 or max(seeds) > MAX_SEED:
+        raise ValueError(f"seeds must be >= 0 and <= {MAX_SEED}, got {value!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is given twice in {value!r}")
+    return tuple(seeds)
+
+
+def _seed_text(text: str) -> list[int]:
+    """The seeds ``"0:50"``, ``"7"`` or ``"1,3,5"`` say; a range is sized before it is built."""
+    try:
+        if ":" not in text:
+            return [int(v) for v in text.split(",")]
+        lo, hi = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise ValueError(f"cannot read {text!r} (use 0:50, 7 or 1,3,5)") from None
+    if hi - lo > MAX_SEEDS:
+        raise ValueError(f"{text!r} holds {hi - lo:,} seeds; at most {MAX_SEEDS:,}")
+    return list(range(lo, hi))

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from compare.run import executors
+from compare.run import cluster, executors
 from compare.cli import main
 
 TESTS = Path(__file__).parent
@@ -93,7 +93,7 @@ def test_workers_never_outlive_their_driver(how, jobs, tmp_path):
 
 @pytest.fixture
 def short_timeout(monkeypatch):
-    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 1.0)
 
 
 def free_port() -> int:

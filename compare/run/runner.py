@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from tqdm import tqdm
 
-from . import executors, taskcost
+from . import cluster, executors, taskcost
 from .assembly import ResultsWriter
 from ..store import Store, package_versions
 from ..suite_model import Suite
@@ -35,7 +35,7 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
     store = Store(out)
     start = time.perf_counter()
     with ExitStack() as stack:  # connect to a cluster before anything is written
-        client = stack.enter_context(executors.dask_client(scheduler, jobs)) if scheduler else None
+        client = stack.enter_context(cluster.dask_client(scheduler, jobs)) if scheduler else None
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
@@ -60,7 +60,7 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Ru
         batches = executors.batches(todo, batch, workers, scenarios, cut, suite.baseline)
         tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)
         if client is not None:
-            outcomes = executors.run_dask(tasks, client)
+            outcomes = cluster.run_dask(tasks, client)
         elif workers > 1 and len(batches) > 1:
             outcomes = executors.run_processes(tasks, min(workers, len(batches)))
         else:
