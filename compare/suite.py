@@ -202,6 +202,25 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
     if noise_scale_problem(noise_scale):
         raise SuiteError(source, "noise_scale", noise_scale_problem(noise_scale))
 
+    scenarios = _suite_scenarios(data, source, base, safety_rule)
+    entries = _suite_planners(data, source, planners, horizons)
+
+    estimators = _estimator_entries(data.get("estimators", [DEFAULT_ESTIMATOR]), scenarios, source)
+    _check_work(scenarios, entries, len(suite_seeds) * len(estimators), suite_steps, source)
+
+    labels = [p.label for p in entries]
+    baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
+    if baseline not in labels:
+        hint = " (keep it in --planners)" if planners is not None else ""
+        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners "
+                         f"({', '.join(labels)}){hint}")
+    return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
+                 suite_steps, horizons, baseline, divergence, float(noise_scale), estimators)
+
+
+def _suite_scenarios(data: dict, source: str, base, safety_rule) -> tuple:
+    """The suite's scenario entries: its ``scenarios`` and ``[[families]]``, under the
+    safety rule given (``--safety-rule``, else the file's own), labels checked."""
     scenario_list, family_list = data.get("scenarios", []), data.get("families", [])
     if not isinstance(scenario_list, list) or not isinstance(family_list, list) or not (
             scenario_list or family_list):
@@ -217,7 +236,11 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
         if not label_ok(e.label):
             raise SuiteError(source, "scenarios", f"scenario name {e.label!r:.80} must be {LABEL_RULE} "
                              "(give name = \"...\")")
+    return scenarios
 
+
+def _suite_planners(data: dict, source: str, planners, horizons: tuple) -> tuple:
+    """The suite's planner entries, restricted to ``planners`` (``--planners``) if given."""
     planner_list = data.get("planners")
     if not isinstance(planner_list, list) or not planner_list:
         raise SuiteError(source, "planners", "must be a non-empty list ([[planners]] tables)")
@@ -231,18 +254,7 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
         planner_list = [e for e, k in zip(planner_list, known) if wanted & k]
     entries = tuple(_planner_entry(e, i, source, horizons) for i, e in enumerate(planner_list))
     _unique([p.label for p in entries], source, "planners", "planner label")
-
-    estimators = _estimator_entries(data.get("estimators", [DEFAULT_ESTIMATOR]), scenarios, source)
-    _check_work(scenarios, entries, len(suite_seeds) * len(estimators), suite_steps, source)
-
-    labels = [p.label for p in entries]
-    baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
-    if baseline not in labels:
-        hint = " (keep it in --planners)" if planners is not None else ""
-        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners "
-                         f"({', '.join(labels)}){hint}")
-    return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
-                 suite_steps, horizons, baseline, divergence, float(noise_scale), estimators)
+    return entries
 
 
 def _estimator_entries(value, scenarios, source: str) -> tuple:

@@ -127,6 +127,14 @@ def bench_convex(counts=(1, 3), horizons=(1, 5, 10), models=("qp", "sdp"), itera
     print("times in ms: total median / p95 / max, then the medians of its parts; build and compile once, in s")
     print("model  it   N    H   median     p95     max   linearise   model.   solver   first   build  compile"
           "   fallback  inaccurate  accepted")
+    timing, requests_by_n = _convex_timing(counts, models, horizons, iterations, steps)
+    comparison = _convex_against_nlp(timing, requests_by_n, horizons, mse_horizon)
+    mse = _convex_closed_loop(seeds, mse_steps, mse_horizon, mse_planners)
+    return {"timing": timing, "comparison": comparison, "mse": mse}
+
+
+def _convex_timing(counts, models, horizons, iterations, steps: int) -> tuple:
+    """``bench_convex``'s timing table: (its rows, the replayed requests by N)."""
     timing, requests_by_n = [], {}
     for n in counts:
         scenario = bench_scenario(n)
@@ -155,7 +163,11 @@ def bench_convex(counts=(1, 3), horizons=(1, 5, 10), models=("qp", "sdp"), itera
                           f"   {row['solver_ms']:6.2f}  {row['first_ms']:6.2f}  {row['build_s']:6.2f}"
                           f"   {row['compile_s']:6.3f}   {row['fallbacks']:8d}  {row['inaccurate']:10d}"
                           f"  {row['accepted_fraction']:8.2f}")
+    return timing, requests_by_n
 
+
+def _convex_against_nlp(timing: list, requests_by_n: dict, horizons, mse_horizon: int) -> list:
+    """``bench_convex``'s comparison with the NLP (IPOPT) on the same requests, N = 3."""
     comparison = []
     if 3 in requests_by_n and mse_horizon in horizons:
         print(f"\nsame requests, N = 3, H = {mse_horizon}: convex (one iteration) against nlp (IPOPT)")
@@ -174,7 +186,11 @@ def bench_convex(counts=(1, 3), horizons=(1, 5, 10), models=("qp", "sdp"), itera
         for row in comparison:
             print(f"{row['planner']:18s} {row['median_ms']:11.2f}   {row['p95_ms']:8.2f}   {row['max_ms']:8.2f}"
                   f"   {row['fallbacks']:9d}   {row['median_ms'] / comparison[0]['median_ms']:14.2f}")
+    return comparison
 
+
+def _convex_closed_loop(seeds: int, mse_steps, mse_horizon: int, mse_planners) -> dict:
+    """``bench_convex``'s closed-loop MSE on paper-a over ``seeds`` seeds, and the paired differences."""
     mse = {}
     if seeds:
         scenario = load_scenario("paper-a")
@@ -200,4 +216,4 @@ def bench_convex(counts=(1, 3), horizons=(1, 5, 10), models=("qp", "sdp"), itera
                 cells = "   ".join(f"k={k}: {m:+9.2f} +- {s:7.2f}" for k, m, s in zip(
                     at, diff.mean(axis=0), diff.std(axis=0, ddof=1) / np.sqrt(len(diff))))
                 print(f"{label} minus {labels[-1]} (paired over seeds): {cells}")
-    return {"timing": timing, "comparison": comparison, "mse": mse}
+    return mse

@@ -84,18 +84,7 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     """
     if runs.empty:  # no run finished: the columns alone
         return pd.DataFrame(columns=METRIC_COLUMNS)
-    df = runs.reset_index(drop=True)  # a copy with a unique index (the cumulative sums align on it)
-    d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
-    df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
-    df["_vt"] = (df["min_clearance_m"] < d_min).astype(float)
-    df["_ve"] = (df["min_clearance_est_m"] < d_min).astype(float)
-    planned = df["status"].notna()
-    df["_fb"] = df["status"].isin(BAD_STATUSES).astype(float).where(planned)
-    df["_int"] = df["intervened"].astype(float)
-    df["_vio"] = df["violated"].astype(float)
-    df["_in"] = df["threats_inside"].astype(float)  # NaN where not recorded
-    df["_exposed"] = _cumulative_over_steps(df, "_in")
-    df["_ever"] = (df["_exposed"] > 0).astype(float).where(df["_exposed"].notna())
+    df = _with_run_flags(runs, d_min_m, divergence_m)
     g = _groupby(df, CELL)
     out = g.agg(
         n=("sq_err", "size"), mse=("sq_err", "mean"), _sd=("sq_err", "std"), median=("sq_err", "median"),
@@ -119,6 +108,25 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     out = out.merge(paired_difference(df, baseline, base_runs, by_horizon), on=CELL, how="left")
     out["diff_n"] = out["diff_n"].astype("Int64")  # a whole number, missing where nothing pairs
     return out[METRIC_COLUMNS]
+
+
+def _with_run_flags(runs: pd.DataFrame, d_min_m: dict, divergence_m: float) -> pd.DataFrame:
+    """A copy of ``runs`` with a unique index (the cumulative sums align on it) and, per
+    row, the flags ``step_metrics`` averages: diverged, inside d_min (true, estimated),
+    a bad plan, interventions, breaches and the threat exposure so far."""
+    df = runs.reset_index(drop=True)
+    d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
+    df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
+    df["_vt"] = (df["min_clearance_m"] < d_min).astype(float)
+    df["_ve"] = (df["min_clearance_est_m"] < d_min).astype(float)
+    planned = df["status"].notna()
+    df["_fb"] = df["status"].isin(BAD_STATUSES).astype(float).where(planned)
+    df["_int"] = df["intervened"].astype(float)
+    df["_vio"] = df["violated"].astype(float)
+    df["_in"] = df["threats_inside"].astype(float)  # NaN where not recorded
+    df["_exposed"] = _cumulative_over_steps(df, "_in")
+    df["_ever"] = (df["_exposed"] > 0).astype(float).where(df["_exposed"].notna())
+    return df
 
 
 def _cumulative_over_steps(df: pd.DataFrame, column: str) -> pd.Series:

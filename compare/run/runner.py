@@ -39,6 +39,16 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
+def _executor(tasks, client, workers: int):
+    """The outcomes of ``tasks``: on the Dask ``client``, else on ``workers`` local
+    processes, else serially in one worker process."""
+    if client is not None:
+        return cluster.run_dask(tasks, client)
+    if workers > 1:
+        return executors.run_processes(tasks, workers)
+    return executors.run_serial(tasks)
+
+
 def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> RunCounts:
     try:
         store.open(suite.resolved(), package_versions())
@@ -59,16 +69,11 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Ru
         cut = model.task if model and workers > 1 else None
         batches = executors.batches(todo, batch, workers, scenarios, cut, suite.baseline)
         tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)
-        if client is not None:
-            outcomes = cluster.run_dask(tasks, client)
-        elif workers > 1 and len(batches) > 1:
-            outcomes = executors.run_processes(tasks, min(workers, len(batches)))
-        else:
-            outcomes = executors.run_serial(tasks)
-        assembly = ResultsWriter(suite, specs, store)
+        outcomes = _executor(tasks, client, min(workers, len(batches)))
+        writer = ResultsWriter(suite, specs, store)
         for spec in specs:
             if spec.key in skip:
-                assembly.add(spec.key, finished=spec.key in done)
+                writer.add(spec.key, finished=spec.key in done)
         written = new_failures = 0
         # the bar counts estimated seconds of work where there is a cost model (its ETA then holds
         # when H goes from 1 to 20), else runs
@@ -90,13 +95,13 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Ru
                 finished_runs += 1
                 bar.set_postfix_str(f"{finished_runs}/{len(specs)} runs", refresh=False)
                 bar.update(work[outcome.key])
-                assembly.add(outcome.key, finished=outcome.text is not None, text=outcome.text)
+                writer.add(outcome.key, finished=outcome.text is not None, text=outcome.text)
         finally:
             bar.close()
             if hasattr(outcomes, "close"):
                 outcomes.close()
-        failed_total = assembly.finish()
+        failed_total = writer.finish()
         return RunCounts(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
-                      time.perf_counter() - start)
+                         time.perf_counter() - start)
     finally:
         store.close()
