@@ -8,7 +8,7 @@ Layout of DIR::
     runs.csv          the tidy long table of every finished run, in the suite's order
                       (the run files' rows, byte for byte)
     failures.csv      the failed runs (may be empty)
-    metrics.csv       per (scenario, planner, horizon, step): ``compare.metrics.step_metrics``
+    metrics.csv       per (scenario, planner, horizon, step): ``compare.report.metrics.step_metrics``
 
 Each file is written through a temporary file and a rename, so a run is
 either in the store whole or not at all.  A run's file is named by a digest of

@@ -5,10 +5,10 @@ every figure as a base64 PNG ``data:`` URI, so it opens with no network and no
 other file.  At the top it says what produced it (suite.json: the suite, its
 seeds, steps, baseline, estimators and the package versions; the resolved suite
 itself in a ``<details>`` block), when, and how many of the suite's runs are
-finished.  Then, per scenario (and estimator): the tables of ``compare.tables``
+finished.  Then, per scenario (and estimator): the tables of ``compare.report.tables``
 (the MSE by horizon and of the planners without one, the details: bound ratio,
 divergence, clearance, fallbacks, threat exposure, plan times), the paired
-differences to the baseline, and the figures of ``compare.plots``; per family its
+differences to the baseline, and the figures of ``compare.report.plots``; per family its
 planners ranked over the geometries; the failed runs.
 
 The runs are read from the run files (``reading.read_results(live=True)``), each

@@ -60,7 +60,7 @@ def batches(specs, batch: int = BATCH, workers: int = 1, scenarios: dict | None 
     A batch is also cut to what ``lockstep_limit`` allows in memory (with ``scenarios``).
     A cell is cut further when the suite has too few cells to keep ``workers``
     workers busy to the end (fewer than two batches a worker): a longer batch
-    costs less a run.  With ``task_cost`` (seconds of a batch, ``compare.costs``),
+    costs less a run.  With ``task_cost`` (seconds of a batch, ``compare.run.taskcost``),
     a cell is also cut until no piece costs more than the suite's total over the
     workers, so that one long cell cannot hold a cluster up.  The batches come
     largest first (by ``task_cost``, else runs x steps x platforms), the cells of

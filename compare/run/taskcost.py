@@ -151,7 +151,7 @@ def recorded_from_store(store, done_specs, todo_specs) -> dict:
 
 class TaskCosts:
     """The cost model of a suite's runs (``cell_costs``): ``task(batch)`` is a batch's
-    seconds (for ``compare.executors.batches``), ``run(spec)`` one run's without the build."""
+    seconds (for ``compare.run.executors.batches``), ``run(spec)`` one run's without the build."""
 
     def __init__(self, suite, specs, batch_runs: int, recorded: dict | None = None):
         self.cells = cell_costs(suite, specs, recorded, batch_runs)
