@@ -313,18 +313,18 @@ def plan_time_figure(times, suite):
 
 
 def first_seed_run(suite, entry, planner, horizon):
-    """The suite's first seed of one planner (at ``horizon``) on scenario ``entry``,
-    simulated again under the suite's first estimator (a run is a pure function of its
-    spec, so this is the stored run)."""
+    """The suite's first seed of one planner (at ``horizon``) on scenario ``entry``, under
+    the suite's first estimator, simulated again from its ``RunSpec`` (a run is a pure
+    function of its spec, so this is the stored run)."""
     from planners import make_planner
 
     from ..simulate import simulate
 
-    options = dict(planner.options) if horizon is None else {**planner.options, "horizon": horizon}
-    estimator = suite.estimators[0]
-    run = simulate(entry.scenario, make_planner(planner.name, **options), seed=suite.seeds[0],
-                   steps=suite.steps_of(entry.label), noise_scale=suite.noise_scale,
-                   estimator=estimator.name, estimator_options=estimator.options)
+    wanted = (entry.label, planner.label, horizon, suite.estimators[0].label)
+    spec = next(s for s in suite.runs() if s.cell == wanted and s.seed == suite.seeds[0])
+    run = simulate(entry.scenario, make_planner(spec.planner_name, **dict(spec.options)), seed=spec.seed,
+                   steps=spec.steps, noise_scale=spec.noise_scale, estimator=spec.estimator_name,
+                   estimator_options=dict(spec.estimator_options))
     run.planner_name = series_label(planner.label, horizon)
     run.scenario_name = entry.label
     return run
