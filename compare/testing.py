@@ -11,6 +11,10 @@
 (re-exported here); the checks below run the closed loop (``compare.simulate``), so
 they live on this side of the import arrow (``compare`` imports ``planners``, never
 the reverse).  Any failure raises ``AssertionError`` with what went wrong.
+
+``replayed_requests(name, scenario, steps)`` gives the requests of one closed-loop
+run (``RequestRecorder`` keeps them), for a test or a benchmark to replay;
+``bench_scenario(N)`` is paper-a with N platforms on an arc.
 """
 
 from __future__ import annotations
