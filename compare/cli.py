@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -17,9 +16,8 @@ from models.safety import SAFETY_RULES
 from models.tomlfile import TomlError, parse_toml
 from planners import make_planner, planner_class, planner_names
 
-from .executors import BATCH
 from .results import WriteError, check_output, runs_csv_text, write_output
-from .simulate import RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
+from .simulate import BATCH, RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
 from .store import create_folder, refuse_suite_folder
 from .suite import horizon_problem, seed_list
 
@@ -119,7 +117,7 @@ def cmd_simulate(args) -> int:
             runs.extend(results)
             bar.update(len(chunk))
     if out is not None:
-        from . import plots
+        from .report import plots
 
         write_output(out / "runs.csv", runs_csv_text(runs, options.get("horizon"), args.estimator))
         write_output(out / "trajectory.png", plots.trajectory_png(runs[0], scenario))
@@ -156,20 +154,20 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+def _print_options(options_class) -> None:
+    """The options of a planner or estimator with their defaults, then what each means."""
+    from models.options import option_defaults, option_docs
+
+    opts = ", ".join(f"{name}={default}" for name, default in option_defaults(options_class).items())
+    print(f"{'':10s} options: {opts or 'none'}")
+    for option, doc in option_docs(options_class).items():
+        print(f"{'':12s} {option}: {doc}")
+
+
 def cmd_planners(args) -> int:
     """Each planner: name, provider, one-line description, then its options and defaults.
     A plugin that cannot be loaded is one line saying why; the others are listed."""
-    import dataclasses
-
-    from planners.base import option_docs
     from planners.registry import planner_source
-
-    def default(f):
-        if f.default is not dataclasses.MISSING:
-            return repr(f.default)
-        if f.default_factory is not dataclasses.MISSING:
-            return repr(f.default_factory())
-        return "(required)"
 
     for name in planner_names():
         source = planner_source(name)
@@ -180,22 +178,28 @@ def cmd_planners(args) -> int:
             continue
         description = (cls.description or (cls.__doc__ or "").strip()).splitlines()
         print(f"{name:10s} [{source}] {description[0] if description else ''}")
-        opts = ", ".join(f"{f.name}={default(f)}" for f in dataclasses.fields(cls.Options))
-        print(f"{'':10s} options: {opts or 'none'}")
-        for option, doc in option_docs(cls.Options).items():
-            print(f"{'':12s} {option}: {doc}")
+        _print_options(cls.Options)
+    return 0
+
+
+def cmd_estimators(args) -> int:
+    """Each estimator (``simulate --estimator``, a suite's ``estimators``): name,
+    one-line description, then its options and defaults."""
+    for name, cls in ESTIMATORS.items():
+        print(f"{name:10s} {cls.description}{'  (the default)' if name == DEFAULT_ESTIMATOR else ''}")
+        _print_options(cls.Options)
     return 0
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_nlp, bench_planner
+    from .bench.planners import bench_nlp, bench_planner
 
     default = "1,3" if args.planner in ("nlp", "convex", "frameworks") else "1,3,10"
     counts = _parse_list(args.platforms or default, "--platforms", int)
     if any(n < 1 or n > MAX_PLATFORMS for n in counts):
         raise InputError(f"--platforms: each count must be in [1, {MAX_PLATFORMS}], got {args.platforms!r}")
     if args.planner == "frameworks":
-        from .frameworks import FILES, bench_frameworks
+        from .bench.frameworks import FILES, bench_frameworks
 
         horizons = _parse_list(args.horizons or "1,5,10,20", "--horizons", int)
         _check_bench_frameworks(args, horizons)
@@ -213,7 +217,7 @@ def cmd_bench(args) -> int:
     elif args.planner == "nlp":
         bench_nlp(counts=counts)
     elif args.planner == "convex":
-        from .bench import bench_convex
+        from .bench.planners import bench_convex
 
         bench_convex(counts=counts)
     else:
@@ -249,7 +253,7 @@ def _parse_list(text: str | None, flag: str, convert=str) -> list | None:
 
 
 def cmd_run(args) -> int:
-    from .runner import run_suite
+    from .run.runner import run_suite
     from .store import FolderBusy, create_folder
     from .suite import load_suite
 
@@ -266,7 +270,10 @@ def cmd_run(args) -> int:
                        seeds=args.seeds, steps=args.steps,
                        safety_rule=args.safety_rule)  # every check before DIR is touched
     if args.dry_run:
-        return _dry_run(suite, args)
+        from .run.taskcost import dry_run
+
+        print(*dry_run(suite, args.workers or args.jobs, args.batch, args.out), sep="\n")
+        return 0
     if args.scheduler is not None:
         try:
             import distributed  # noqa: F401
@@ -274,7 +281,7 @@ def cmd_run(args) -> int:
             raise InputError("--scheduler needs Dask: pip install 'aoa-pathopt[dask]'") from None
     out, created = create_folder(args.out)  # race-free: of two runs on a new folder one made it
     try:
-        report = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
+        counts = run_suite(suite, out, jobs=args.jobs, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, batch=args.batch)
     except BaseException as exc:
         if isinstance(exc, FolderBusy):  # the folder and its lock are the other run's
@@ -291,81 +298,28 @@ def cmd_run(args) -> int:
                   "kept: run the same command again to resume", file=sys.stderr)
             return 1
         raise
-    print(f"{suite.name}: {report.total} runs ({report.written} new, {report.skipped} already in {out}, "
-          f"{report.failed_total} failed) in {report.seconds:.1f} s; wrote {out / 'runs.csv'}, "
+    print(f"{suite.name}: {counts.total} runs ({counts.written} new, {counts.skipped} already in {out}, "
+          f"{counts.failed_total} failed) in {counts.seconds:.1f} s; wrote {out / 'runs.csv'}, "
           f"{out / 'metrics.csv'}")
-    if report.failed_total:
-        print(f"aoa-compare: {report.failed_total} runs failed: see {out / 'failures.csv'}", file=sys.stderr)
+    if counts.failed_total:
+        print(f"aoa-compare: {counts.failed_total} runs failed: see {out / 'failures.csv'}", file=sys.stderr)
         return 1
     return 0
 
 
-def _dry_run(suite, args) -> int:
-    """What ``run`` would do, from the cost model (``compare.costs``), without running:
-    runs, tasks, estimated CPU time and the projected wall time on the workers."""
-    from . import costs, executors
-
-    workers = args.workers or args.jobs
-    specs = suite.runs()
-    capped = ""
-    if workers > len(specs):  # no cut makes more tasks than runs: more workers would idle
-        capped = f" (--workers {workers:,} capped at {len(specs):,}, the most tasks this suite can be cut into)"
-        workers = len(specs)
-    recorded = {}
-    if args.out is not None and (Path(args.out) / "suite.json").is_file():  # a store: time from its runs
-        from .store import Store, read_manifest
-
-        read_manifest(args.out)  # one line if it is damaged or of another format
-        store = Store(args.out)
-        done = [s for s in specs if _sound_run_file(store, s)]  # damaged ones left out
-        recorded = costs.recorded_from_store(store, done, specs)
-    scenarios = {e.label: e.scenario for e in suite.scenarios}
-    start = time.perf_counter()
-    model = costs.TaskCosts(suite, specs, min(args.batch, len(suite.seeds)), recorded)
-    probe_s = time.perf_counter() - start
-    cut = model.task if workers > 1 else None  # as run cuts them
-    batches = executors.batches(specs, args.batch, workers, scenarios, cut, suite.baseline)
-    tasks = [model.task(b) for b in batches]
-    total = sum(tasks)
-    cells = model.cells
-    measured = sum(c.measured for c in cells.values())
-    source = f"{measured} timed from the runs in {args.out}, " if measured else ""
-    print(f"{suite.name}: {len(specs)} runs in {len(tasks)} tasks; estimated CPU {total:.1f} s "
-          f"({len(cells)} cells: {source}{len(cells) - measured} probed, in {probe_s:.1f} s)")
-    startup = costs.probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
-    print(f"projected wall on {workers} workers: {startup + costs.project(tasks, workers):.1f} s "
-          f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
-          f"CPU / workers {total / workers:.1f} s){capped}")
-    return 0
-
-
-def _sound_run_file(store, spec) -> bool:
-    """Whether the store's file of run ``spec`` is a sound one (a damaged one is left out)."""
-    from .store import StoreFileError, read_store_file, run_file_bytes, run_text_problem
-
-    try:
-        return run_text_problem(read_store_file(store.run_path(spec.key), run_file_bytes(spec)), spec) is None
-    except StoreFileError:
-        return False
-
-
 def cmd_table(args) -> int:
-    from . import family_tables
-    from .reading import read_results
-    from .tables import FORMATS, build_tables, choose_steps, csv_table, estimator_tables
+    from .report import family_tables
+    from .report.reading import read_results
+    from .report.render import FORMATS
+    from .report.tables import build_tables, csv_table, estimator_tables
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
     families = family_tables.families_of(results.suite)
     if args.families and not families:
         raise InputError(f"--families: the suite of {args.dir} has no [[families]]")
-    if args.families and args.format not in ("md", "csv"):
-        raise InputError("--families: family tables come as --format md or csv")
     if args.last and steps is not None:
         raise InputError("--last: give --steps or --last, not both")
-    if args.format in ("latex", "html") and all(e.family is not None for e in results.suite.scenarios):
-        raise InputError(f"--format {args.format}: every scenario of {args.dir} is a family's geometry, and family "
-                         "tables come as --format md or --families --format csv")
     if args.format == "csv":  # one tidy table, every estimator in it
         text = csv_table(results, steps, args.metric, last=args.last)  # checks the metric and the steps
     else:
@@ -373,19 +327,14 @@ def cmd_table(args) -> int:
         text = FORMATS[args.format](build(results, steps, args.metric, last=args.last), args.metric)
     if not args.families:
         print(text, end="")
-    if families and (args.families or args.format == "md"):
-        runs = results.runs
-        members = runs["scenario"].isin([label for labels in families.values() for label in labels])
-        fm = family_tables.family_metrics(results, [int(runs["step"][members].max())] if args.last
-                                          else choose_steps(runs, steps))
-        print(family_tables.format_csv(fm) if args.format == "csv"
-              else family_tables.format_markdown(fm, results.suite), end="")
+    if families and (args.families or args.format != "csv"):
+        print(family_tables.family_table_text(results, steps, args.last, args.format), end="")
     return 0
 
 
 def cmd_plot(args) -> int:
-    from .plots import suite_figures
-    from .reading import read_results
+    from .report.plots import suite_figures
+    from .report.reading import read_results
 
     results = read_results(args.dir)
     results.trust_planners = args.trust_planners
@@ -396,7 +345,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import write_report
+    from .report.page import write_report
 
     path, results = write_report(args.dir, out=args.out, steps=_parse_list(args.steps, "--steps", int),
                                  trajectories=not args.no_trajectories, trust_planners=args.trust_planners)
@@ -406,7 +355,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import FIGURES, reproduce
+    from .report.reproduce import FIGURES, reproduce
 
     check_steps(args.steps)
     seeds = parse_seeds(args.seeds)
@@ -454,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
     sub.add_parser("scenarios", help="list the shipped scenarios").set_defaults(func=cmd_scenarios)
     sub.add_parser("planners", help="list the registered planners").set_defaults(func=cmd_planners)
+    sub.add_parser("estimators", help="list the estimators").set_defaults(func=cmd_estimators)
     bench = sub.add_parser("bench", help="time one planning step")
     bench.add_argument("planner", help="a registered planner name, or 'frameworks' (every horizon backend side by side)")
     bench.add_argument("--platforms", default=None, help="platform counts, comma-separated (default 1,3,10; nlp and convex 1,3)")
@@ -500,7 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--by-estimator", action="store_true",
                        help="a column per estimator, a row per planner (the suite's estimators side by side)")
     table.add_argument("--families", action="store_true",
-                       help="only the tables over each family's geometries (md or csv; md shows them anyway)")
+                       help="only the tables over each family's geometries (md, latex and html show them anyway)")
     table.set_defaults(func=cmd_table)
     plot = sub.add_parser("plot", help="figures of a results folder (into DIR/figures)")
     plot.add_argument("dir", help="a folder written by aoa-compare run")

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models import Belief, CostModel
+from models import CostModel
 from models.estimators import DEFAULT_ESTIMATOR, make_estimator
 from models.limits import MAX_NOISE_SCALE, MAX_STEPS, count_problem
 from models.bearings import bearing_variance, bearings
@@ -16,7 +16,7 @@ from models.bounds import geometry_bound, posterior_crlb
 from models.motion import propagate, sample_process_noise, truth_transitions
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
-from planners import FAILED, STATUSES, PlanRequest
+from planners import FAILED, STATUSES, plan_request
 
 
 @dataclass(eq=False)
@@ -132,6 +132,7 @@ def _measure(scenario, target_xy, positions, normals, noise_scale):
     return bearings(target_xy, positions) + noise_scale * (normals * np.sqrt(r_var))
 
 
+BATCH = 50  # runs of a cell simulated together in lockstep, at most (the results do not depend on it)
 LOCKSTEP_BYTES = 256 * 2**20  # the arrays of one lockstep batch, at most (see lockstep_limit)
 
 
@@ -237,7 +238,7 @@ class PlanError(TypeError):
     """A planner returned a plan the loop cannot record (its status or objective)."""
 
 
-def _said(plan) -> tuple:
+def _checked_plan(plan) -> tuple:
     """What ``plan`` says besides its headings, checked: ``(status, objective, diagnostics)``
     with a status of the vocabulary and the objective a float (NaN for none).  Raises
     ``PlanError`` otherwise, inside the planner's own guard, so only its run fails."""
@@ -255,7 +256,7 @@ def _said(plan) -> tuple:
     return status, objective, plan.diagnostics
 
 
-def _plan_all(k, planners, prior, posterior, positions, headings, scenario, costs, state, failures):
+def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state, failures):
     """Ask each live run's planner for its headings at step k; (S, N) wanted headings.
 
     Arrays handed to the planners are read-only views of the batch, and each
@@ -263,30 +264,27 @@ def _plan_all(k, planners, prior, posterior, positions, headings, scenario, cost
     change another run.  A plan whose headings are unusable (wrong shape, not
     finite, not numbers) keeps the previous headings, with status FAILED.  A
     planner that raises (``SystemExit`` included), returns something that is
-    not a plan, or a plan whose status or objective is not one (``_said``),
+    not a plan, or a plan whose status or objective is not one (``_checked_plan``),
     fails its run (recorded in ``failures``); the run's platforms then hold
     their headings and its results are dropped.
     """
     shape = headings.shape[1:]
-    clock, new = time.perf_counter, object.__new__
+    clock = time.perf_counter
     wanted = np.array(headings)
     unusable = []
-    views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, positions, headings, costs)
-    for i, (planner, x0, P0, x1, P1, p, h, cost) in enumerate(views):
+    prior, posterior, predicted = beliefs
+    views = zip(planners, prior.x, prior.P, posterior.x, posterior.P, predicted.x, predicted.P, positions, headings,
+                costs)
+    for i, (planner, x0, P0, x1, P1, x2, P2, p, h, cost) in enumerate(views):
         if i in failures:
             continue
-        # the frozen dataclasses filled as their __init__ would, without __post_init__'s checks and
-        # read-only copies: the views are read-only already (and the copies cost more than a greedy step)
-        before, after, request = new(Belief), new(Belief), new(PlanRequest)
-        before.__dict__.update(x=x0, P=P0)
-        after.__dict__.update(x=x1, P=P1)
-        request.__dict__.update(step=k, prior=before, posterior=after, positions_m=p, headings_rad=h,
-                                scenario=scenario, cost=cost)
+        # read-only views of the batch, taken as they are (copies would cost more than a greedy step)
+        request = plan_request(k, (x0, P0), (x1, P1), (x2, P2), p, h, scenario, cost)
         try:
             start = clock()
             plan = planner.plan(request)
             state.plan_time_s[i].append(clock() - start)
-            said = _said(plan)  # as they are now
+            said = _checked_plan(plan)  # as they are now
             answer = plan.headings_rad
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - the run fails (also if no Plan came back)
             failures[i] = RunFailure(state.seeds[i], exc, traceback.format_exc())
@@ -372,7 +370,8 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
             break
         belief_state = filt.predict(belief_state)
         predicted = filt.belief(belief_state)
-        wanted = _plan_all(k, planners, prior, posterior, positions, headings, scenario, costs, state, failures)
+        wanted = _plan_all(k, planners, (prior, posterior, predicted), positions, headings, scenario, costs, state,
+                           failures)
         safety = apply_safety(positions, headings, wanted, predicted.position, scenario)
         state.record_safety(k, safety)
         positions = _frozen(step_positions(positions, safety.headings, scenario.speed_mps, scenario.dt_s))

@@ -8,7 +8,7 @@ Layout of DIR::
     runs.csv          the tidy long table of every finished run, in the suite's order
                       (the run files' rows, byte for byte)
     failures.csv      the failed runs (may be empty)
-    metrics.csv       per (scenario, planner, horizon, step): ``compare.metrics.step_metrics``
+    metrics.csv       per (scenario, planner, horizon, step): ``compare.report.metrics.step_metrics``
 
 Each file is written through a temporary file and a rename, so a run is
 either in the store whole or not at all.  A run's file is named by a digest of
@@ -46,7 +46,7 @@ from models.estimators import DEFAULT_ESTIMATOR
 from models.limits import MAX_ROWS
 
 from .results import COLUMNS, HEADER, check_not_linked, check_output, write_atomic
-from .suite import FORMAT
+from .suite_model import FORMAT
 
 if TYPE_CHECKING:
     import pandas as pd

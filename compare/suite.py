@@ -36,8 +36,7 @@ A suite file (or the name of one shipped in ``compare/suites``)::
     threat_along = [0.3, 0.7]
     threat_across_km = [-2.0, 2.0]
 
-Each run is ``simulate(scenario, make_planner(name, **options, horizon=H), seed, steps)``,
-a pure function of its ``RunSpec``; nothing else decides its result.
+The suite it resolves into, and each run's ``RunSpec``, are ``compare.suite_model``'s.
 """
 
 from __future__ import annotations
@@ -45,417 +44,25 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
-
-from models import InputError, Scenario, ScenarioError, load_scenario, shipped_scenarios
-from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, estimator_problem, make_estimator
-from models.family import MAX_GEOMETRIES, family_from_dict
-from models.limits import MAX_HORIZON, MAX_ROWS, MAX_SEED, MAX_SEEDS, MAX_STEPS, count_problem
+from models import InputError
+from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from models.limits import MAX_ROWS, MAX_STEPS, count_problem
 from models.safety import SAFETY_RULES
-from models.scenario import UNIT_FIELDS, scenario_from_dict
 from models.tomlfile import TomlError, read_toml
 from planners import planner_class, planner_names
 
 from .simulate import noise_scale_problem
+from .suite_model import (LABEL_RULE, EstimatorEntry, PlannerEntry, Suite, SuiteError, horizon_problem, label_ok,
+                          seed_list)
+from .suite_scenarios import family_entries, scenario_entry
 
 SUITE_KEYS = {"name", "description", "seeds", "steps", "horizons", "baseline", "divergence_m",
               "divergence_km", "noise_scale", "safety_rule", "scenarios", "families", "planners",
               "estimators"}
 PLANNER_KEYS = {"name", "label", "options", "horizons"}
-FAMILY_KEYS = {"name", "base", "geometries"}  # and the ranges of models.family.RANGE_FIELDS
-# scenario and planner labels are columns of runs.csv, table headings and parts of figure
-# names; "__" joins them in a run's key and in figure names, so no label holds it
-LABEL = re.compile(r"(?!.*__)[A-Za-z0-9][A-Za-z0-9._-]*")
-MAX_LABEL = 64  # characters
-LABEL_RULE = (f"at most {MAX_LABEL} letters, digits, '.', '_' or '-', starting with a letter or digit, "
-              "without '__'")
-
-
-def label_ok(label) -> bool:
-    """Whether ``label`` may name a scenario or a planner of a suite (``LABEL_RULE``): the
-    whole string is checked, so a final newline or any other character is refused."""
-    return isinstance(label, str) and len(label) <= MAX_LABEL and LABEL.fullmatch(label) is not None
-
-
-# of the resolved suite kept in the store (2: run files named by a digest of their key;
-# 3: run files and runs.csv with the threat exposure columns)
-FORMAT = 3
-
-
-class SuiteError(InputError):
-    """A suite that cannot be run: ``suite <source>: <field>: <problem>``."""
-
-    def __init__(self, source: str, field: str, problem: str):
-        super().__init__(f"suite {source}: {field}: {problem}")
-
-
-@dataclass(frozen=True)
-class ScenarioEntry:
-    label: str  # the `scenario` column; the scenario's own name unless overridden
-    source: str  # where it came from (a shipped name or a file), for people only
-    scenario: Scenario
-    family: str | None = None  # the family it was drawn from, if any
-    geometry: int | None = None  # and its geometry seed
-
-    def resolved(self) -> dict:
-        out = {"label": self.label, "source": self.source, "scenario": scenario_to_dict(self.scenario)}
-        if self.family is not None:
-            out.update(family=self.family, geometry=self.geometry)
-        return out
-
-
-@dataclass(frozen=True)
-class PlannerEntry:
-    label: str  # the `planner` column
-    name: str  # a registered name or module:Class
-    options: dict  # without `horizon` unless the entry fixes it
-    horizons: tuple  # (None,) for a planner that takes no horizon
-    defaults: dict = dataclasses.field(default_factory=dict)  # every option as resolved, `horizon` aside
-
-    @property
-    def takes_horizon(self) -> bool:
-        return self.horizons != (None,)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One closed-loop run; its result depends on these fields and nothing else."""
-
-    scenario_label: str
-    planner_label: str
-    planner_name: str
-    options: tuple  # sorted (key, value) pairs, `horizon` included when the planner takes one
-    horizon: int | None
-    seed: int
-    steps: int
-    noise_scale: float
-    estimator_label: str = DEFAULT_ESTIMATOR  # the `estimator` column
-    estimator_name: str = DEFAULT_ESTIMATOR  # models.estimators name
-    estimator_options: tuple = ()  # sorted (key, value) pairs
-
-    @property
-    def key(self) -> str:
-        h = "-" if self.horizon is None else str(self.horizon)
-        return f"{self.scenario_label}__{self.planner_label}__H{h}__E{self.estimator_label}__s{self.seed}"
-
-
-@dataclass(frozen=True)
-class EstimatorEntry:
-    label: str  # the `estimator` column
-    name: str  # models.estimators name
-    options: dict
-
-
-@dataclass(frozen=True)
-class Suite:
-    name: str
-    description: str
-    source: str
-    scenarios: tuple  # of ScenarioEntry
-    planners: tuple  # of PlannerEntry
-    seeds: tuple
-    steps: int | None  # None: each scenario's own
-    horizons: tuple
-    baseline: str
-    divergence_m: float
-    noise_scale: float
-    estimators: tuple = (EstimatorEntry(DEFAULT_ESTIMATOR, DEFAULT_ESTIMATOR, {}),)
-
-    def scenario(self, label: str) -> Scenario:
-        return next(e.scenario for e in self.scenarios if e.label == label)
-
-    def planner(self, label: str) -> PlannerEntry:
-        return next(p for p in self.planners if p.label == label)
-
-    def steps_of(self, label: str) -> int:
-        return self.steps if self.steps is not None else self.scenario(label).steps
-
-    @property
-    def pairs_by_horizon(self) -> bool:
-        """Whether the baseline pairs horizon by horizon: it has several horizons in the
-        suite.  Decided by the suite, not by which runs finished: if every baseline run at
-        one horizon failed, that horizon's cells have no paired difference rather than one
-        against another horizon."""
-        return len(self.planner(self.baseline).horizons) > 1
-
-    @property
-    def d_min_m(self) -> dict:
-        """Scenario label -> its clearance radius d_min (m)."""
-        return {e.label: e.scenario.d_min_m for e in self.scenarios}
-
-    @property
-    def horizon_planners(self) -> list:
-        """The planners that take a horizon, in the suite's order."""
-        return [p for p in self.planners if p.takes_horizon]
-
-    @property
-    def reference_planners(self) -> list:
-        """The planners without a horizon: greedy first, the rest in the suite's order."""
-        return sorted((p for p in self.planners if not p.takes_horizon), key=lambda p: p.label != "greedy")
-
-    def runs(self) -> list[RunSpec]:
-        """Every run, in the suite's order: scenario, planner, horizon, estimator, seed."""
-        out = []
-        for s in self.scenarios:
-            for p in self.planners:
-                for h in p.horizons:
-                    options = dict(p.options) if h is None else {**p.options, "horizon": h}
-                    for e in self.estimators:
-                        out += [RunSpec(s.label, p.label, p.name, tuple(sorted(options.items())), h, seed,
-                                        self.steps_of(s.label), self.noise_scale, e.label, e.name,
-                                        tuple(sorted(e.options.items())))
-                                for seed in self.seeds]
-        return out
-
-    def resolved(self) -> dict:
-        """The suite as plain data (JSON): everything a run depends on, scenarios in SI."""
-        return {
-            "format": FORMAT, "name": self.name, "description": self.description,
-            "seeds": list(self.seeds), "steps": self.steps, "horizons": list(self.horizons),
-            "baseline": self.baseline, "divergence_m": self.divergence_m, "noise_scale": self.noise_scale,
-            "scenarios": [e.resolved() for e in self.scenarios],
-            "estimators": [{"label": e.label, "name": e.name, "options": e.options} for e in self.estimators],
-            "planners": [{"label": p.label, "name": p.name, "options": p.options,
-                          "horizons": list(p.horizons), "resolved_options": p.defaults} for p in self.planners],
-        }
-
-
-def suite_from_resolved(data: dict, source: str) -> Suite:
-    """The typed suite of a resolved one (``Suite.resolved()``, the ``suite`` of a store's
-    suite.json, as ``store.read_manifest`` checked it): its ``runs()`` are the store's runs
-    and its ``resolved()`` is ``data`` again.  A field of another shape is an
-    ``InputError`` of one line naming ``source``; every value gets the checks ``load_suite``
-    gives it (``resolved_problem``), so a store read back is never trusted more than a
-    suite file."""
-    problem = resolved_problem(data)
-    if problem:
-        raise InputError(f"{source}: damaged: {problem[0]}: {problem[1]}; use a new --out, or restore the file")
-    try:
-        scenarios = tuple(ScenarioEntry(e["label"], e.get("source", ""), Scenario(**e["scenario"]),
-                                        e.get("family"), e.get("geometry")) for e in data["scenarios"])
-        planners = tuple(PlannerEntry(p["label"], p["name"], dict(p["options"]), tuple(p["horizons"]),
-                                      dict(p.get("resolved_options", {}))) for p in data["planners"])
-        estimators = tuple(EstimatorEntry(e["label"], e["name"], dict(e["options"]))
-                           for e in data.get("estimators", [{"label": DEFAULT_ESTIMATOR, "name": DEFAULT_ESTIMATOR,
-                                                             "options": {}}]))
-        if data["baseline"] not in [p.label for p in planners]:
-            raise ValueError(f"baseline {data['baseline']!r} is none of the planners")
-        return Suite(data["name"], data.get("description", ""), source, scenarios, planners, tuple(data["seeds"]),
-                     data["steps"], tuple(data["horizons"]), data["baseline"], float(data["divergence_m"]),
-                     float(data["noise_scale"]), estimators)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{source}: damaged ({type(exc).__name__}: {str(exc).splitlines()[0][:80]}); "
-                         "use a new --out, or restore the file") from None
-
-
-# a planner named by its module and class, as planners.registry reads it (never imported here)
-MODULE_CLASS = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*:[A-Za-z_][A-Za-z0-9_.]*")
-
-
-def resolved_problem(data: dict) -> tuple[str, str] | None:
-    """``(field, problem)`` of the first value of a resolved suite (a store's suite.json)
-    that ``load_suite`` would refuse, or None: labels (``LABEL_RULE``, none twice), seeds,
-    steps and horizons within ``models.limits``, the divergence threshold and noise scale,
-    planners that are registered or ``module:Class`` (checked by name, not imported),
-    estimators and their options (``models.estimators.estimator_problem``), the baseline,
-    and the rows of runs.csv within ``MAX_ROWS``."""
-    try:
-        seed_list(data.get("seeds"))
-    except ValueError as exc:
-        return "seeds", str(exc)
-    steps = data.get("steps")
-    if steps is not None and count_problem(steps, MAX_STEPS):
-        return "steps", count_problem(steps, MAX_STEPS)
-    problem = _horizons_problem(data.get("horizons"), allow_none=False)
-    if problem:
-        return "horizons", problem
-    divergence = data.get("divergence_m")
-    if isinstance(divergence, bool) or not isinstance(divergence, (int, float)) or not (
-            math.isfinite(divergence) and divergence > 0):
-        return "divergence_m", f"must be a positive number, got {divergence!r:.40}"
-    if noise_scale_problem(data.get("noise_scale")):
-        return "noise_scale", noise_scale_problem(data.get("noise_scale"))
-    groups = (("scenarios", data.get("scenarios")), ("planners", data.get("planners")),
-              ("estimators", data.get("estimators", [{"label": DEFAULT_ESTIMATOR, "name": DEFAULT_ESTIMATOR,
-                                                      "options": {}}])))
-    for group, entries in groups:
-        if not isinstance(entries, list) or not entries:
-            return group, "must be a non-empty list"
-        seen = set()
-        for i, entry in enumerate(entries):
-            where = f"{group}[{i}]"
-            label = entry.get("label") if isinstance(entry, dict) else None
-            if not label_ok(label):
-                return f"{where}.label", f"must be {LABEL_RULE}, got {label!r:.80}"
-            if label in seen:
-                return f"{where}.label", f"{label!r} appears twice"
-            seen.add(label)
-            problem = _entry_problem(group, entry)
-            if problem:
-                return f"{where}.{problem[0]}", problem[1]
-    labels = [p["label"] for p in data["planners"]]
-    if data.get("baseline") not in labels:
-        return "baseline", f"{data.get('baseline')!r:.80} is none of the planners ({', '.join(labels)})"
-    runs_per_cell = len(data["seeds"]) * len(groups[2][1])
-    rows = runs_per_cell * sum(len(p["horizons"]) for p in data["planners"]) * sum(
-        (steps or e["scenario"].get("steps", 0)) + 1 for e in data["scenarios"])
-    if rows > MAX_ROWS:
-        return "seeds", f"runs.csv would have {rows:,} rows; at most {MAX_ROWS:,}"
-    return None
-
-
-def _entry_problem(group: str, entry: dict) -> tuple[str, str] | None:
-    """``(field, problem)`` of a scenario, planner or estimator entry of a resolved suite."""
-    if group == "scenarios":
-        family, geometry = entry.get("family"), entry.get("geometry")
-        if family is not None and not label_ok(family):
-            return "family", f"must be {LABEL_RULE}, got {family!r:.80}"
-        if geometry is not None and (isinstance(geometry, bool) or not isinstance(geometry, int)):
-            return "geometry", f"must be a whole number, got {geometry!r:.40}"
-        steps = entry.get("scenario", {}).get("steps") if isinstance(entry.get("scenario"), dict) else None
-        if count_problem(steps, MAX_STEPS):
-            return "scenario.steps", count_problem(steps, MAX_STEPS)
-        return None
-    if group == "planners":
-        name = entry.get("name")
-        if not isinstance(name, str) or not (name in planner_names() or MODULE_CLASS.fullmatch(name)):
-            return "name", f"planner {name!r:.80} is not registered here and not module:Class"
-        if not isinstance(entry.get("options"), dict):
-            return "options", f"must be a table, got {entry.get('options')!r:.80}"
-        problem = _horizons_problem(entry.get("horizons"), allow_none=True)
-        return ("horizons", problem) if problem else None
-    problem = estimator_problem(entry.get("name"), entry.get("options"))
-    return ("name" if "unknown estimator" in (problem or "") else "options", problem) if problem else None
-
-
-def _horizons_problem(horizons, allow_none: bool) -> str | None:
-    """Why ``horizons`` is not a list of distinct horizons (or, with ``allow_none``, ``[None]``
-    of a planner without one), or None."""
-    if allow_none and horizons == [None]:
-        return None
-    if not isinstance(horizons, list) or (allow_none and not horizons):
-        return f"must be a list of horizons, got {horizons!r:.80}"
-    for h in horizons:
-        if horizon_problem(h):
-            return horizon_problem(h)
-    if len(set(horizons)) != len(horizons):
-        return f"a horizon is given twice in {horizons!r:.80}"
-    return None
-
-
-# ---------------------------------------------------------------- scenarios as data
-
-
-def scenario_to_dict(s: Scenario) -> dict:
-    """A scenario's fields in SI as plain data; ``Scenario(**d)`` rebuilds it exactly."""
-    out = {}
-    for f in dataclasses.fields(Scenario):
-        v = getattr(s, f.name)
-        if f.name == "threats":
-            v = [{"center_m": t.center_m.tolist(), "kappa_m2": t.kappa_m2} for t in v]
-        elif isinstance(v, np.ndarray):
-            v = v.tolist()
-        out[f.name] = v
-    return out
-
-
-def _raw_scenario_table(ref: str, base: Path | None) -> tuple[dict, str]:
-    """The TOML table of a scenario file or shipped name, and where it came from."""
-    path = _relative(ref, base)
-    if path.is_file():
-        return read_toml(path), str(path)
-    shipped = resources.files("models") / "scenarios" / f"{ref}.toml"
-    if shipped.is_file():
-        return read_toml(shipped), f"{ref} (shipped)"
-    raise ScenarioError("scenario", f"not a file and not a shipped scenario "
-                        f"(shipped: {', '.join(shipped_scenarios())})", source=ref)
-
-
-def _canonical(key: str) -> str:
-    """The Scenario field a file key sets (``d_min_km`` -> ``d_min_m``)."""
-    for canon, (base, _dim) in UNIT_FIELDS.items():
-        if key == canon or key.startswith(base + "_"):
-            return canon
-    return key
-
-
-def _relative(ref: str, base: Path | None) -> Path:
-    path = Path(ref)
-    if not path.is_absolute() and base is not None and (base / path).is_file():
-        return base / path
-    return path
-
-
-def _scenario_entry(entry, i: int, source: str, base: Path | None) -> ScenarioEntry:
-    where = f"scenarios[{i}]"
-    if isinstance(entry, str):
-        try:
-            path = _relative(entry, base)
-            scenario = load_scenario(path if path.is_file() else entry)
-        except InputError as exc:
-            raise SuiteError(source, where, str(exc)) from None
-        return ScenarioEntry(scenario.name, str(path) if path.is_file() else f"{entry} (shipped)", scenario)
-    if not isinstance(entry, dict):
-        raise SuiteError(source, where, f"must be a scenario name, a file, or a table with base = ..., got {entry!r}")
-    table = dict(entry)
-    ref = table.pop("base", None)
-    label = table.pop("name", None)
-    if not isinstance(ref, str):
-        raise SuiteError(source, where, "a scenario table needs base = \"<shipped name or file>\"")
-    if table and not isinstance(label, str):
-        raise SuiteError(source, where, f"a scenario with overrides needs its own name = \"...\" (base {ref!r})")
-    try:
-        raw, origin = _raw_scenario_table(ref, base)
-        overridden = {_canonical(k) for k in table}
-        merged = {k: v for k, v in raw.items() if _canonical(k) not in overridden}
-        merged.update(table)
-        merged["name"] = label or raw.get("name", Path(ref).stem)
-        scenario = scenario_from_dict(merged, default_name=Path(ref).stem)
-    except InputError as exc:
-        raise SuiteError(source, f"{where} ({label or ref})", str(exc)) from None
-    except TomlError as exc:
-        raise SuiteError(source, f"{where} ({ref})", str(exc)) from None
-    changed = ", ".join(f"{k} = {v!r}" for k, v in table.items())
-    return ScenarioEntry(scenario.name, f"{origin} with {changed}" if changed else origin, scenario)
-
-
-def _family_entries(table, i: int, source: str, base: Path | None) -> list:
-    """The scenarios of one ``[[families]]`` table, one per geometry seed."""
-    where = f"families[{i}]"
-    if not isinstance(table, dict):
-        raise SuiteError(source, where, f"must be a table with name, base, geometries and ranges, got {table!r}")
-    name, ref, geometries = table.get("name"), table.get("base"), table.get("geometries")
-    if not label_ok(name):
-        raise SuiteError(source, f"{where}.name", f"must be {LABEL_RULE}, got {name!r:.80}")
-    where = f"{where} ({name})"
-    if not isinstance(ref, str):
-        raise SuiteError(source, f"{where}.base", "needs base = \"<shipped scenario or file>\"")
-    seeds = _geometry_seeds(geometries, source, f"{where}.geometries")
-    try:
-        path = _relative(ref, base)
-        family = family_from_dict({k: v for k, v in table.items() if k not in FAMILY_KEYS},
-                                  load_scenario(path if path.is_file() else ref))
-        drawn = [(g, family.draw(g, f"{name}-g{g}")) for g in seeds]
-    except InputError as exc:
-        raise SuiteError(source, where, str(exc)) from None
-    origin = f"family {name} (base {ref})"
-    return [ScenarioEntry(s.name, f"{origin}, geometry {g}", s, name, g) for g, s in drawn]
-
-
-def _geometry_seeds(value, source: str, field: str) -> tuple:
-    """A family's geometry seeds, read as a suite's seeds are (``seed_list``)."""
-    try:
-        seeds = seed_list(value)
-    except ValueError as exc:
-        raise SuiteError(source, field, str(exc)) from None
-    if len(seeds) > MAX_GEOMETRIES:
-        raise SuiteError(source, field, f"at most {MAX_GEOMETRIES} geometries, got {len(seeds)}")
-    return seeds
 
 
 # ---------------------------------------------------------------- planners
@@ -529,59 +136,12 @@ def _horizon_list(horizons, source: str, field: str) -> tuple:
     return tuple(horizons)
 
 
-def horizon_problem(h) -> str | None:
-    """Why ``h`` is not a planner's horizon (a whole number in [1, ``MAX_HORIZON``]), or None:
-    the one check of a suite's horizons and of ``simulate -o horizon=H``."""
-    if isinstance(h, bool) or not isinstance(h, int) or h < 1:
-        return f"a horizon must be a whole number >= 1, got {h!r}"
-    if h > MAX_HORIZON:
-        return f"a horizon must be at most {MAX_HORIZON}, got {h:,}"
-    return None
-
-
 def _check_horizon(h, source: str, field: str) -> None:
     if horizon_problem(h):
         raise SuiteError(source, field, horizon_problem(h))
 
 
 # ---------------------------------------------------------------- the suite
-
-
-def seed_list(value) -> tuple:
-    """``"0:50"`` (a half-open range), ``"7"``, ``"1,3,5"``, a list of whole numbers or one
-    whole number -> the seeds, checked: ``ValueError`` saying what is wrong.  The one reading
-    of seeds, for ``--seeds`` and a suite's ``seeds`` alike: at most ``MAX_SEEDS`` of them,
-    each in [0, ``MAX_SEED``], none twice (a range is sized before it is built)."""
-    if isinstance(value, str):
-        seeds = _seed_text(value)
-    elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        seeds = list(value)
-    elif isinstance(value, int) and not isinstance(value, bool):
-        seeds = [value]
-    else:
-        raise ValueError(f"must be \"lo:hi\" or a list of whole numbers, got {value!r}")
-    if not seeds:
-        raise ValueError(f"{value!r} is an empty seed range")
-    if len(seeds) > MAX_SEEDS:
-        raise ValueError(f"{len(seeds):,} seeds; at most {MAX_SEEDS:,}")
-    if min(seeds) < 0 or max(seeds) > MAX_SEED:
-        raise ValueError(f"seeds must be >= 0 and <= {MAX_SEED}, got {value!r}")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"a seed is given twice in {value!r}")
-    return tuple(seeds)
-
-
-def _seed_text(text: str) -> list[int]:
-    """The seeds ``"0:50"``, ``"7"`` or ``"1,3,5"`` say; a range is sized before it is built."""
-    try:
-        if ":" not in text:
-            return [int(v) for v in text.split(",")]
-        lo, hi = (int(v) for v in text.split(":"))
-    except ValueError:
-        raise ValueError(f"cannot read {text!r} (use 0:50, 7 or 1,3,5)") from None
-    if hi - lo > MAX_SEEDS:
-        raise ValueError(f"{text!r} holds {hi - lo:,} seeds; at most {MAX_SEEDS:,}")
-    return list(range(lo, hi))
 
 
 def _seeds(value, source: str) -> tuple:
@@ -642,13 +202,32 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
     if noise_scale_problem(noise_scale):
         raise SuiteError(source, "noise_scale", noise_scale_problem(noise_scale))
 
+    scenarios = _suite_scenarios(data, source, base, safety_rule)
+    entries = _suite_planners(data, source, planners, horizons)
+
+    estimators = _estimator_entries(data.get("estimators", [DEFAULT_ESTIMATOR]), scenarios, source)
+    _check_work(scenarios, entries, len(suite_seeds) * len(estimators), suite_steps, source)
+
+    labels = [p.label for p in entries]
+    baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
+    if baseline not in labels:
+        hint = " (keep it in --planners)" if planners is not None else ""
+        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners "
+                         f"({', '.join(labels)}){hint}")
+    return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
+                 suite_steps, horizons, baseline, divergence, float(noise_scale), estimators)
+
+
+def _suite_scenarios(data: dict, source: str, base, safety_rule) -> tuple:
+    """The suite's scenario entries: its ``scenarios`` and ``[[families]]``, under the
+    safety rule given (``--safety-rule``, else the file's own), labels checked."""
     scenario_list, family_list = data.get("scenarios", []), data.get("families", [])
     if not isinstance(scenario_list, list) or not isinstance(family_list, list) or not (
             scenario_list or family_list):
         raise SuiteError(source, "scenarios", "must be a non-empty list of names, files or tables "
                          "(or give [[families]])")
-    scenarios = tuple(_scenario_entry(e, i, source, base) for i, e in enumerate(scenario_list))
-    scenarios += tuple(e for i, f in enumerate(family_list) for e in _family_entries(f, i, source, base))
+    scenarios = tuple(scenario_entry(e, i, source, base) for i, e in enumerate(scenario_list))
+    scenarios += tuple(e for i, f in enumerate(family_list) for e in family_entries(f, i, source, base))
     rule = safety_rule if safety_rule is not None else data.get("safety_rule")
     if rule is not None:
         scenarios = _with_safety_rule(scenarios, rule, source)
@@ -657,7 +236,11 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
         if not label_ok(e.label):
             raise SuiteError(source, "scenarios", f"scenario name {e.label!r:.80} must be {LABEL_RULE} "
                              "(give name = \"...\")")
+    return scenarios
 
+
+def _suite_planners(data: dict, source: str, planners, horizons: tuple) -> tuple:
+    """The suite's planner entries, restricted to ``planners`` (``--planners``) if given."""
     planner_list = data.get("planners")
     if not isinstance(planner_list, list) or not planner_list:
         raise SuiteError(source, "planners", "must be a non-empty list ([[planners]] tables)")
@@ -671,18 +254,7 @@ def load_suite(path_or_name, planners: list[str] | None = None, seeds: str | Non
         planner_list = [e for e, k in zip(planner_list, known) if wanted & k]
     entries = tuple(_planner_entry(e, i, source, horizons) for i, e in enumerate(planner_list))
     _unique([p.label for p in entries], source, "planners", "planner label")
-
-    estimators = _estimator_entries(data.get("estimators", [DEFAULT_ESTIMATOR]), scenarios, source)
-    _check_work(scenarios, entries, len(suite_seeds) * len(estimators), suite_steps, source)
-
-    labels = [p.label for p in entries]
-    baseline = data.get("baseline", "greedy" if "greedy" in labels else labels[0])
-    if baseline not in labels:
-        hint = " (keep it in --planners)" if planners is not None else ""
-        raise SuiteError(source, "baseline", f"{baseline!r} is not among the suite's planners "
-                         f"({', '.join(labels)}){hint}")
-    return Suite(str(name), str(data.get("description", "")), source, scenarios, entries, suite_seeds,
-                 suite_steps, horizons, baseline, divergence, float(noise_scale), estimators)
+    return entries
 
 
 def _estimator_entries(value, scenarios, source: str) -> tuple:

@@ -14,6 +14,11 @@ weights), for a batch of runs in lockstep (leading axis S):
 * ``belief(state)``: the Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and
   the metrics see.
 
+``Estimator`` is this interface as a protocol; an estimator declares its options in an
+``Options`` dataclass with ``models.options.option`` and ``make_estimator`` checks
+what a user gives with ``models.options.make_options`` (``aoa-compare estimators``
+lists them).
+
 Every estimator assumes the paper's model: nearly constant velocity with the
 scenario's ``ekf_accel_var`` (eqs. 1-4) and bearings with the range-dependent
 noise of eq. 7, its variance evaluated at the estimator's own mean.
@@ -21,9 +26,9 @@ noise of eq. 7, its variance evaluated at the estimator's own mean.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -31,12 +36,33 @@ from .bearings import bearings as bearing_model
 from .bearings import wrap_angle
 from .ekf import EKF, Belief
 from .errors import InputError
+from .options import make_options, option
 
 
-class PaperEKF(EKF):
+class Estimator(Protocol):
+    """What the closed loop asks of an estimator (batched over S runs in lockstep)."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+
+    def start(self, seeds) -> Any:
+        """The state of ``len(seeds)`` runs before the first bearings (eq. 12)."""
+
+    def update(self, state, bearings_rad, positions_m) -> Any:
+        """The posterior state after ``bearings_rad`` (S, N) taken at ``positions_m`` (S, N, 2)."""
+
+    def predict(self, state) -> Any:
+        """The state one step ahead."""
+
+    def belief(self, state) -> Belief:
+        """The Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and the metrics see."""
+
+
+class EKFEstimator(EKF):
     """The paper's extended Kalman filter (eqs. 8a-8f, 12); its state is its belief."""
 
     name = "ekf"
+    description = "the paper's extended Kalman filter (eqs. 8a-8f, 12)"
 
     @dataclass(frozen=True)
     class Options:
@@ -66,12 +92,13 @@ class UKF(EKF):
     """
 
     name = "ukf"
+    description = "unscented Kalman filter, scaled sigma points (van der Merwe 2004)"
 
     @dataclass(frozen=True)
     class Options:
-        alpha: float = 1.0  # spread of the sigma points
-        beta: float = 2.0  # 2 is optimal for a Gaussian prior
-        kappa: float = 0.0
+        alpha: float = option(1.0, "spread of the sigma points")
+        beta: float = option(2.0, "prior knowledge of the distribution; 2 is optimal for a Gaussian")
+        kappa: float = option(0.0, "secondary scaling; alpha^2 (4 + kappa) must be positive")
 
     # the range of each option ([lo, hi]; make_estimator refuses a value outside): beyond
     # them the weights overflow or the covariances stop being positive definite (a kappa
@@ -92,8 +119,8 @@ class UKF(EKF):
         self.wm[0] = lam / self.scale
         self.wc[0] = lam / self.scale + (1.0 - o.alpha**2 + o.beta)
 
-    start = PaperEKF.start
-    belief = PaperEKF.belief
+    start = EKFEstimator.start
+    belief = EKFEstimator.belief
 
     def sigma_points(self, belief: Belief) -> np.ndarray:
         """(S, 9, 4): the mean, then ``mean +- columns of chol((n + lambda) P)``."""
@@ -149,11 +176,12 @@ class RangeBank(EKF):
     """
 
     name = "rp-ekf"
+    description = "range-parametrised bank of EKFs (Peach 1995), started from the scenario's prior"
 
     @dataclass(frozen=True)
     class Options:
-        components: int = 8  # filters in the bank
-        spread_sd: float = 3.0  # the range interval, in prior standard deviations either side
+        components: int = option(8, "filters in the bank, 2..64")
+        spread_sd: float = option(3.0, "the range interval, in prior standard deviations either side")
 
     option_bounds = {"spread_sd": (0.01, 100.0)}  # as UKF.option_bounds (components: checked below)
 
@@ -238,8 +266,8 @@ def _bank(scenario, prior: Belief, options) -> tuple:
     return x, P, log_w - _log_sum_exp(log_w)
 
 
-ESTIMATORS = {cls.name: cls for cls in (PaperEKF, UKF, RangeBank)}
-DEFAULT_ESTIMATOR = PaperEKF.name
+ESTIMATORS = {cls.name: cls for cls in (EKFEstimator, UKF, RangeBank)}
+DEFAULT_ESTIMATOR = EKFEstimator.name
 
 
 def make_estimator(name: str, scenario, **options):
@@ -249,38 +277,26 @@ def make_estimator(name: str, scenario, **options):
     if problem:
         raise InputError(problem)
     cls = ESTIMATORS[name]
-    return cls(scenario, cls.Options(**options))
+    return cls(scenario, make_options(f"estimator {name}", cls.Options, options))
 
 
 def estimator_problem(name, options) -> str | None:
     """What is wrong with estimator ``name`` and its ``options`` (a dict), or None: an
-    unknown name or option, a value of the wrong kind, or one outside the estimator's
-    ``option_bounds``.  Checked without a scenario, so a store's suite.json can be too."""
+    unknown name or option, a value of the wrong kind (``models.options.make_options``),
+    or one outside the estimator's ``option_bounds``.  Checked without a scenario, so a
+    store's suite.json can be too."""
     cls = ESTIMATORS.get(name) if isinstance(name, str) else None
     if cls is None:
         return f"unknown estimator {name!r:.80} (one of: {', '.join(ESTIMATORS)})"
     if not isinstance(options, dict):
         return f"estimator {name}: options must be a table, got {options!r:.80}"
-    known = {f.name for f in dataclasses.fields(cls.Options)}
-    unknown = sorted(set(options) - known, key=str)
-    if unknown:
-        return f"estimator {name}: unknown option {unknown[0]!r:.80} (options: {', '.join(sorted(known)) or 'none'})"
+    try:
+        make_options(f"estimator {name}", cls.Options, options)
+    except InputError as exc:
+        return str(exc)
     bounds = getattr(cls, "option_bounds", {})
-    for f in dataclasses.fields(cls.Options):
-        if f.name not in options:
-            continue
-        value = options[f.name]
-        if not _number_like(value, f.default):
-            return f"estimator {name}: option {f.name} must be {type(f.default).__name__}, got {value!r:.80}"
-        lo, hi = bounds.get(f.name, (-math.inf, math.inf))
+    for key, value in options.items():
+        lo, hi = bounds.get(key, (-math.inf, math.inf))
         if not lo <= value <= hi:
-            return f"estimator {name}: option {f.name} must be in [{lo:g}, {hi:g}], got {value!r:.80}"
+            return f"estimator {name}: option {key} must be in [{lo:g}, {hi:g}], got {value!r:.80}"
     return None
-
-
-def _number_like(value, default) -> bool:
-    """Whether ``value`` may stand for an option whose default is ``default`` (a whole
-    number for an int; any finite real for a float)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    return isinstance(value, int) if isinstance(default, int) else math.isfinite(value)

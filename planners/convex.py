@@ -13,8 +13,9 @@ import numpy as np
 
 from models import CostModel, InputError
 from models.bearings import wrap_angle
+from models.options import option
 
-from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
+from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
 from .conic import BACKENDS, Subproblem, make_backend
 from .convex_model import Linearisation, Nominal, evaluate, subproblem_values
 from .horizon import (CONSTRAINT_MARGIN, SHIFTED_PLAN, SLACK_USED, HorizonOptions, HorizonPlanner, ProblemCache, clamp_plan,
@@ -69,7 +70,7 @@ class ConvexOptions(HorizonOptions):
                                  f"(installed: {', '.join(cp.installed_solvers())})")
 
 
-class _Problem:
+class _ConvexProblem:
     """The linearisation, the subproblem and its backend of one (scenario, options), built once."""
 
     def __init__(self, scenario, options: ConvexOptions):
@@ -127,7 +128,7 @@ class ConvexPlanner(HorizonPlanner):
     name = "convex"
     description = "receding-horizon SCP (CVXPY + Clarabel): QP or SDP subproblems about the shifted plan"
     Options = ConvexOptions
-    cache = ProblemCache(_Problem)
+    cache = ProblemCache(_ConvexProblem)
 
     def reset(self, scenario, seed: int = 0) -> None:
         super().reset(scenario, seed)  # self._previous: headings (H, N) of the last plan

@@ -15,8 +15,9 @@ import numpy as np
 
 from models import InputError
 from models.bearings import wrap_angle
+from models.options import option
 
-from .base import FALLBACK, Plan, Planner, PlanRequest, option
+from .base import FALLBACK, Plan, Planner, PlanRequest
 from .greedy import GreedyPlanner
 
 # The problem's turn and clearance limits sit this far (relative) inside the shared
@@ -86,7 +87,7 @@ def rollout(p0, psi, step_m: float, horizon: int, n_platforms: int) -> list:
 def parameter_vector(request: PlanRequest, horizon: int, objective: str = "mse", stage: str = "sum") -> np.ndarray:
     """The numeric values of ``symbolic_parameters``; the scales make the objective about 1
     whatever the MSE (the tracking term is divided by the stages times the MSE now)."""
-    mse_scale = request.cost.predicted_mse(request.posterior)
+    mse_scale = request.cost.predicted_mse(request.predicted)
     stages = horizon if stage == "sum" else 1
     scale = stages * (mse_scale if objective == "mse" else 1.0)
     return np.concatenate([request.positions_m.ravel(), request.headings_rad, request.posterior.x,
@@ -95,8 +96,8 @@ def parameter_vector(request: PlanRequest, horizon: int, objective: str = "mse",
 
 def clearance_centres(request: PlanRequest, horizon: int) -> np.ndarray:
     """The predicted target positions ``F^j x_{k|k}``, j = 1..H (H, 2): the clearance centres."""
-    x, out = request.posterior.x, []
-    for _ in range(horizon):
+    x, out = request.predicted.x, [request.predicted.position]
+    for _ in range(horizon - 1):
         x = request.cost.F @ x
         out.append(x[[0, 2]])
     return np.array(out)
@@ -124,7 +125,7 @@ def shift_blocks(values: np.ndarray, horizon: int, n_platforms: int) -> np.ndarr
     return np.concatenate([np.concatenate([b[n:], b[-n:]]) for b in values.reshape(-1, horizon * n)])
 
 
-def clamp_turn(heading: np.ndarray, last: np.ndarray, limit_rad: float) -> np.ndarray:
+def turn_limited(heading: np.ndarray, last: np.ndarray, limit_rad: float) -> np.ndarray:
     """One step of headings (N,) turned from ``last`` by at most ``limit_rad``."""
     return last + np.clip(wrap_angle(heading - last), -limit_rad, limit_rad)
 
@@ -208,7 +209,7 @@ class HorizonPlanner(Planner):
         repeated along its own predicted path, can start a loop that warm starts then
         keep; holding the first heading does not; docs/planners.md.)"""
         limit_rad = request.scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)  # the problems' turn bound
-        heading = clamp_turn(self._greedy_heading(request), request.headings_rad, limit_rad)
+        heading = turn_limited(self._greedy_heading(request), request.headings_rad, limit_rad)
         psi = np.tile(heading, (self.options.horizon, 1))
         return anchor(psi, request.headings_rad), FIRST_GUESS
 

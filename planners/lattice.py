@@ -14,7 +14,7 @@ from models import Belief, InputError
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
 
-from .base import FALLBACK, OK, Plan, Planner, PlanRequest, predicted_belief
+from .base import FALLBACK, OK, Plan, Planner, PlanRequest, option
 
 
 CHUNK = 1 << 16  # joint candidates per call of the cost model (bounds the memory)
@@ -92,7 +92,7 @@ def one_step_objective(request: PlanRequest, headings_rad) -> float:
     any planner's heading can be scored the same way.
     """
     s = request.scenario
-    predicted = predicted_belief(request)
+    predicted = request.predicted
     flown = apply_safety(request.positions_m, request.headings_rad, np.asarray(headings_rad, dtype=float),
                          predicted.position, s).headings
     nxt = step_positions(request.positions_m, flown, s.speed_mps, s.dt_s)
@@ -110,8 +110,8 @@ class LatticePlanner(Planner):
 
     Objective (horizon 1): the planner chooses the next positions ``p_{k+1}``,
     which take the next bearings, so it scores ``J_c`` (eq. 26 with eq. 15) of
-    bearings at ``p_{k+1}`` from the predicted belief ``(x_{k+1|k}, P_{k+1|k}) =
-    EKF(scenario).predict(posterior)``, i.e. ``tr_pos P_{k+2|k+1}`` plus the
+    bearings at ``p_{k+1}`` from the predicted belief ``(x_{k+1|k}, P_{k+1|k})`` of the request
+    (``request.predicted``), i.e. ``tr_pos P_{k+2|k+1}`` plus the
     threat penalty at ``p_{k+1}`` (``one_step_objective``).  This is the
     NLP planner's horizon-1 objective.  (The greedy planner instead evaluates J
     at ``pi_k`` from the prior, the paper's eq. 15.)  The MSE part is not
@@ -142,24 +142,23 @@ class LatticePlanner(Planner):
 
     @dataclass(frozen=True)
     class Options:
-        grid_deg: float = 5.0  # lattice step of the (first) heading, degrees
-        horizon: int = 1  # 1 or 2 steps searched
-        grid2_deg: float = 20.0  # lattice step of the second heading (horizon 2), degrees
-        stage: str = "sum"  # horizon 2: "sum" of both steps' tr_pos, or "terminal" (second only)
-        max_evaluations: int = 2_000_000  # refuse a lattice larger than this
+        grid_deg: float = option(5.0, "lattice step of the (first) heading, degrees, in (0, 360]")
+        horizon: int = option(1, "steps searched, 1 or 2")
+        grid2_deg: float = option(20.0, "lattice step of the second heading (horizon 2), degrees")
+        stage: str = option("sum", 'horizon 2: "sum" of both steps\' tr_pos, or "terminal" (the second only)')
+        max_evaluations: int = option(2_000_000, "refuse a lattice larger than this")
 
         def __post_init__(self):
             for field_name in ("grid_deg", "grid2_deg"):
                 value = getattr(self, field_name)
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 360.0:
+                if not 0.0 < value <= 360.0:
                     raise InputError(f"planner lattice: {field_name} must be a number in (0, 360] degrees, "
                                      f"got {value!r}")
             if self.horizon not in (1, 2) or isinstance(self.horizon, bool):
                 raise InputError(f"planner lattice: horizon must be 1 or 2, got {self.horizon!r}")
             if self.stage not in ("sum", "terminal"):
                 raise InputError(f"planner lattice: stage must be 'sum' or 'terminal', got {self.stage!r}")
-            if isinstance(self.max_evaluations, bool) or not isinstance(self.max_evaluations, int) \
-                    or self.max_evaluations < 1:
+            if self.max_evaluations < 1:
                 raise InputError(f"planner lattice: max_evaluations must be an integer >= 1, "
                                  f"got {self.max_evaluations!r}")
 
@@ -191,7 +190,7 @@ class LatticePlanner(Planner):
         s = request.scenario
         self._check_size(s)
         first, second, _ = self.lattice(s)
-        predicted = predicted_belief(request)  # (x_{k+1|k}, P_{k+1|k})
+        predicted = request.predicted  # (x_{k+1|k}, P_{k+1|k})
         headings1, next1 = safe_candidates(request.positions_m, request.headings_rad, first,
                                            predicted.position, s)
         if second is None:

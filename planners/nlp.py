@@ -12,9 +12,10 @@ import numpy as np
 from models import CostModel
 from models.bearings import wrap_angle
 from models.ops import casadi_ops
+from models.options import option
 from models.safety import rollout_positions
 
-from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
+from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
                       SHIFTED_PLAN, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
@@ -75,7 +76,7 @@ def _jit_options(options: NLPOptions) -> dict:
     return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
-class _Problem:
+class _NlpProblem:
     """The NLP for one (scenario, options), built once and re-solved with new parameters.
 
     Parameters: platform positions p_k (2N), last headings (N), x_{k|k} (4),
@@ -204,7 +205,7 @@ class NLPPlanner(HorizonPlanner):
     name = "nlp"
     description = "receding-horizon NLP (CasADi; IPOPT or real-time SQP) with turn-rate and clearance constraints"
     Options = NLPOptions
-    cache = ProblemCache(lambda scenario, options: _Problem(scenario, CostModel(scenario), options))
+    cache = ProblemCache(lambda scenario, options: _NlpProblem(scenario, CostModel(scenario), options))
 
     def reset(self, scenario, seed: int = 0) -> None:
         super().reset(scenario, seed)  # self._previous: (psi (H, N), lam_x, lam_g) of the last solve

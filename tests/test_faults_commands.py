@@ -39,9 +39,9 @@ def no_work(monkeypatch):
     """Any benchmark or reproduction work started is a failure: the checks come first."""
     def started(*args, **kwargs):
         raise AssertionError("the work started before the check")
-    monkeypatch.setattr("compare.frameworks.run_backend", started)
-    monkeypatch.setattr("compare.frameworks.replayed_requests", started)
-    monkeypatch.setattr("compare.reproduce.run_greedy", started)
+    monkeypatch.setattr("compare.bench.frameworks.run_backend", started)
+    monkeypatch.setattr("compare.bench.frameworks.replayed_requests", started)
+    monkeypatch.setattr("compare.report.reproduce.run_greedy", started)
 
 
 # ---------------------------------------------------------------- row 4: outputs checked before the work
@@ -170,6 +170,6 @@ def test_row14_a_scenario_name_with_tex_is_plain_text_in_the_figures(tmp_path, c
 
 
 def test_row14_plain_keeps_the_text():
-    from compare.plots import plain_text
+    from compare.report.plots import plain_text
 
     assert plain_text("cost $\\frac$ x") == "cost \\$\\frac\\$ x" and plain_text("a-b") == "a-b"

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 
 from tqdm import tqdm
 
-from . import costs, executors
-from .assembly import Assembly
-from .store import Store, package_versions
-from .suite import Suite
+from . import cluster, executors, taskcost
+from .assembly import ResultsWriter
+from ..store import Store, package_versions
+from ..suite_model import Suite
 
 
 @dataclass
-class Report:
+class RunCounts:
     total: int
     skipped: int  # finished (or failed) before this call
     written: int
@@ -27,7 +27,7 @@ class Report:
 
 def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
               retry_failed: bool = False, progress: bool | None = None,
-              batch: int = executors.BATCH) -> Report:
+              batch: int = executors.BATCH) -> RunCounts:
     """Run what ``out`` does not hold yet, write each run as it finishes, then
     runs.csv, failures.csv and metrics.csv.  ``progress=None`` shows the bar on a
     terminal.  Runs of a cell are simulated ``batch`` seeds at a time in lockstep
@@ -35,11 +35,21 @@ def run_suite(suite: Suite, out, jobs: int = 1, scheduler: str | None = None,
     store = Store(out)
     start = time.perf_counter()
     with ExitStack() as stack:  # connect to a cluster before anything is written
-        client = stack.enter_context(executors.dask_client(scheduler, jobs)) if scheduler else None
+        client = stack.enter_context(cluster.dask_client(scheduler, jobs)) if scheduler else None
         return _run(suite, store, start, jobs, client, retry_failed, progress, batch)
 
 
-def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Report:
+def _executor(tasks, client, workers: int):
+    """The outcomes of ``tasks``: on the Dask ``client``, else on ``workers`` local
+    processes, else serially in one worker process."""
+    if client is not None:
+        return cluster.run_dask(tasks, client)
+    if workers > 1:
+        return executors.run_processes(tasks, workers)
+    return executors.run_serial(tasks)
+
+
+def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> RunCounts:
     try:
         store.open(suite.resolved(), package_versions())
         specs = suite.runs()
@@ -54,21 +64,16 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
         shown = sys.stderr.isatty() if progress is None else progress
         model = None
         if todo and (workers > 1 or shown):  # tasks sized by cost, and an ETA the cost model makes
-            recorded = costs.recorded_from_store(store, [s for s in specs if s.key in done], todo)
-            model = costs.TaskCosts(suite, todo, min(batch, len(suite.seeds)), recorded)
+            recorded = taskcost.recorded_from_store(store, [s for s in specs if s.key in done], todo)
+            model = taskcost.TaskCosts(suite, todo, min(batch, len(suite.seeds)), recorded)
         cut = model.task if model and workers > 1 else None
         batches = executors.batches(todo, batch, workers, scenarios, cut, suite.baseline)
         tasks = (executors.Task(b, suite.scenario(b[0].scenario_label)) for b in batches)
-        if client is not None:
-            outcomes = executors.run_dask(tasks, client)
-        elif workers > 1 and len(batches) > 1:
-            outcomes = executors.run_processes(tasks, min(workers, len(batches)))
-        else:
-            outcomes = executors.run_serial(tasks)
-        assembly = Assembly(suite, specs, store)
+        outcomes = _executor(tasks, client, min(workers, len(batches)))
+        writer = ResultsWriter(suite, specs, store)
         for spec in specs:
             if spec.key in skip:
-                assembly.add(spec.key, finished=spec.key in done)
+                writer.add(spec.key, finished=spec.key in done)
         written = new_failures = 0
         # the bar counts estimated seconds of work where there is a cost model (its ETA then holds
         # when H goes from 1 to 20), else runs
@@ -90,13 +95,13 @@ def _run(suite, store, start, jobs, client, retry_failed, progress, batch) -> Re
                 finished_runs += 1
                 bar.set_postfix_str(f"{finished_runs}/{len(specs)} runs", refresh=False)
                 bar.update(work[outcome.key])
-                assembly.add(outcome.key, finished=outcome.text is not None, text=outcome.text)
+                writer.add(outcome.key, finished=outcome.text is not None, text=outcome.text)
         finally:
             bar.close()
             if hasattr(outcomes, "close"):
                 outcomes.close()
-        failed_total = assembly.finish()
-        return Report(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
-                      time.perf_counter() - start)
+        failed_total = writer.finish()
+        return RunCounts(len(specs), len(specs) - len(todo), written, new_failures, failed_total,
+                         time.perf_counter() - start)
     finally:
         store.close()

@@ -19,6 +19,7 @@ from __future__ import annotations
 import heapq
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -44,7 +45,7 @@ def probe_planner(scenario, name: str, options: tuple, steps: int) -> tuple[floa
     first ``PROBE_STEPS`` steps of a closed-loop run on ``scenario`` (so that a planner
     warm-started from its last plan is timed as it runs); the first step's excess over the
     mean is the build.  Means, not medians: a run's time is the sum of its steps'."""
-    from .simulate import simulate
+    from ..simulate import simulate
 
     run = simulate(scenario, make_planner(name, **dict(options)), seed=0, steps=min(steps, PROBE_STEPS))
     times = run.plan_time_s
@@ -55,8 +56,8 @@ def probe_planner(scenario, name: str, options: tuple, steps: int) -> tuple[floa
 def probe_loop(scenario, runs: int, steps: int) -> float:
     """The closed loop's own time a run-step on ``scenario`` in a lockstep batch of ``runs``
     runs (the `straight` baseline), its CSV text included: a warm-up batch, then one timed."""
-    from .results import runs_csv_text
-    from .simulate import simulate_batch
+    from ..results import runs_csv_text
+    from ..simulate import simulate_batch
 
     k = min(steps, LOOP_PROBE_STEPS)
     for timed in (False, True):
@@ -75,7 +76,8 @@ def probe_startup() -> float:
     import subprocess
     import sys
 
-    code = "import compare.cli, compare.runner, compare.executors, planners.nlp, planners.convex, pandas, scipy.special"
+    code = ("import compare.cli, compare.run.runner, compare.run.executors, planners.nlp, planners.convex, pandas, "
+            "scipy.special")
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True)
     return time.perf_counter() - start
@@ -100,7 +102,7 @@ def cell_costs(suite, specs, recorded: dict | None = None, batch_runs: int = 50)
     recorded = recorded or {}
     loops, probes, out = {}, {}, {}
     for spec in specs:
-        cell = _cell_of(spec)
+        cell = spec.cell
         if cell in out:
             continue
         scenario = suite.scenario(spec.scenario_label)
@@ -133,14 +135,14 @@ def recorded_from_store(store, done_specs, todo_specs) -> dict:
     (``done_specs``) in ``store``: a few of each cell's run files, read and timed."""
     import io
 
-    from .results import HEADER
-    from .store import read_run_csv
+    from ..results import HEADER
+    from ..store import read_run_csv
 
-    wanted = {_cell_of(s) for s in todo_specs}
+    wanted = {s.cell for s in todo_specs}
     taken: dict = {}
     bodies = []
     for spec in done_specs:
-        cell = _cell_of(spec)
+        cell = spec.cell
         if cell in wanted and taken.get(cell, 0) < RECORDED_RUNS_PER_CELL:
             taken[cell] = taken.get(cell, 0) + 1
             bodies.append(store.run_text(spec.key)[len(HEADER):])
@@ -149,7 +151,7 @@ def recorded_from_store(store, done_specs, todo_specs) -> dict:
 
 class TaskCosts:
     """The cost model of a suite's runs (``cell_costs``): ``task(batch)`` is a batch's
-    seconds (for ``compare.executors.batches``), ``run(spec)`` one run's without the build."""
+    seconds (for ``compare.run.executors.batches``), ``run(spec)`` one run's without the build."""
 
     def __init__(self, suite, specs, batch_runs: int, recorded: dict | None = None):
         self.cells = cell_costs(suite, specs, recorded, batch_runs)
@@ -158,17 +160,13 @@ class TaskCosts:
         return task_cost_s(batch, self.cells)
 
     def run(self, spec) -> float:
-        return self.cells[_cell_of(spec)].run_s(spec.steps)
-
-
-def _cell_of(spec) -> tuple:
-    return spec.scenario_label, spec.planner_label, spec.horizon, spec.estimator_label
+        return self.cells[spec.cell].run_s(spec.steps)
 
 
 def task_cost_s(batch, costs: dict) -> float:
     """The cost of one task (a lockstep batch of one cell): its runs and one build."""
     first = batch[0]
-    c = costs[_cell_of(first)]
+    c = costs[first.cell]
     return c.build_s + len(batch) * c.run_s(first.steps)
 
 
@@ -179,3 +177,52 @@ def project(task_costs: list, workers: int) -> float:
     for cost in task_costs:
         heapq.heappush(free, heapq.heappop(free) + cost)
     return max(free)
+
+
+def dry_run(suite, workers: int, batch: int, out=None) -> list[str]:
+    """What ``run`` would do (``aoa-compare run --dry-run``), from this cost model, without
+    running: two lines with the runs, tasks, estimated CPU time and the projected wall
+    time on ``workers``; a store at ``out`` times the cells it has runs of."""
+    from . import executors
+
+    specs = suite.runs()
+    capped = ""
+    if workers > len(specs):  # no cut makes more tasks than runs: more workers would idle
+        capped = f" (--workers {workers:,} capped at {len(specs):,}, the most tasks this suite can be cut into)"
+        workers = len(specs)
+    recorded = {}
+    if out is not None and (Path(out) / "suite.json").is_file():  # a store: time from its runs
+        from ..store import Store, read_manifest
+
+        read_manifest(out)  # one line if it is damaged or of another format
+        store = Store(out)
+        done = [s for s in specs if _sound_run_file(store, s)]  # damaged ones left out
+        recorded = recorded_from_store(store, done, specs)
+    scenarios = {e.label: e.scenario for e in suite.scenarios}
+    start = time.perf_counter()
+    model = TaskCosts(suite, specs, min(batch, len(suite.seeds)), recorded)
+    probe_s = time.perf_counter() - start
+    cut = model.task if workers > 1 else None  # as run cuts them
+    batches = executors.batches(specs, batch, workers, scenarios, cut, suite.baseline)
+    tasks = [model.task(b) for b in batches]
+    total = sum(tasks)
+    cells = model.cells
+    measured = sum(c.measured for c in cells.values())
+    source = f"{measured} timed from the runs in {out}, " if measured else ""
+    lines = [f"{suite.name}: {len(specs)} runs in {len(tasks)} tasks; estimated CPU {total:.1f} s "
+             f"({len(cells)} cells: {source}{len(cells) - measured} probed, in {probe_s:.1f} s)"]
+    startup = probe_startup() + (probe_s if workers > 1 else 0.0)  # run probes too, to cut the tasks
+    lines.append(f"projected wall on {workers} workers: {startup + project(tasks, workers):.1f} s "
+                 f"({startup:.1f} s start-up and probes; longest task {max(tasks):.1f} s; "
+                 f"CPU / workers {total / workers:.1f} s){capped}")
+    return lines
+
+
+def _sound_run_file(store, spec) -> bool:
+    """Whether the store's file of run ``spec`` is a sound one (a damaged one is left out)."""
+    from ..store import StoreFileError, read_store_file, run_file_bytes, run_text_problem
+
+    try:
+        return run_text_problem(read_store_file(store.run_path(spec.key), run_file_bytes(spec)), spec) is None
+    except StoreFileError:
+        return False

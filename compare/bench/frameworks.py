@@ -23,7 +23,7 @@ from models.bearings import wrap_angle
 from models.ops import NUMPY
 from planners import FALLBACK, make_planner
 
-from .bench import bench_scenario, replayed_requests
+from ..testing import bench_scenario, replayed_requests
 
 CONVERGED_ITERATIONS = 50  # SCP iterations at most for "converged" (it stops when the model's decrease vanishes)
 COLUMNS = ("backend", "N", "H", "build_s", "median_ms", "p95_ms", "ours", "casadi", "modelling", "solver",
@@ -180,7 +180,7 @@ FILES = ("frameworks.md", "frameworks.csv")  # what write_tables writes into its
 def write_tables(rows, folder: Path) -> None:
     """``folder/frameworks.md`` (the Markdown table) and ``folder/frameworks.csv``, each
     written atomically (a failure is a ``results.WriteError`` of one line)."""
-    from .results import write_output
+    from ..results import write_output
 
     folder.mkdir(parents=True, exist_ok=True)
     text = io.StringIO(newline="")
