@@ -1,0 +1,427 @@
+"""Stone Soup's filters behind our estimator interface (``models.estimators``): its
+extended and unscented Kalman filters and its particle filter, run by its own
+predictors and updaters on our model.  Needs the ``stonesoup`` extra
+(``pip install -e '.[stonesoup]'``); ``models.estimators`` imports this module only
+when a ``stonesoup-*`` name is asked for.
+
+The model, in Stone Soup's terms:
+
+* motion: a ``LinearGaussianTimeInvariantTransitionModel`` with our F and Q
+  (eqs. 2-4, the scenario's ``ekf_accel_var``), state ``[x, xdot, y, ydot]``;
+* bearings: ``BearingsModel``, all N platforms' bearings (eq. 6) as one
+  measurement of ``Bearing``s (so that innovations wrap), with our Jacobian
+  (eq. 9) and the range-dependent noise of eq. 7.  The Kalman filters take R at
+  the prior mean, as the paper's EKF does; the particle filter weighs each
+  particle with R at its own range (the exact likelihood).
+
+Each run of a batch is filtered on its own, by its own Stone Soup objects, so a
+run in a batch is the run alone.  The particle filter's random numbers (its
+initial particles, process noise, resampling and move steps) all come from the
+run's own stream, ``estimator_stream(seed)``, never from NumPy's global generator.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import multivariate_normal
+from stonesoup.base import Property
+from stonesoup.functions import cholesky_eps
+from stonesoup.models.measurement.nonlinear import NonLinearGaussianMeasurement
+from stonesoup.models.transition.linear import LinearGaussianTimeInvariantTransitionModel
+from stonesoup.predictor.kalman import ExtendedKalmanPredictor, UnscentedKalmanPredictor
+from stonesoup.predictor.particle import ParticlePredictor
+from stonesoup.regulariser.particle import MCMCRegulariser
+from stonesoup.resampler import Resampler
+from stonesoup.resampler.particle import ESSResampler
+from stonesoup.types.angle import Bearing
+from stonesoup.types.array import CovarianceMatrix, StateVector, StateVectors
+from stonesoup.types.detection import Detection
+from stonesoup.types.hypothesis import SingleHypothesis
+from stonesoup.types.prediction import GaussianStatePrediction, ParticleStatePrediction
+from stonesoup.types.state import GaussianState, ParticleState
+from stonesoup.updater.kalman import ExtendedKalmanUpdater, UnscentedKalmanUpdater
+from stonesoup.updater.particle import ParticleUpdater
+
+from .bearings import bearings as bearing_model
+from .bearings import wrap_angle
+from .covariance import measurement_model
+from .ekf import EKF, Belief
+from .errors import InputError
+from .ops import NUMPY
+
+EPOCH = datetime.datetime(2000, 1, 1)  # the time of step 0 in Stone Soup's states (its models need times)
+
+
+def estimator_stream(seed: int) -> np.random.RandomState:
+    """The random numbers of an estimator in run ``seed``: the third child of the run's
+    seed sequence (the truth's and the bearings' are the first two), as a
+    ``RandomState`` because Stone Soup and SciPy draw through its methods."""
+    return np.random.RandomState(np.random.MT19937(np.random.SeedSequence(int(seed), spawn_key=(2,))))
+
+
+class BearingsModel(NonLinearGaussianMeasurement):
+    """All N platforms' bearings of the target (eq. 6) as one Stone Soup measurement.
+
+    ``noise_covar`` is R (eq. 7) at one point (``bearings_model`` builds it at the
+    prior mean); it is what ``covar()`` returns to the Kalman updaters.  With
+    ``own_range_noise``, ``logpdf`` (the particle updater's likelihood) evaluates
+    eq. 7 at each state's own position instead.
+    """
+
+    platforms_m: np.ndarray = Property(doc="(N, 2) platform positions, m")
+    sigma_rad: float = Property(doc="bearing standard deviation at unit range (eq. 7)")
+    noise_exponent: float = Property(doc="gamma of eq. 7")
+    own_range_noise: bool = Property(default=False, doc="logpdf with R at each state's own range")
+    likelihood_power: float = Property(default=1.0, doc="logpdf times this: a stage of a progressive update")
+
+    @property
+    def ndim_meas(self) -> int:
+        return len(self.platforms_m)
+
+    def _xy(self, state) -> np.ndarray:
+        sv = np.asarray(state.state_vector, dtype=float)
+        return sv[list(self.mapping), :].T  # (M, 2)
+
+    def function(self, state, noise=False, **kwargs) -> StateVectors:
+        """The bearings of eq. 6 (N, M) as ``Bearing``s, plus noise if asked."""
+        z = bearing_model(self._xy(state), self.platforms_m).T  # (N, M)
+        if isinstance(noise, bool) or noise is None:
+            noise = self.rvs(num_samples=z.shape[1], **kwargs) if noise else 0
+        typed = np.array([[Bearing(0.0)]] * self.ndim_meas)
+        return typed + StateVectors(z + noise)
+
+    def jacobian(self, state, **kwargs) -> np.ndarray:
+        """H of eq. 9 at ``state`` (N, 4)."""
+        (tx, ty), = self._xy(state)
+        H, _ = measurement_model(NUMPY, (tx, ty), self.platforms_m[:, 0], self.platforms_m[:, 1],
+                                 self.sigma_rad, self.noise_exponent)
+        return H
+
+    def logpdf(self, state1, state2, **kwargs) -> np.ndarray | float:
+        """log N(z; h(x), R) with the residual wrapped; R at each state's own range
+        with ``own_range_noise``, else ``noise_covar``."""
+        xy = self._xy(state2)  # (M, 2)
+        z = np.asarray(state1.state_vector, dtype=float).ravel()
+        r = wrap_angle(z - bearing_model(xy, self.platforms_m))  # (M, N)
+        if self.own_range_noise:
+            _, r_var = measurement_model(NUMPY, (xy[:, :1], xy[:, 1:]), self.platforms_m[:, 0],
+                                         self.platforms_m[:, 1], self.sigma_rad, self.noise_exponent)
+            like = -0.5 * np.sum(r * r / r_var + np.log(2.0 * math.pi * r_var), axis=-1)
+        else:
+            like = np.atleast_1d(multivariate_normal.logpdf(r, cov=self.covar()))
+        like = self.likelihood_power * like
+        return like[0] if len(like) == 1 else like
+
+
+def bearings_model(scenario, positions_m, at_xy_m, own_range_noise: bool = False,
+                   likelihood_power: float = 1.0) -> BearingsModel:
+    """The ``BearingsModel`` of ``scenario`` for platforms at ``positions_m`` (N, 2), with
+    R of eq. 7 at the target position ``at_xy_m``."""
+    positions_m = np.asarray(positions_m, dtype=float)
+    _, r_var = measurement_model(NUMPY, (at_xy_m[0], at_xy_m[1]), positions_m[:, 0], positions_m[:, 1],
+                                 scenario.bearing_sigma_rad, scenario.noise_exponent)
+    return BearingsModel(ndim_state=4, mapping=(0, 2), noise_covar=CovarianceMatrix(np.diag(r_var)),
+                         platforms_m=positions_m, sigma_rad=scenario.bearing_sigma_rad,
+                         noise_exponent=scenario.noise_exponent, own_range_noise=own_range_noise,
+                         likelihood_power=likelihood_power)
+
+
+def transition_model(scenario) -> LinearGaussianTimeInvariantTransitionModel:
+    """Our nearly-constant-velocity model (eqs. 2-4) as Stone Soup's, for the filter's
+    ``ekf_accel_var``."""
+    filt = EKF(scenario)
+    return LinearGaussianTimeInvariantTransitionModel(transition_matrix=filt.F,
+                                                      covariance_matrix=CovarianceMatrix(filt.Q))
+
+
+def detection(scenario, bearings_rad, positions_m, k: int, model: BearingsModel) -> Detection:
+    """The bearings of one step as a Stone Soup ``Detection`` at time ``k dt``."""
+    return Detection(StateVector([Bearing(float(b)) for b in bearings_rad]), timestamp=timestamp(scenario, k),
+                     measurement_model=model)
+
+
+def timestamp(scenario, k: int) -> datetime.datetime:
+    """The time of step ``k`` in Stone Soup's states."""
+    return EPOCH + datetime.timedelta(seconds=k * scenario.dt_s)
+
+
+def _belief(states) -> Belief:
+    x = np.stack([np.asarray(s.state_vector, dtype=float).ravel() for s in states])
+    P = np.stack([np.asarray(s.covar, dtype=float) for s in states])
+    return Belief(x, 0.5 * (P + np.swapaxes(P, -1, -2)))
+
+
+class _StoneSoupEstimator:
+    """What the three have in common: the scenario's model, one Stone Soup state per run."""
+
+    name = ""
+
+    def __init__(self, scenario, options=None):
+        self.scenario = scenario
+        self.options = options or self.Options()
+        self.initial = EKF(scenario).initial  # eq. 12
+        self.transition = transition_model(scenario)
+        self.dt = datetime.timedelta(seconds=scenario.dt_s)
+
+    def belief(self, state) -> Belief:
+        return _belief(state)
+
+
+class StoneSoupKalman(_StoneSoupEstimator):
+    """Stone Soup's extended Kalman filter: its ``ExtendedKalmanPredictor`` and its
+    ``ExtendedKalmanUpdater`` in Joseph form with a symmetrised covariance, as ours
+    (eqs. 8a-8f); H and R at the prior mean."""
+
+    name = "stonesoup-ekf"
+
+    @dataclass(frozen=True)
+    class Options:
+        pass
+
+    def __init__(self, scenario, options=None):
+        super().__init__(scenario, options)
+        self.predictor = self.make_predictor()
+        self.updater = self.make_updater()
+
+    def make_predictor(self):
+        return ExtendedKalmanPredictor(self.transition)
+
+    def make_updater(self):
+        return ExtendedKalmanUpdater(measurement_model=None, use_joseph_cov=True, force_symmetric_covariance=True)
+
+    def start(self, seeds) -> tuple:
+        t0 = timestamp(self.scenario, 0)
+        return tuple(GaussianStatePrediction(StateVector(self.initial.x), CovarianceMatrix(self.initial.P),
+                                             timestamp=t0) for _ in seeds)
+
+    def update(self, state, bearings_rad, positions_m) -> tuple:
+        out = []
+        for prior, z, p in zip(state, np.asarray(bearings_rad, dtype=float), np.asarray(positions_m, dtype=float)):
+            mean = np.asarray(prior.state_vector, dtype=float).ravel()
+            model = bearings_model(self.scenario, p, mean[[0, 2]])
+            k = round((prior.timestamp - EPOCH) / self.dt)
+            post = self.updater.update(SingleHypothesis(prior, detection(self.scenario, z, p, k, model)))
+            out.append(GaussianState(StateVector(np.asarray(post.state_vector, dtype=float)),
+                                     CovarianceMatrix(np.asarray(post.covar, dtype=float)),
+                                     timestamp=post.timestamp))  # the history dropped
+        return tuple(out)
+
+    def predict(self, state) -> tuple:
+        return tuple(self.predictor.predict(s, timestamp=s.timestamp + self.dt) for s in state)
+
+
+class StoneSoupUnscented(StoneSoupKalman):
+    """Stone Soup's unscented Kalman filter (its ``UnscentedKalmanPredictor`` and
+    ``UnscentedKalmanUpdater``), with the sigma-point parameters of our ``ukf`` by
+    default; R at the prior mean."""
+
+    name = "stonesoup-ukf"
+
+    @dataclass(frozen=True)
+    class Options:
+        alpha: float = 1.0  # spread of the sigma points
+        beta: float = 2.0  # 2 is optimal for a Gaussian prior
+        kappa: float = 0.0
+
+    def __init__(self, scenario, options=None):
+        o = options or self.Options()
+        if not o.alpha**2 * (4 + o.kappa) > 0:
+            raise InputError(f"estimator {self.name}: alpha^2 (4 + kappa) must be positive, got alpha={o.alpha}, "
+                             f"kappa={o.kappa}")
+        super().__init__(scenario, o)
+
+    def make_predictor(self):
+        o = self.options
+        return UnscentedKalmanPredictor(self.transition, alpha=o.alpha, beta=o.beta, kappa=o.kappa)
+
+    def make_updater(self):
+        o = self.options
+        return UnscentedKalmanUpdater(measurement_model=None, alpha=o.alpha, beta=o.beta, kappa=o.kappa,
+                                      force_symmetric_covariance=True)
+
+
+class SeededSystematicResampler(Resampler):
+    """Stone Soup's ``SystematicResampler`` drawing its one uniform from ``random_state``
+    instead of NumPy's global generator (the same algorithm, line for line)."""
+
+    random_state: np.random.RandomState = Property(doc="the run's generator")
+
+    def resample(self, particles, nparts=None):
+        if not isinstance(particles, ParticleState):
+            particles = ParticleState(None, particle_list=particles)
+        if nparts is None:
+            nparts = len(particles)
+        log_weights = particles.log_weight
+        weight_order = np.argsort(log_weights, kind='stable')
+        max_log_value = log_weights[weight_order[-1]]
+        with np.errstate(divide='ignore'):
+            cdf = np.log(np.cumsum(np.exp(log_weights[weight_order] - max_log_value)))
+        cdf += max_log_value
+        u_i = self.random_state.uniform(0, 1 / nparts)
+        u_j = u_i + (1 / nparts) * np.arange(nparts)
+        index = weight_order[np.searchsorted(cdf, np.log(u_j))]
+        new_particles = particles[index]
+        new_particles.log_weight = np.full((nparts, ), np.log(1 / nparts))
+        return new_particles
+
+
+class SeededMCMCRegulariser(MCMCRegulariser):
+    """Stone Soup's ``MCMCRegulariser`` (a Metropolis-Hastings move with a Gaussian kernel
+    of the optimal bandwidth after each resampling), drawing from ``random_state``
+    instead of NumPy's global generator (the same algorithm and draws, in order)."""
+
+    random_state: np.random.RandomState = Property(default=None, doc="the run's generator")
+
+    def regularise(self, prior, posterior, **kwargs):
+        if not isinstance(posterior, ParticleState) or not isinstance(prior, ParticleState):
+            raise TypeError('Only ParticleState type is supported!')
+        hypotheses = posterior.hypothesis if isinstance(posterior.hypothesis, (list, tuple)) \
+            else [posterior.hypothesis]
+        detections = {hypothesis.measurement for hypothesis in hypotheses if hypothesis}
+        if not detections:
+            return posterior
+        ndim = prior.state_vector.shape[0]
+        nparticles = len(posterior)
+        measurement_model = next(iter(detections)).measurement_model
+        hopt = (4 / (ndim + 2)) ** (1 / (ndim + 4)) * nparticles ** (-1 / (ndim + 4))
+        covar_est = posterior.covar
+        moved = copy.copy(posterior)
+        moved.state_vector = moved.state_vector + \
+            hopt * cholesky_eps(covar_est) @ self.random_state.randn(ndim, nparticles)
+        transitioned_prior = self._transition_prior(prior, posterior, **kwargs)
+        kernel = multivariate_normal(cov=covar_est, allow_singular=True)  # Stone Soup's refuses a singular one
+        move_likelihood = kernel.logpdf((moved.state_vector - transitioned_prior.state_vector).T)
+        post_likelihood = kernel.logpdf((posterior.state_vector - transitioned_prior.state_vector).T)
+        move_meas = [measurement_model.logpdf(d, moved) for d in detections]
+        post_meas = [measurement_model.logpdf(d, posterior) for d in detections]
+        best = np.argmax(np.sum(move_meas, axis=1))
+        with np.errstate(invalid='ignore', over='ignore'):
+            alpha = np.exp((move_meas[best] + move_likelihood) - (post_meas[best] + post_likelihood))
+        index = alpha > self.random_state.uniform(size=nparticles)
+        posterior = copy.copy(posterior)
+        posterior.state_vector = copy.copy(posterior.state_vector)
+        posterior.state_vector[:, index] = moved.state_vector[:, index]
+        return posterior
+
+
+@dataclass(frozen=True, eq=False)
+class ParticleRun:
+    """One run's particle filter: its particles (a Stone Soup ``ParticleState``), its
+    own updater (whose resampler and regulariser hold its generator) and generator."""
+
+    particles: ParticleState
+    updater: ParticleUpdater
+    first_updater: ParticleUpdater  # without the move step: the prior's particles have no parent to move from
+    random_state: np.random.RandomState
+    step: int
+
+    @property
+    def state_vector(self):
+        return self.particles.mean
+
+    @property
+    def covar(self):
+        return self.particles.covar
+
+
+class StoneSoupParticle(_StoneSoupEstimator):
+    """Stone Soup's particle filter: ``particles`` drawn from the prior (eq. 12),
+    moved by its ``ParticlePredictor`` (our model, process noise drawn per particle),
+    weighed by its ``ParticleUpdater`` with eq. 7's noise at each particle's own range,
+    resampled systematically when the effective sample size falls below
+    ``resample_below`` of the count, and then, with ``regularise``, moved by Stone
+    Soup's Metropolis-Hastings regularisation step.  The belief out is the
+    particles' weighted mean and covariance."""
+
+    name = "stonesoup-pf"
+
+    @dataclass(frozen=True)
+    class Options:
+        particles: int = 2000
+        resample_below: float = 0.5  # of the particle count, as effective sample size
+        regularise: bool = True
+        max_stages: int = 20  # of a progressive update (1: the plain update)
+
+    def __init__(self, scenario, options=None):
+        super().__init__(scenario, options)
+        m = self.options.particles
+        if isinstance(m, bool) or not isinstance(m, int) or not 10 <= m <= 100_000:
+            raise InputError(f"estimator {self.name}: particles must be a whole number in 10..100000, got {m!r}")
+        if not 0 < self.options.resample_below <= 1:
+            raise InputError(f"estimator {self.name}: resample_below must lie in (0, 1], "
+                             f"got {self.options.resample_below!r}")
+        self.predictor = ParticlePredictor(self.transition)
+
+    def _updater(self, rng, regularise: bool) -> ParticleUpdater:
+        resampler = ESSResampler(threshold=self.options.resample_below * self.options.particles,
+                                 resampler=SeededSystematicResampler(random_state=rng))
+        regulariser = SeededMCMCRegulariser(transition_model=self.transition, random_state=rng) \
+            if regularise else None
+        return ParticleUpdater(measurement_model=None, resampler=resampler, regulariser=regulariser)
+
+    def start(self, seeds) -> tuple:
+        out, m = [], self.options.particles
+        for seed in seeds:
+            rng = estimator_stream(seed)
+            x = rng.multivariate_normal(self.initial.x, self.initial.P, size=m).T
+            particles = ParticleStatePrediction(StateVectors(x), log_weight=np.full(m, -math.log(m)),
+                                                timestamp=timestamp(self.scenario, 0))
+            out.append(ParticleRun(particles, self._updater(rng, self.options.regularise), self._updater(rng, False), rng, 0))
+        return tuple(out)
+
+    def update(self, state, bearings_rad, positions_m) -> tuple:
+        out = []
+        for run, z, p in zip(state, np.asarray(bearings_rad, dtype=float), np.asarray(positions_m, dtype=float)):
+            particles, left, stages = run.particles, 1.0, 0
+            while left > 0:
+                mean = np.asarray(particles.mean, dtype=float).ravel()
+                power = self._stage(particles, z, p, mean, left, stages)
+                model = bearings_model(self.scenario, p, mean[[0, 2]], own_range_noise=True, likelihood_power=power)
+                updater = run.first_updater if particles.parent is None else run.updater
+                post = updater.update(SingleHypothesis(particles, detection(self.scenario, z, p, run.step, model)))
+                particles = ParticleStatePrediction(
+                    StateVectors(np.asarray(post.state_vector, dtype=float)),
+                    log_weight=np.asarray(post.log_weight, dtype=float), timestamp=post.timestamp,
+                    parent=post.parent)  # the history dropped; the move step's prior kept (resampled with it)
+                left, stages = left - power, stages + 1
+            out.append(dataclasses.replace(run, particles=ParticleState(
+                particles.state_vector, log_weight=particles.log_weight, timestamp=particles.timestamp)))
+        return tuple(out)
+
+    def _stage(self, particles, z, p, mean, left: float, stages: int) -> float:
+        """The power of the next stage of a progressive update (Oudjane and Musso 2000):
+        the largest share of the ``left`` likelihood that keeps the effective sample
+        size at ``resample_below`` of the count, found by bisection; all that is left
+        at the last allowed stage."""
+        if stages + 1 >= self.options.max_stages:
+            return left
+        full = bearings_model(self.scenario, p, mean[[0, 2]], own_range_noise=True)
+        log_like = full.logpdf(Detection(StateVector(z)), particles)
+        target = self.options.resample_below * len(log_like)
+
+        def ess(power):
+            lw = particles.log_weight + power * log_like
+            w = np.exp(lw - lw.max())
+            return w.sum() ** 2 / (w * w).sum()
+
+        if ess(left) >= target:
+            return left
+        lo, hi = 0.0, left
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ess(mid) >= target else (lo, mid)
+        return max(lo, 1e-6 * left)
+
+    def predict(self, state) -> tuple:
+        return tuple(dataclasses.replace(run, step=run.step + 1, particles=self.predictor.predict(
+            run.particles, timestamp=run.particles.timestamp + self.dt, random_state=run.random_state))
+            for run in state)
+
+
+ESTIMATORS = {cls.name: cls for cls in (StoneSoupKalman, StoneSoupUnscented, StoneSoupParticle)}
