@@ -385,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--safety-rule", choices=SAFETY_RULES, default=None,
                      help="replace the scenario's safety rule (paper: rotate, then clamp; recover: "
                           "then mend what the clamp broke)")
-    sim.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=sorted(ESTIMATORS),
+    sim.add_argument("--estimator", default=DEFAULT_ESTIMATOR, metavar="{" + ",".join(sorted(ESTIMATORS)) + ",stonesoup-*}",
                      help=f"the filter (default {DEFAULT_ESTIMATOR}, the paper's)")
     sim.add_argument("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
                      help="an estimator option (repeatable), e.g. components=16 for rp-ekf")

@@ -379,3 +379,12 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
         headings = _frozen(safety.headings)
         x = propagate(F_true[k], x) + process[:, k]
     return state.runs(scenario, planners, seeds, failures)
+
+
+def measured_bearings(run, noise_scale: float = 1.0) -> np.ndarray:
+    """The bearings (K+1, N) a run's filter was given, drawn again from its seed: the
+    run keeps its truth and positions but not its measurements.  ``noise_scale`` must
+    be the run's."""
+    scenario = run.scenario
+    _, normals = _draws(scenario, [run.seed], run.steps)
+    return _measure(scenario, run.truth[:, [0, 2]], run.positions, normals[0], noise_scale)

@@ -235,12 +235,37 @@ ESTIMATORS = {cls.name: cls for cls in (PaperEKF, UKF, RangeBank)}
 DEFAULT_ESTIMATOR = PaperEKF.name
 
 
+STONESOUP_PREFIX = "stonesoup-"  # Stone Soup's filters (models.stonesoup, the stonesoup extra)
+
+
+def stonesoup_estimator_names() -> list[str]:
+    """The Stone Soup estimators' names where the ``stonesoup`` extra is installed, else none."""
+    try:
+        from . import stonesoup
+    except ImportError:
+        return []
+    return sorted(stonesoup.ESTIMATORS)
+
+
+def _stonesoup_class(name: str):
+    """The class of the Stone Soup estimator ``name``, imported only now; a one-line
+    ``InputError`` where the extra is missing."""
+    try:
+        from . import stonesoup
+    except ImportError:
+        raise InputError(f"estimator {name!r} needs Stone Soup: pip install -e '.[stonesoup]'") from None
+    return stonesoup.ESTIMATORS.get(name)
+
+
 def make_estimator(name: str, scenario, **options):
     """The estimator registered as ``name``, for ``scenario``; a one-line ``InputError``
     for an unknown name or option."""
     cls = ESTIMATORS.get(name)
+    if cls is None and isinstance(name, str) and name.startswith(STONESOUP_PREFIX):
+        cls = _stonesoup_class(name)
     if cls is None:
-        raise InputError(f"unknown estimator {name!r} (one of: {', '.join(ESTIMATORS)})")
+        raise InputError(f"unknown estimator {name!r} (one of: {', '.join(ESTIMATORS)}, "
+                         f"or {STONESOUP_PREFIX}ekf, -ukf, -pf with the stonesoup extra)")
     known = {f.name for f in dataclasses.fields(cls.Options)}
     unknown = sorted(set(options) - known)
     if unknown:
@@ -255,7 +280,9 @@ def make_estimator(name: str, scenario, **options):
 
 def _number_like(value, default) -> bool:
     """Whether ``value`` may stand for an option whose default is ``default`` (a whole
-    number for an int; any finite real for a float)."""
+    number for an int; any finite real for a float; a boolean for a boolean)."""
+    if isinstance(default, bool):
+        return isinstance(value, bool)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return False
     return isinstance(value, int) if isinstance(default, int) else math.isfinite(value)
