@@ -317,7 +317,6 @@ class ParticleRun:
 
     particles: ParticleState
     updater: ParticleUpdater
-    first_updater: ParticleUpdater  # without the move step: the prior's particles have no parent to move from
     random_state: np.random.RandomState
     step: int
 
@@ -359,6 +358,7 @@ class StoneSoupParticle(_StoneSoupEstimator):
         self.predictor = ParticlePredictor(self.transition)
 
     def _updater(self, rng, regularise: bool) -> ParticleUpdater:
+        """A run's particle updater: its resampler and move step draw from ``rng``."""
         resampler = ESSResampler(threshold=self.options.resample_below * self.options.particles,
                                  resampler=SeededSystematicResampler(random_state=rng))
         regulariser = SeededMCMCRegulariser(transition_model=self.transition, random_state=rng) \
@@ -370,9 +370,13 @@ class StoneSoupParticle(_StoneSoupEstimator):
         for seed in seeds:
             rng = estimator_stream(seed)
             x = rng.multivariate_normal(self.initial.x, self.initial.P, size=m).T
-            particles = ParticleStatePrediction(StateVectors(x), log_weight=np.full(m, -math.log(m)),
-                                                timestamp=timestamp(self.scenario, 0))
-            out.append(ParticleRun(particles, self._updater(rng, self.options.regularise), self._updater(rng, False), rng, 0))
+            log_w, t0 = np.full(m, -math.log(m)), timestamp(self.scenario, 0)
+            # the move step weighs a move against where the particle came from: the prior's
+            # particles come from themselves one step back (F is invertible)
+            parent = ParticleState(StateVectors(np.linalg.solve(self.transition.matrix(), x)), log_weight=log_w,
+                                   timestamp=t0 - self.dt)
+            particles = ParticleStatePrediction(StateVectors(x), log_weight=log_w, timestamp=t0, parent=parent)
+            out.append(ParticleRun(particles, self._updater(rng, self.options.regularise), rng, 0))
         return tuple(out)
 
     def update(self, state, bearings_rad, positions_m) -> tuple:
@@ -383,8 +387,7 @@ class StoneSoupParticle(_StoneSoupEstimator):
                 mean = np.asarray(particles.mean, dtype=float).ravel()
                 power = self._stage(particles, z, p, mean, left, stages)
                 model = bearings_model(self.scenario, p, mean[[0, 2]], own_range_noise=True, likelihood_power=power)
-                updater = run.first_updater if particles.parent is None else run.updater
-                post = updater.update(SingleHypothesis(particles, detection(self.scenario, z, p, run.step, model)))
+                post = run.updater.update(SingleHypothesis(particles, detection(self.scenario, z, p, run.step, model)))
                 particles = ParticleStatePrediction(
                     StateVectors(np.asarray(post.state_vector, dtype=float)),
                     log_weight=np.asarray(post.log_weight, dtype=float), timestamp=post.timestamp,

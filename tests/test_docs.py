@@ -62,6 +62,7 @@ SKIPPED = {
     ("docs/writing-a-planner.md", "pip install ./my-spiral"),
     ("docs/performance.md", "aoa-compare bench greedy"),
     ("docs/library.md", "aoa-compare run library --out DIR --jobs 2 \\"),
+    ("docs/stonesoup.md", "pip install -e '.[stonesoup]'"),
 }
 
 
@@ -165,6 +166,12 @@ def environment(folder: Path) -> dict:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(folder), str(ROOT)]), "MPLBACKEND": "Agg"}
 
 
+def skip_without_its_extra(block: Block) -> None:
+    """The blocks of docs/stonesoup.md need the ``stonesoup`` extra (CI installs it)."""
+    if block.doc.name == "stonesoup.md":
+        pytest.importorskip("stonesoup")
+
+
 def run_checked(argv: list[str], folder: Path, what: str) -> None:
     done = subprocess.run(argv, cwd=folder, env=environment(folder), capture_output=True, text=True,
                           timeout=TIMEOUT_S)
@@ -176,6 +183,7 @@ def run_checked(argv: list[str], folder: Path, what: str) -> None:
 
 @pytest.mark.parametrize("block", RUN_SH, ids=lambda b: b.name)
 def test_shell_block_runs(block, tmp_path):
+    skip_without_its_extra(block)
     materialise(block.doc, tmp_path)
     lines = commands(block)
     assert lines, f"{block.name}: an empty sh block"
@@ -192,6 +200,7 @@ def test_shell_block_runs(block, tmp_path):
 
 @pytest.mark.parametrize("block", RUN_PY, ids=lambda b: b.name)
 def test_python_block_runs(block, tmp_path):
+    skip_without_its_extra(block)
     materialise(block.doc, tmp_path)
     script = tmp_path / "docs_block.py"
     script.write_text(block.text + "\n\nfor _name, _f in list(globals().items()):\n"
@@ -204,6 +213,7 @@ def test_toml_block_loads(block, tmp_path, monkeypatch):
     from compare.suite import load_suite
     from models import load_scenario
 
+    skip_without_its_extra(block)
     materialise(block.doc, tmp_path)
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))  # a file block's plugin, as its commands see it
