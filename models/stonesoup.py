@@ -26,6 +26,7 @@ import copy
 import dataclasses
 import datetime
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -281,7 +282,7 @@ class SeededMCMCRegulariser(MCMCRegulariser):
     def regularise(self, prior, posterior, **kwargs):
         if not isinstance(posterior, ParticleState) or not isinstance(prior, ParticleState):
             raise TypeError('Only ParticleState type is supported!')
-        hypotheses = posterior.hypothesis if isinstance(posterior.hypothesis, (list, tuple)) \
+        hypotheses = posterior.hypothesis if isinstance(posterior.hypothesis, Sequence) \
             else [posterior.hypothesis]
         detections = {hypothesis.measurement for hypothesis in hypotheses if hypothesis}
         if not detections:
@@ -335,8 +336,13 @@ class StoneSoupParticle(_StoneSoupEstimator):
     weighed by its ``ParticleUpdater`` with eq. 7's noise at each particle's own range,
     resampled systematically when the effective sample size falls below
     ``resample_below`` of the count, and then, with ``regularise``, moved by Stone
-    Soup's Metropolis-Hastings regularisation step.  The belief out is the
-    particles' weighted mean and covariance."""
+    Soup's Metropolis-Hastings move step.  Where one step's likelihood would leave
+    fewer effective particles than that, the update is progressive (Oudjane and
+    Musso 2000): in up to ``max_stages`` stages of powers of the likelihood, each
+    the largest that keeps the effective size, each resampled and moved.  The prior's
+    particles are given themselves one step back as parents, so that the move step
+    works from the first bearings.  The belief out is the particles' weighted mean
+    and covariance."""
 
     name = "stonesoup-pf"
 
@@ -355,6 +361,9 @@ class StoneSoupParticle(_StoneSoupEstimator):
         if not 0 < self.options.resample_below <= 1:
             raise InputError(f"estimator {self.name}: resample_below must lie in (0, 1], "
                              f"got {self.options.resample_below!r}")
+        stages = self.options.max_stages
+        if isinstance(stages, bool) or not isinstance(stages, int) or not 1 <= stages <= 1000:
+            raise InputError(f"estimator {self.name}: max_stages must be a whole number in 1..1000, got {stages!r}")
         self.predictor = ParticlePredictor(self.transition)
 
     def _updater(self, rng, regularise: bool) -> ParticleUpdater:
