@@ -348,7 +348,7 @@ class StoneSoupParticle(_StoneSoupEstimator):
 
     @dataclass(frozen=True)
     class Options:
-        particles: int = 2000
+        particles: int = 5000
         resample_below: float = 0.5  # of the particle count, as effective sample size
         regularise: bool = True
         max_stages: int = 20  # of a progressive update (1: the plain update)

@@ -63,6 +63,7 @@ SKIPPED = {
     ("docs/performance.md", "aoa-compare bench greedy"),
     ("docs/library.md", "aoa-compare run library --out DIR --jobs 2 \\"),
     ("docs/stonesoup.md", "pip install -e '.[stonesoup]'"),
+    ("docs/stonesoup.md", "python docs/scripts/stonesoup_step.py --runs 4 --steps 200 --rounds 3"),
 }
 
 
