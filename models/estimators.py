@@ -270,14 +270,45 @@ ESTIMATORS = {cls.name: cls for cls in (EKFEstimator, UKF, RangeBank)}
 DEFAULT_ESTIMATOR = EKFEstimator.name
 
 
+STONESOUP_PREFIX = "stonesoup-"  # Stone Soup's filters (models.stonesoup, the stonesoup extra)
+
+
+def stonesoup_estimator_names() -> list[str]:
+    """The Stone Soup estimators' names where the ``stonesoup`` extra is installed, else none."""
+    try:
+        from . import stonesoup
+    except ImportError:
+        return []
+    return sorted(stonesoup.ESTIMATORS)
+
+
+def _stonesoup_class(name: str):
+    """The class of the Stone Soup estimator ``name``, imported only now; a one-line
+    ``InputError`` where the extra is missing."""
+    try:
+        from . import stonesoup
+    except ImportError:
+        raise InputError(f"estimator {name!r} needs Stone Soup: pip install -e '.[stonesoup]'") from None
+    return stonesoup.ESTIMATORS.get(name)
+
+
 def make_estimator(name: str, scenario, **options):
     """The estimator registered as ``name``, for ``scenario``; a one-line ``InputError``
     for an unknown name or option."""
     problem = estimator_problem(name, options)
     if problem:
         raise InputError(problem)
-    cls = ESTIMATORS[name]
+    cls = estimator_class(name)
     return cls(scenario, make_options(f"estimator {name}", cls.Options, options))
+
+
+def estimator_class(name):
+    """The class registered as ``name`` (a Stone Soup one imported only now), or None; a
+    one-line ``InputError`` for a ``stonesoup-*`` name where the extra is missing."""
+    cls = ESTIMATORS.get(name) if isinstance(name, str) else None
+    if cls is None and isinstance(name, str) and name.startswith(STONESOUP_PREFIX):
+        cls = _stonesoup_class(name)
+    return cls
 
 
 def estimator_problem(name, options) -> str | None:
@@ -285,9 +316,13 @@ def estimator_problem(name, options) -> str | None:
     unknown name or option, a value of the wrong kind (``models.options.make_options``),
     or one outside the estimator's ``option_bounds``.  Checked without a scenario, so a
     store's suite.json can be too."""
-    cls = ESTIMATORS.get(name) if isinstance(name, str) else None
+    try:
+        cls = estimator_class(name)
+    except InputError as exc:
+        return str(exc)
     if cls is None:
-        return f"unknown estimator {name!r:.80} (one of: {', '.join(ESTIMATORS)})"
+        return (f"unknown estimator {name!r:.80} (one of: {', '.join(ESTIMATORS)}, "
+                f"or {STONESOUP_PREFIX}ekf, -ukf, -pf with the stonesoup extra)")
     if not isinstance(options, dict):
         return f"estimator {name}: options must be a table, got {options!r:.80}"
     try:
