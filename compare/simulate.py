@@ -16,6 +16,7 @@ from models.bounds import geometry_bound, posterior_crlb
 from models.motion import propagate, sample_process_noise, truth_transitions
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
+from models.scenario import DRAWN, draw_prior_mean
 from planners import FAILED, STATUSES, PlanRequest
 
 
@@ -107,22 +108,27 @@ class Run:
 
 
 def _noise_streams(seed: int):
-    """Separate streams for the truth and the bearings: every planner sees the
-    same target truth and the same standard normals for a seed."""
-    truth_seq, meas_seq = np.random.SeedSequence(seed).spawn(2)
-    return np.random.default_rng(truth_seq), np.random.default_rng(meas_seq)
+    """Separate streams for the truth, the bearings and the filter's initial mean:
+    every planner sees the same target truth, the same standard normals and the
+    same initial mean for a seed.  The prior's stream is the seed's third child, so
+    the first two are those of a seed with no such stream."""
+    truth_seq, meas_seq, prior_seq = np.random.SeedSequence(seed).spawn(3)
+    return np.random.default_rng(truth_seq), np.random.default_rng(meas_seq), np.random.default_rng(prior_seq)
 
 
 def _draws(scenario, seeds, K: int):
     """Every random number of the runs, drawn up front per seed: the truth's process
-    noise (S, K, 4) and the bearings' standard normals (S, K+1, N).  A stream drawn
-    in one block gives the same numbers as drawn step by step."""
-    process, normals = [], []
+    noise (S, K, 4), the bearings' standard normals (S, K+1, N) and the filter's
+    initial means (S, 4), or None under ``prior_mean = "fixed"`` (the filter starts at
+    ``ekf_state0``).  A stream drawn in one block gives the same numbers as drawn
+    step by step."""
+    process, normals, means = [], [], []
     for seed in seeds:
-        truth_rng, meas_rng = _noise_streams(seed)
+        truth_rng, meas_rng, prior_rng = _noise_streams(seed)
         process.append(sample_process_noise(truth_rng, scenario.dt_s, scenario.target_accel_var, steps=K))
         normals.append(meas_rng.standard_normal((K + 1, scenario.n_platforms)))
-    return np.stack(process), np.stack(normals)
+        means.append(draw_prior_mean(scenario, prior_rng))
+    return np.stack(process), np.stack(normals), (np.stack(means) if scenario.prior_mean == DRAWN else None)
 
 
 def _measure(scenario, target_xy, positions, normals, noise_scale):
@@ -349,7 +355,7 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
     filt = make_estimator(estimator, scenario, **(estimator_options or {}))
     costs = [CostModel(scenario) for _ in planners]  # each run its own: a planner may keep state on it
     F_true = truth_transitions(scenario, K)
-    process, normals = _draws(scenario, seeds, K)
+    process, normals, prior_means = _draws(scenario, seeds, K)
     state = _Lockstep(scenario, seeds, K)
     failures = {}
     for i, (planner, seed) in enumerate(zip(planners, seeds)):
@@ -361,7 +367,7 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
     x = np.repeat(np.asarray(scenario.target_state0, dtype=float)[None], S, axis=0)
     positions = _frozen(np.repeat(np.asarray(scenario.platform_positions0, dtype=float)[None], S, axis=0))
     headings = _frozen(np.repeat(np.asarray(scenario.platform_headings0, dtype=float)[None], S, axis=0))
-    belief_state = filt.start(seeds)
+    belief_state = filt.start(seeds) if prior_means is None else filt.start(seeds, prior_means)
     for k in range(K + 1):
         z = _measure(scenario, x[:, [0, 2]], positions, normals[:, k], noise_scale)
         prior = filt.belief(belief_state)

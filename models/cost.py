@@ -105,12 +105,32 @@ class CostModel:
 
     def greedy_costs_xy(self, prior, px, py) -> np.ndarray:
         """``greedy_costs`` with the candidates' coordinates given apart, (..., N) each."""
-        tx, ty = prior.position.tolist()
-        information = position_information(NUMPY, tx, ty, px, py, self.sigma_rad, self.gamma)
-        cost = predicted_position_mse(prior.P, self.F, self.Q, *information)  # eq. 15
+        cost = self.tracking_costs_xy(prior, px, py)
         if self.threats:
             cost = cost + self.threat_term(NUMPY, px, py)
         return cost
+
+    def tracking_costs_xy(self, prior, px, py) -> np.ndarray:
+        """Eq. 15 alone, ``J`` without the threat penalty, for candidates (..., N) each."""
+        tx, ty = prior.position.tolist()
+        information = position_information(NUMPY, tx, ty, px, py, self.sigma_rad, self.gamma)
+        return predicted_position_mse(prior.P, self.F, self.Q, *information)  # eq. 15
+
+    def inside_keep_out(self, px, py) -> np.ndarray:
+        """Whether some platform of each candidate (..., N) is strictly inside some threat's
+        keep-out circle, ``|p_j - c_i|^2 < kappa_i`` (...,) bool; all False without threats."""
+        inside = np.zeros(np.shape(px), dtype=bool)
+        for cx, cy, kappa in self.threats:
+            inside |= (px - cx) ** 2 + (py - cy) ** 2 < kappa
+        return inside.any(axis=-1)
+
+    def keep_out_costs(self, prior, positions_m) -> np.ndarray:
+        """``J`` (eq. 15) for each candidate in ``positions_m`` (..., N, 2), with the
+        threats as keep-out circles instead of eq. 26: ``inf`` where a platform is inside
+        one (``inside_keep_out``); shape (...)."""
+        positions_m = np.asarray(positions_m, dtype=float)
+        px, py = np.ascontiguousarray(positions_m[..., 0]), np.ascontiguousarray(positions_m[..., 1])
+        return np.where(self.inside_keep_out(px, py), np.inf, self.tracking_costs_xy(prior, px, py))
 
     # ------------------------------------------------------------ casadi entry points
 

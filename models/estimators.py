@@ -5,10 +5,12 @@ An estimator is a pure object built from a scenario.  Its state is whatever it
 needs between steps (the EKF's is its ``Belief``; the bank's, its components and
 weights), for a batch of runs in lockstep (leading axis S):
 
-* ``start(seeds)``: the state of S runs (one seed each) before the first bearings
-  (the scenario's prior, eq. 12); an estimator that draws random numbers must
-  draw them from a stream of its own run's seed, so that a run is the same
-  whatever else is in its batch;
+* ``start(seeds, means=None)``: the state of S runs (one seed each) before the
+  first bearings (the scenario's prior, eq. 12, centred on ``means`` (S, 4) when
+  given: the per-run initial means of ``prior_mean = "drawn"``, else on
+  ``ekf_state0``); an estimator that draws random numbers must draw them from a
+  stream of its own run's seed, so that a run is the same whatever else is in
+  its batch;
 * ``update(state, bearings_rad (S, N), positions_m (S, N, 2))``: the posterior state;
 * ``predict(state)``: the state one step ahead;
 * ``belief(state)``: the Gaussian belief ``(x (S, 4), P (S, 4, 4))`` the planners and
@@ -45,9 +47,10 @@ class PaperEKF(EKF):
     def __init__(self, scenario, options=None):
         super().__init__(scenario)
 
-    def start(self, seeds) -> Belief:
+    def start(self, seeds, means=None) -> Belief:
         runs = len(seeds)
-        return Belief(np.repeat(self.initial.x[None], runs, axis=0), np.repeat(self.initial.P[None], runs, axis=0))
+        x = np.repeat(self.initial.x[None], runs, axis=0) if means is None else np.array(means, dtype=float)
+        return Belief(x, np.repeat(self.initial.P[None], runs, axis=0))
 
     def belief(self, state: Belief) -> Belief:
         return state
@@ -159,12 +162,19 @@ class RangeBank(EKF):
                              f"got {self.options.components!r}")
         if not (math.isfinite(self.options.spread_sd) and self.options.spread_sd > 0):
             raise InputError(f"estimator rp-ekf: spread_sd must be positive, got {self.options.spread_sd!r}")
+        self._scenario = scenario  # the bank's layout about another mean (start)
         self.components = _bank(scenario, self.initial, self.options)
 
-    def start(self, seeds) -> BankState:
-        x, P, log_w = self.components
+    def start(self, seeds, means=None) -> BankState:
         runs = len(seeds)
-        return BankState(np.repeat(x[None], runs, 0), np.repeat(P[None], runs, 0), np.repeat(log_w[None], runs, 0))
+        if means is None:
+            x, P, log_w = self.components
+            return BankState(np.repeat(x[None], runs, 0), np.repeat(P[None], runs, 0),
+                             np.repeat(log_w[None], runs, 0))
+        # a bank of its own about each run's initial mean, laid out as about ekf_state0
+        banks = [_bank(self._scenario, Belief(np.asarray(m, dtype=float), self.initial.P), self.options)
+                 for m in means]
+        return BankState(*(np.stack(parts) for parts in zip(*banks)))
 
     def update(self, state: BankState, bearings_rad, positions_m) -> BankState:
         positions_m = np.asarray(positions_m, dtype=float)[..., None, :, :]  # against every component

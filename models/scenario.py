@@ -49,6 +49,15 @@ THREAT_UNIT_FIELDS = {"center_m": ("center", "length"), "kappa_m2": ("kappa", "a
 
 MIN_START_RANGE_M = 1.0  # a platform closer than this to the target "starts on it"
 
+# What a scenario's threats are (``Scenario.threat_model``): the paper's soft penalty of
+# eq. 26 added to the cost, or keep-out circles of radius sqrt(kappa) no plan may enter.
+PENALTY, KEEP_OUT = "penalty", "keep-out"
+THREAT_MODELS = (PENALTY, KEEP_OUT)
+# Where the filter's initial mean comes from (``Scenario.prior_mean``): the scenario's
+# ``ekf_state0`` for every seed, or a draw per seed from N(target_state0, ekf_cov0).
+FIXED, DRAWN = "fixed", "drawn"
+PRIOR_MEANS = (FIXED, DRAWN)
+
 
 def _frozen_array(value, shape=None) -> np.ndarray:
     arr = np.array(value, dtype=float)
@@ -85,6 +94,13 @@ class Scenario:
     ``safety_rule`` chooses what the safety layer does after the turn clamp
     (``models.safety.apply_safety``): ``"paper"`` nothing, ``"recover"``
     mend a clearance the clamp broke where the turn limit allows.
+    ``threat_model`` says what the threats are: ``"penalty"`` the soft term of
+    eq. 26 in the cost (the paper's), ``"keep-out"`` circles of radius sqrt(kappa)
+    that a planner able to keep them does as constraints (``keep_out_threats``).
+    ``prior_mean`` says where the filter starts: ``"fixed"`` at ``ekf_state0``
+    for every seed (the paper's), ``"drawn"`` at a draw per seed from
+    ``N(target_state0, ekf_cov0)`` (``draw_prior_mean``), the setting in which the
+    posterior CRLB bounds the Monte Carlo MSE.
     """
 
     name: str
@@ -107,6 +123,8 @@ class Scenario:
     fd_step_m: float = 1.0
     safety_rule: str = PAPER_RULE  # one of models.safety.SAFETY_RULES
     target_turns: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    threat_model: str = PENALTY  # one of THREAT_MODELS
+    prior_mean: str = FIXED  # one of PRIOR_MEANS
     description: str = ""
 
     def __post_init__(self):
@@ -221,8 +239,11 @@ def _validate(s: Scenario) -> None:
     for name in ("target_accel_var", "ekf_accel_var"):
         v = getattr(s, name)
         _check(bool(np.all(v >= 0)), name, f"a variance cannot be negative, got {v.tolist()}")
-    _check(isinstance(s.safety_rule, str) and s.safety_rule in SAFETY_RULES, "safety_rule",
-           f"must be one of {', '.join(repr(r) for r in SAFETY_RULES)}, got {s.safety_rule!r}")
+    for name, allowed in (("safety_rule", SAFETY_RULES), ("threat_model", THREAT_MODELS),
+                          ("prior_mean", PRIOR_MEANS)):
+        value = getattr(s, name)
+        _check(isinstance(value, str) and value in allowed, name,
+               f"must be one of {', '.join(repr(r) for r in allowed)}, got {value!r:.60}")
     _check_covariance(s.ekf_cov0)
     for i, (start, end, rate) in enumerate(s.target_turns):
         _check(bool(np.all(np.isfinite([start, end, rate]))), f"target_turns[{i}]", "is not finite")
@@ -297,6 +318,34 @@ def _check_covariance(P: np.ndarray) -> None:
     _check(bool(np.all(np.diag(P) >= 0)), "ekf_cov0",
            f"a variance cannot be negative, diagonal is {np.diag(P).tolist()}")
     _check(bool(np.linalg.eigvalsh(P).min() > 0), "ekf_cov0", "is not positive definite")
+
+
+# ---------------------------------------------------------------- threats and prior
+
+
+def keep_out_threats(scenario: Scenario, override: bool | None = None) -> bool:
+    """Whether a planner keeps ``scenario``'s threats as keep-out circles of radius
+    sqrt(kappa) (constraints) rather than as eq. 26's penalty: ``override`` when it is
+    ``True`` or ``False`` (a planner's ``hard_threats`` option), else the scenario's
+    ``threat_model``.  False for a scenario without threats.  The one decision every
+    planner that can keep threats out makes."""
+    if not scenario.threats:
+        return False
+    if override is None:
+        return scenario.threat_model == KEEP_OUT
+    return bool(override)
+
+
+def draw_prior_mean(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """The filter's initial mean ``x_{0|-1}`` (4,) of one run: ``ekf_state0`` under
+    ``prior_mean = "fixed"`` (``rng`` untouched); under ``"drawn"``
+    ``target_state0 + L n`` with ``L L' = ekf_cov0`` (Cholesky) and ``n`` four standard
+    normals from ``rng``, so the initial error ``x_{0|-1} - x_0`` is N(0, ekf_cov0),
+    as the prior says (eq. 12)."""
+    if scenario.prior_mean == FIXED:
+        return np.array(scenario.ekf_state0, dtype=float)
+    L = np.linalg.cholesky(scenario.ekf_cov0)
+    return np.asarray(scenario.target_state0, dtype=float) + L @ rng.standard_normal(4)
 
 
 # ---------------------------------------------------------------- loading

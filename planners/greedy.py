@@ -8,8 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from models import InputError
+from models.scenario import keep_out_threats
 
 from .base import OK, Plan, Planner, PlanRequest
+
+
+# What a greedy plan's diagnostics say under a keep-out scenario: the circles were not kept.
+KEEP_OUT_NOT_HONOURED = "eq. 26 penalty (keep-out not honoured)"
 
 
 class GreedyPlanner(Planner):
@@ -21,10 +26,17 @@ class GreedyPlanner(Planner):
     ``fd_step_m`` (eqs. 20-21); ``"exact"`` is CasADi's automatic derivative of
     the same cost.  Where a platform's gradient is zero its heading is kept.
     The safety layer is applied by the simulator, as for every planner.
+
+    Threats are always eq. 26's soft penalty: a gradient step has no way to keep a
+    constraint, so under a scenario's ``threat_model = "keep-out"`` the greedy
+    planner still flies the penalty and says so in every plan's diagnostics
+    (``threats``: ``KEEP_OUT_NOT_HONOURED``); its exposure is counted as any
+    planner's (docs/deviations.md).
     """
 
     name = "greedy"
-    description = "paper's normalised finite-difference gradient steering (eqs. 16-24)"
+    description = ("paper's normalised finite-difference gradient steering (eqs. 16-24); threats as eq. 26's "
+                   "penalty only (it cannot keep a keep-out scenario's circles)")
 
     @dataclass(frozen=True)
     class Options:
@@ -36,6 +48,8 @@ class GreedyPlanner(Planner):
 
     def reset(self, scenario, seed: int = 0) -> None:
         n = scenario.n_platforms
+        # the scenario asks for keep-out circles this planner cannot keep: said in every plan
+        self._diagnostics = {"threats": KEEP_OUT_NOT_HONOURED} if keep_out_threats(scenario) else {}
         # row 0: pi_k; row i: pi_k + delta_i (eq. 21), coordinates ordered x_1, y_1, x_2, ...
         offsets = np.zeros((2 * n + 1, 2 * n))
         offsets[1:] = scenario.fd_step_m * np.eye(2 * n)
@@ -58,4 +72,4 @@ class GreedyPlanner(Planner):
         if not descent.any(axis=1).all():  # a zero gradient keeps the previous heading
             headings = np.where(descent.any(axis=1), headings, request.headings_rad)
         return Plan(headings, OK, float(objective), iterations=1,
-                    solve_time_s=time.perf_counter() - start)
+                    solve_time_s=time.perf_counter() - start, diagnostics=dict(self._diagnostics))

@@ -13,6 +13,7 @@ import numpy as np
 from models import Belief, InputError
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
+from models.scenario import keep_out_threats
 
 from .base import FALLBACK, OK, Plan, Planner, PlanRequest, predicted_belief
 
@@ -129,6 +130,15 @@ class LatticePlanner(Planner):
     evaluations plus ``M1^N M2^N`` second ones: 0.6 M for N = 3 at the defaults
     (``grid_deg=10``: 92 k).
 
+    Threats: under a scenario's ``threat_model = "keep-out"`` (or ``hard_threats =
+    true``) they are constraints, not eq. 26's penalty: a candidate sequence with a
+    platform strictly inside a threat's circle of radius sqrt(kappa) at any of its
+    steps is infeasible (``CostModel.keep_out_costs``), and the objective is the
+    tracking term alone, as the NLP planner's with hard threats.  Where every candidate
+    is infeasible the plan falls back (status ``fallback``) to the heading the safety
+    layer makes of the last one.  ``hard_threats = false`` keeps eq. 26 whatever the
+    scenario says; left out, the scenario decides (``models.scenario.keep_out_threats``).
+
     Cost: horizon 1 at the default 5 degrees is 17^3 = 4913 evaluations for N = 3;
     1 degree is 81^3 = 531441 (docs/performance.md has the time a step).  A lattice larger than ``max_evaluations`` is refused.
     ``Plan.objective`` is the best objective (m^2), ``planned_positions_m`` the
@@ -147,6 +157,7 @@ class LatticePlanner(Planner):
         grid2_deg: float = 20.0  # lattice step of the second heading (horizon 2), degrees
         stage: str = "sum"  # horizon 2: "sum" of both steps' tr_pos, or "terminal" (second only)
         max_evaluations: int = 2_000_000  # refuse a lattice larger than this
+        hard_threats: bool | None = None  # keep-out circles (true), eq. 26 (false), the scenario's (None)
 
         def __post_init__(self):
             for field_name in ("grid_deg", "grid2_deg"):
@@ -162,6 +173,9 @@ class LatticePlanner(Planner):
                     or self.max_evaluations < 1:
                 raise InputError(f"planner lattice: max_evaluations must be an integer >= 1, "
                                  f"got {self.max_evaluations!r}")
+            if self.hard_threats is not None and not isinstance(self.hard_threats, bool):
+                raise InputError(f"planner lattice: hard_threats must be true or false (or left out for the "
+                                 f"scenario's threat_model), got {self.hard_threats!r}")
 
     def reset(self, scenario, seed: int = 0) -> None:
         self._check_size(scenario)
@@ -194,39 +208,44 @@ class LatticePlanner(Planner):
         predicted = predicted_belief(request)  # (x_{k+1|k}, P_{k+1|k})
         headings1, next1 = safe_candidates(request.positions_m, request.headings_rad, first,
                                            predicted.position, s)
+        keep_out = keep_out_threats(s, self.options.hard_threats)
         if second is None:
             objective, evaluations, grid_size, headings, planned = self._search_one(
-                request.cost, predicted, headings1, next1)
+                request.cost, predicted, headings1, next1, keep_out)
         else:
             objective, evaluations, grid_size, headings, planned = self._search_two(
-                request, predicted, headings1, next1, second)
+                request, predicted, headings1, next1, second, keep_out)
         status = OK if np.isfinite(objective) else FALLBACK
         if status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
             headings, planned = headings1[:, int(np.argmin(np.abs(first)))], None
+        diagnostics = {"evaluations": int(evaluations), "grid_size": int(grid_size),
+                       "grid_points": [len(first)] + ([len(second)] if second is not None else []),
+                       "grid_step_deg": float(np.degrees(first[1] - first[0]))}
+        if keep_out:
+            diagnostics["keep_out"] = True
         return Plan(headings, status, float(objective), planned, iterations=1,
-                    solve_time_s=time.perf_counter() - start,
-                    diagnostics={"evaluations": int(evaluations), "grid_size": int(grid_size),
-                                 "grid_points": [len(first)] + ([len(second)] if second is not None else []),
-                                 "grid_step_deg": float(np.degrees(first[1] - first[0]))})
+                    solve_time_s=time.perf_counter() - start, diagnostics=diagnostics)
 
     @staticmethod
-    def _search_one(cost, belief, headings1, next1):
+    def _search_one(cost, belief, headings1, next1, keep_out=False):
         """The best joint row of the lattice (next positions ``next1``, N x M x 2)
-        under ``greedy_costs`` from ``belief``: (objective, evaluations, grid size,
-        headings, planned positions)."""
+        under ``greedy_costs`` (``keep_out_costs`` when ``keep_out``) from ``belief``:
+        (objective, evaluations, grid size, headings, planned positions)."""
         n, m = headings1.shape
+        score = cost.keep_out_costs if keep_out else cost.greedy_costs
         best, best_cost = 0, np.inf
         for lo, batch in _joint_blocks(next1):
-            J = cost.greedy_costs(belief, batch)
+            J = score(belief, batch)
             i = _best(J)
             if J[i] < best_cost:
                 best, best_cost = lo + i, float(J[i])
         a, platforms = _digits(best, m, n), np.arange(n)
         return best_cost, m**n, m**n, headings1[platforms, a], next1[platforms, a][None]
 
-    def _search_two(self, request, predicted, headings1, next1, second):
+    def _search_two(self, request, predicted, headings1, next1, second, keep_out=False):
         """The best two-step sequence; returns what ``_search_one`` does."""
         s, cost = request.scenario, request.cost
+        score = cost.keep_out_costs if keep_out else cost.greedy_costs
         n, m1 = headings1.shape
         m2 = len(second)
         # second-step candidates of every platform after each of its first-step candidates
@@ -241,13 +260,15 @@ class LatticePlanner(Planner):
         for lo, p1 in _joint_blocks(next1):  # p1: (B, N, 2) joint first steps
             P1 = cost.next_covariance(NUMPY, predicted.P, predicted.position, p1[..., 0], p1[..., 1])  # P_{k+2|k+1}
             if self.options.stage == "sum":
-                J1 = cost.greedy_costs(predicted, p1)
+                J1 = score(predicted, p1)
+            elif keep_out:
+                J1 = np.where(cost.inside_keep_out(p1[..., 0], p1[..., 1]), np.inf, 0.0)
             else:
                 J1 = np.broadcast_to(cost.threat_term(NUMPY, p1[..., 0], p1[..., 1]), p1.shape[:1])
             digits1 = _digits(lo + np.arange(len(p1)), m1, n)
             for b in range(len(p1)):
                 p2 = next2[platforms, digits1[b]][platforms, digits2]  # (M2^N, N, 2)
-                J2 = cost.greedy_costs(Belief(x2, P1[b]), p2)
+                J2 = score(Belief(x2, P1[b]), p2)
                 j = _best(J2)
                 if J1[b] + J2[j] < best[0]:
                     best = (float(J1[b] + J2[j]), lo + b, j)
