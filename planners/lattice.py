@@ -78,6 +78,12 @@ def _joint_blocks(candidates: np.ndarray):
         yield block * m**tail, flat
 
 
+def _keep_out_margin(positions_m: np.ndarray, threats) -> np.ndarray:
+    """The least ``|p - c_i|^2 / kappa_i`` over the threats at each position (...,): below 1
+    inside a keep-out circle, the smaller the deeper."""
+    return np.min([np.sum((positions_m - t.center_m) ** 2, axis=-1) / t.kappa_m2 for t in threats], axis=0)
+
+
 def _best(costs: np.ndarray) -> int:
     costs = np.where(np.isnan(costs), np.inf, costs)
     return int(np.argmin(costs))
@@ -135,8 +141,9 @@ class LatticePlanner(Planner):
     platform strictly inside a threat's circle of radius sqrt(kappa) at any of its
     steps is infeasible (``CostModel.keep_out_costs``), and the objective is the
     tracking term alone, as the NLP planner's with hard threats.  Where every candidate
-    is infeasible the plan falls back (status ``fallback``) to the heading the safety
-    layer makes of the last one.  ``hard_threats = false`` keeps eq. 26 whatever the
+    is infeasible (at horizon 1 a platform can be cornered: every heading within the turn
+    limit enters) the plan falls back (status ``fallback``): each platform flies its
+    first-step candidate least deep inside a circle.  ``hard_threats = false`` keeps eq. 26 whatever the
     scenario says; left out, the scenario decides (``models.scenario.keep_out_threats``).
 
     Cost: horizon 1 at the default 5 degrees is 17^3 = 4913 evaluations for N = 3;
@@ -216,7 +223,10 @@ class LatticePlanner(Planner):
             objective, evaluations, grid_size, headings, planned = self._search_two(
                 request, predicted, headings1, next1, second, keep_out)
         status = OK if np.isfinite(objective) else FALLBACK
-        if status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
+        if status == FALLBACK and keep_out:  # every candidate enters a circle: the least deep, platform by platform
+            best = np.argmax(_keep_out_margin(next1, s.threats), axis=1)
+            headings, planned = headings1[np.arange(len(best)), best], None
+        elif status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
             headings, planned = headings1[:, int(np.argmin(np.abs(first)))], None
         diagnostics = {"evaluations": int(evaluations), "grid_size": int(grid_size),
                        "grid_points": [len(first)] + ([len(second)] if second is not None else []),
