@@ -16,6 +16,7 @@ from models.motion import propagate, sample_process_noise, truth_transitions
 from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, keep_out_threats, scenario_from_dict
 from planners import make_planner
 from planners.greedy import KEEP_OUT_NOT_HONOURED
+from planners.horizon import HorizonOptions
 
 SHIPPED = Path(__file__).parents[1] / "models" / "scenarios"
 PAPER_A_TEXT = (SHIPPED / "paper-a.toml").read_text()
@@ -205,3 +206,23 @@ def test_each_estimator_starts_at_the_drawn_mean(drawn_c, estimator):
         alone = make_estimator(estimator, drawn_c.replace(ekf_state0=m)).start([i])
         for a, b in zip(dataclasses.astuple(state), dataclasses.astuple(alone)):
             np.testing.assert_array_equal(a[i], b[0])
+
+
+# ---------------------------------------------------------------- the horizon planners' override
+
+# hard_threats left out means the scenario's once nlp and convex call keep_out_threats
+WIRED = next(f for f in dataclasses.fields(HorizonOptions) if f.name == "hard_threats").default is None
+
+
+@pytest.mark.skipif(not WIRED, reason="nlp and convex read hard_threats as a bool until they call keep_out_threats")
+@pytest.mark.parametrize("name", ["nlp", "convex"])
+def test_horizon_planners_take_the_scenarios_threat_model(name):
+    """Under a keep-out scenario nlp and convex fly what ``hard_threats = true`` flies;
+    ``hard_threats = false`` flies what the same scenario under the penalty flies."""
+    kept = load_scenario("threat-corridor")
+    penalty = kept.replace(threat_model=PENALTY)
+    run = lambda s, **o: simulate(s, make_planner(name, horizon=3, **o), seed=1, steps=5)  # noqa: E731
+    by_scenario = run(kept)
+    _same_run(by_scenario, run(kept, hard_threats=True))
+    _same_run(run(kept, hard_threats=False), run(penalty))
+    assert not np.array_equal(by_scenario.positions, run(penalty).positions)
