@@ -122,13 +122,15 @@ def _draws(scenario, seeds, K: int):
     initial means (S, 4), or None under ``prior_mean = "fixed"`` (the filter starts at
     ``ekf_state0``).  A stream drawn in one block gives the same numbers as drawn
     step by step."""
+    drawn = scenario.prior_mean == DRAWN
     process, normals, means = [], [], []
     for seed in seeds:
         truth_rng, meas_rng, prior_rng = _noise_streams(seed)
         process.append(sample_process_noise(truth_rng, scenario.dt_s, scenario.target_accel_var, steps=K))
         normals.append(meas_rng.standard_normal((K + 1, scenario.n_platforms)))
-        means.append(draw_prior_mean(scenario, prior_rng))
-    return np.stack(process), np.stack(normals), (np.stack(means) if scenario.prior_mean == DRAWN else None)
+        if drawn:
+            means.append(draw_prior_mean(scenario, prior_rng))
+    return np.stack(process), np.stack(normals), (np.stack(means) if drawn else None)
 
 
 def _measure(scenario, target_xy, positions, normals, noise_scale):
