@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from models import InputError, load_scenario, shipped_scenarios
 from models.limits import MAX_HORIZON, MAX_PLATFORMS, MAX_ROWS, MAX_STEPS, count_problem
-from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from models.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, estimator_class, make_estimator, stonesoup_estimator_names
 from models.safety import SAFETY_RULES
 from models.tomlfile import TomlError, parse_toml
 from planners import make_planner, planner_class, planner_names
@@ -185,8 +185,9 @@ def cmd_planners(args) -> int:
 def cmd_estimators(args) -> int:
     """Each estimator (``simulate --estimator``, a suite's ``estimators``): name,
     one-line description, then its options and defaults."""
-    for name, cls in ESTIMATORS.items():
-        print(f"{name:10s} {cls.description}{'  (the default)' if name == DEFAULT_ESTIMATOR else ''}")
+    for name in [*ESTIMATORS, *stonesoup_estimator_names()]:  # Stone Soup's where the extra is installed
+        cls = estimator_class(name)
+        print(f"{name:13s} {cls.description}{'  (the default)' if name == DEFAULT_ESTIMATOR else ''}")
         _print_options(cls.Options)
     return 0
 

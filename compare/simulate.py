@@ -393,5 +393,5 @@ def measured_bearings(run, noise_scale: float = 1.0) -> np.ndarray:
     run keeps its truth and positions but not its measurements.  ``noise_scale`` must
     be the run's."""
     scenario = run.scenario
-    _, normals = _draws(scenario, [run.seed], run.steps)
+    _, normals, _ = _draws(scenario, [run.seed], run.steps)
     return _measure(scenario, run.truth[:, [0, 2]], run.positions, normals[0], noise_scale)

@@ -36,7 +36,7 @@ from models import EKF, Belief, CostModel, Scenario
 from models.bearings import wrap_angle
 from models.safety import apply_safety, step_positions
 from models.stonesoup import bearings_model, detection, timestamp
-from planners import PlanRequest, make_planner
+from planners import make_planner, plan_request
 
 from .simulate import measured_bearings
 
@@ -145,12 +145,13 @@ class PlannerSensorManager(SensorManager):
         prior = posterior if prediction is None else _belief(prediction)
         positions = np.array([np.asarray(m.position, dtype=float).ravel() for m in self.movables])
         headings = np.array([m.heading_rad for m in self.movables])
-        plan = self._planner.plan(PlanRequest(self._step, prior, posterior, positions, headings, self.scenario,
-                                              self._cost))
+        predicted = self._filter.predict(posterior)  # x_{k+1|k}, P_{k+1|k}: the safety layer's centre too
+        plan = self._planner.plan(plan_request(self._step, prior, posterior, predicted, positions, headings,
+                                               self.scenario, self._cost))
         wanted = np.asarray(plan.headings_rad, dtype=float)
         if wanted.shape != headings.shape or not np.isfinite(wanted).all():
             wanted = headings  # an unusable plan: hold the headings, as the closed loop does
-        centre = self._filter.predict(posterior).position
+        centre = predicted.position
         safe = apply_safety(positions[None], headings[None], wanted[None], centre[None], self.scenario).headings[0]
         self._step += 1
         return [{m: [HeadingAction(generator=next(iter(m.actions(timestamp))), end_time=timestamp,

@@ -54,6 +54,7 @@ from .bearings import wrap_angle
 from .covariance import measurement_model
 from .ekf import EKF, Belief
 from .errors import InputError
+from .options import option
 from .ops import NUMPY
 
 EPOCH = datetime.datetime(2000, 1, 1)  # the time of step 0 in Stone Soup's states (its models need times)
@@ -158,6 +159,11 @@ def _belief(states) -> Belief:
     return Belief(x, 0.5 * (P + np.swapaxes(P, -1, -2)))
 
 
+def _initial_mean(initial: Belief, means, i: int) -> np.ndarray:
+    """Run ``i``'s initial mean: the scenario's (eq. 12), or its own under ``prior_mean = "drawn"``."""
+    return np.array(initial.x if means is None else means[i], dtype=float)
+
+
 class _StoneSoupEstimator:
     """What the three have in common: the scenario's model, one Stone Soup state per run."""
 
@@ -180,6 +186,7 @@ class StoneSoupKalman(_StoneSoupEstimator):
     (eqs. 8a-8f); H and R at the prior mean."""
 
     name = "stonesoup-ekf"
+    description = "Stone Soup's extended Kalman filter (its predictor and Joseph-form updater; the stonesoup extra)"
 
     @dataclass(frozen=True)
     class Options:
@@ -196,10 +203,11 @@ class StoneSoupKalman(_StoneSoupEstimator):
     def make_updater(self):
         return ExtendedKalmanUpdater(measurement_model=None, use_joseph_cov=True, force_symmetric_covariance=True)
 
-    def start(self, seeds) -> tuple:
+    def start(self, seeds, means=None) -> tuple:
         t0 = timestamp(self.scenario, 0)
-        return tuple(GaussianStatePrediction(StateVector(self.initial.x), CovarianceMatrix(self.initial.P),
-                                             timestamp=t0) for _ in seeds)
+        return tuple(GaussianStatePrediction(StateVector(_initial_mean(self.initial, means, i)),
+                                             CovarianceMatrix(self.initial.P), timestamp=t0)
+                     for i in range(len(seeds)))
 
     def update(self, state, bearings_rad, positions_m) -> tuple:
         out = []
@@ -223,12 +231,14 @@ class StoneSoupUnscented(StoneSoupKalman):
     default; R at the prior mean."""
 
     name = "stonesoup-ukf"
+    description = "Stone Soup's unscented Kalman filter (the stonesoup extra)"
+    option_bounds = {"alpha": (1e-3, 10.0), "beta": (0.0, 100.0), "kappa": (-math.inf, 100.0)}  # as ukf's
 
     @dataclass(frozen=True)
     class Options:
-        alpha: float = 1.0  # spread of the sigma points
-        beta: float = 2.0  # 2 is optimal for a Gaussian prior
-        kappa: float = 0.0
+        alpha: float = option(1.0, "spread of the sigma points")
+        beta: float = option(2.0, "prior knowledge of the distribution; 2 is optimal for a Gaussian")
+        kappa: float = option(0.0, "secondary scaling; alpha^2 (4 + kappa) must be positive")
 
     def __init__(self, scenario, options=None):
         o = options or self.Options()
@@ -345,13 +355,14 @@ class StoneSoupParticle(_StoneSoupEstimator):
     and covariance."""
 
     name = "stonesoup-pf"
+    description = "Stone Soup's particle filter, systematic resampling and a move step (the stonesoup extra)"
 
     @dataclass(frozen=True)
     class Options:
-        particles: int = 5000
-        resample_below: float = 0.5  # of the particle count, as effective sample size
-        regularise: bool = True
-        max_stages: int = 20  # of a progressive update (1: the plain update)
+        particles: int = option(5000, "particles, 10..100000")
+        resample_below: float = option(0.5, "resample when the effective sample size falls below this share")
+        regularise: bool = option(True, "Stone Soup's Metropolis-Hastings move step after resampling")
+        max_stages: int = option(20, "stages of a progressive update (1: the plain update)")
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario, options)
@@ -374,11 +385,11 @@ class StoneSoupParticle(_StoneSoupEstimator):
             if regularise else None
         return ParticleUpdater(measurement_model=None, resampler=resampler, regulariser=regulariser)
 
-    def start(self, seeds) -> tuple:
+    def start(self, seeds, means=None) -> tuple:
         out, m = [], self.options.particles
-        for seed in seeds:
+        for i, seed in enumerate(seeds):
             rng = estimator_stream(seed)
-            x = rng.multivariate_normal(self.initial.x, self.initial.P, size=m).T
+            x = rng.multivariate_normal(_initial_mean(self.initial, means, i), self.initial.P, size=m).T
             log_w, t0 = np.full(m, -math.log(m)), timestamp(self.scenario, 0)
             # the move step weighs a move against where the particle came from: the prior's
             # particles come from themselves one step back (F is invertible)

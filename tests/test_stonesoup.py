@@ -148,7 +148,7 @@ def test_listing_and_bad_names():
         make_estimator("stonesoup-kalman", PAPER_A)
     with pytest.raises(InputError, match="particles must be a whole number"):
         make_estimator("stonesoup-pf", PAPER_A, particles=3)
-    with pytest.raises(InputError, match="regularise must be bool"):
+    with pytest.raises(InputError, match="regularise must be true or false"):
         make_estimator("stonesoup-pf", PAPER_A, regularise=1)
 
 
