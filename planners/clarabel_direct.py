@@ -1,6 +1,6 @@
-"""The convexified planner's ``clarabel`` backend: Clarabel driven directly on the data
-CVXPY compiles once, with CVXPY's own placement of every entry, so each solve costs
-what Clarabel costs plus a few sparse products."""
+"""The convexified planner's ``clarabel`` backend: Clarabel's ``P, q, A, b`` and cones
+built here from the linearisation's values, on a sparsity pattern fixed once per
+(scenario, options), and one Clarabel solver re-used through ``update()``."""
 
 from __future__ import annotations
 
@@ -8,164 +8,248 @@ import time
 
 import numpy as np
 
-from .conic import Result, Subproblem, quiet_cvxpy
+from .conic import CLARABEL_SETTINGS, Layout, Result
+
+# Clarabel's statuses -> CVXPY's names (the vocabulary of ``conic.Result``); any other
+# status (NumericalError, InsufficientProgress, ...) is an error.
+STATUS = {
+    "Solved": "optimal",
+    "AlmostSolved": "optimal_inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
+    "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded_inaccurate",
+    "MaxIterations": "user_limit",
+    "MaxTime": "user_limit",
+}
+SQRT2 = np.sqrt(2.0)
 
 
-class _Placement:
-    """Where CVXPY's own routine puts each entry of a flat data vector: ``route(flat)``
-    (a CVXPY/SciPy construction that only moves values) run once on a probe of distinct
-    values; ``apply(flat)`` then builds the same output with the same values by indexing.
-    Refuses (``ValueError``) a route that adds entries together or drops one."""
+class _Pattern:
+    """A sparse matrix assembled from blocks of entries on a fixed pattern: ``add(rows,
+    cols, values)`` (``values`` an array, or a function of the subproblem's values giving
+    one), ``freeze()`` once, then ``data(values)`` is the CSC ``data`` vector, in the
+    order of ``indices`` and ``indptr``, each entry stored (a zero too)."""
 
-    def __init__(self, route, size: int):
+    def __init__(self, shape):
+        self.shape, self.rows, self.cols, self.parts = shape, [], [], []
+
+    def add(self, rows, cols, values) -> None:
+        rows, cols = np.broadcast_arrays(np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64))
+        self.rows.append(rows.ravel())
+        self.cols.append(cols.ravel())
+        self.parts.append(values if callable(values) else np.broadcast_to(values, rows.shape).ravel().astype(float))
+
+    def freeze(self) -> None:
         import scipy.sparse as sp
 
-        out = route(np.arange(1.0, size + 1.0))
-        self.sparse = sp.issparse(out)
-        values = out.data if self.sparse else np.asarray(out, dtype=float)
-        filled = values != 0.0
-        index = values[filled].astype(np.int64) - 1
-        if not (np.array_equal(values[filled], index + 1.0) and len(np.unique(index)) == index.size):
-            raise ValueError("the route adds entries together")
-        self.index, self.filled, self.shape = index, filled, out.shape
-        if self.sparse:
-            if not filled.all():
-                raise ValueError("the route stores an explicit zero of its own")
-            self.indices, self.indptr = out.indices.copy(), out.indptr.copy()
+        rows, cols = np.concatenate(self.rows or [[]]), np.concatenate(self.cols or [[]])
+        order = sp.coo_array((np.arange(1.0, rows.size + 1.0), (rows, cols)), shape=self.shape).tocsc()
+        order.sort_indices()
+        if order.nnz != rows.size:
+            raise ValueError("two blocks of the conic data write the same entry")
+        self.permutation = order.data.astype(np.int64) - 1
+        self.indices, self.indptr = order.indices.astype(np.int64), order.indptr.astype(np.int64)
 
-    def apply(self, flat: np.ndarray):
+    def data(self, values: dict) -> np.ndarray:
+        parts = [part(values) if callable(part) else part for part in self.parts]
+        return np.concatenate(parts or [np.zeros(0)])[self.permutation]
+
+    def matrix(self, data: np.ndarray):
         import scipy.sparse as sp
 
-        if self.sparse:
-            return sp.csc_array((flat[self.index], self.indices, self.indptr), shape=self.shape)
-        out = np.zeros(self.shape)
-        out[self.filled] = flat[self.index]
-        return out
+        return sp.csc_array((data, self.indices, self.indptr), shape=self.shape)
+
+
+class ConicData:
+    """Clarabel's data of the subproblem (``conic.Subproblem`` written as ``A x + s = b``,
+    ``s`` in the cones, objective ``x' P x / 2 + q' x``), on the variables of ``Layout``.
+
+    Rows: nonnegative (turn rate above and below, trust region above and below, slacks
+    >= 0, the tightened clearance half-planes, then the threat ones), one second-order
+    cone ``(u_i + 1, 2 d_i, u_i - 1)`` per increment, and for the ``sdp`` model one PSD
+    cone per objective stage, ``[[T_j, S_j], [S_j', C_j + B_j d]]`` by its upper
+    triangle column by column (off-diagonal entries times sqrt 2, as Clarabel's
+    ``PSDTriangleConeT``).  The pattern (every entry any request can fill) is fixed here
+    once; ``data(values)`` fills it.
+    """
+
+    def __init__(self, layout: Layout):
+        import clarabel
+
+        L = self.layout = layout
+        n, K, col = L.n, L.K, L.columns
+        d, slack, u = (np.arange(L.n_x)[col[name]] for name in ("d", "slack", "u"))
+        threat_slack = np.arange(L.n_x)[col["threat_slack"]]
+        self._b, self._A, row = [], [], 0
+        entries = []  # (rows, cols, values) of A, added once the row count is known
+
+        def rows_of(count):
+            nonlocal row
+            row += count
+            return np.arange(row - count, row)
+
+        # --- nonnegative rows: b - A x >= 0
+        turn_r, turn_c = np.nonzero(L.turn_of)
+        for sign in (1.0, -1.0):  # sign * (turn0 + turn_of d) <= phi
+            r = rows_of(n)
+            entries.append((r[turn_r], d[turn_c], sign * L.turn_of[turn_r, turn_c]))
+            self._b.append(lambda v, s=sign: L.phi - s * v["turn0"])
+        for sign in (1.0, -1.0):  # sign * d <= radius
+            r = rows_of(n)
+            entries.append((r, d, sign))
+            self._b.append(lambda v: np.full(n, float(v["radius"])))
+        for columns in (slack, threat_slack):  # -slack <= 0
+            r = rows_of(columns.size)
+            entries.append((r, columns, -1.0))
+            self._b.append(np.zeros(columns.size))
+        # -A_clear d - slack + bend u <= b_clear - 1
+        rc, cc = L.sparsity["A_clear"]
+        r = rows_of(n)
+        entries += [(r[rc], d[cc], lambda v: -v["A_clear"][rc, cc]), (r, slack, -1.0)]
+        bend_r, bend_c = np.nonzero(L.cumulative)
+        entries.append((r[bend_r], u[bend_c], L.bend_clear()[bend_r, bend_c]))
+        self._b.append(lambda v: v["b_clear"] - 1.0)
+        if K:
+            rt, ct = L.sparsity["A_threat"]
+            r = rows_of(n * K)
+            entries += [(r[rt], d[ct], lambda v: -v["A_threat"][rt, ct]), (r, threat_slack, -1.0),
+                        (r[rt], u[ct], L.bend_threat()[rt, ct])]
+            self._b.append(lambda v: v["b_threat"] - 1.0)
+        cones = [clarabel.NonnegativeConeT(row)]
+
+        # --- second-order cones (u_i + 1, 2 d_i, u_i - 1)
+        r = rows_of(3 * n).reshape(n, 3)
+        entries += [(r[:, 0], u, -1.0), (r[:, 1], d, -2.0), (r[:, 2], u, -1.0)]
+        self._b.append(np.tile([1.0, 0.0, -1.0], n))
+        cones += [clarabel.SecondOrderConeT(3)] * n
+
+        # --- PSD cones of the sdp model, one per objective stage
+        if L.model == "sdp":
+            entries += self._psd_entries(rows_of, d, np.arange(L.n_x)[col["T"]])
+            cones += [clarabel.PSDTriangleConeT(6)] * len(L.stages)
+
+        self.m = row
+        self.A = _Pattern((row, L.n_x))
+        for rows, cols, values in entries:
+            self.A.add(rows, cols, values)
+        self.A.freeze()
+        self.cones = cones
+
+        # --- objective: x' P x / 2 + q' x
+        self.P = _Pattern((L.n_x, L.n_x))
+        if L.quadratic:  # the upper triangle of the clipped Hessian on d
+            upper_r, upper_c = np.triu_indices(n)
+            self.P.add(d[upper_r], d[upper_c], lambda v: v["hess"][upper_r, upper_c])
+        self.P.freeze()
+        self.q_constant = np.zeros(L.n_x)
+        self.q_constant[col["slack"]] = self.q_constant[col["threat_slack"]] = L.slack_weight
+        if L.model == "sdp":
+            self.q_constant[np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]]] = 1.0  # tr T_j
+
+    def _psd_entries(self, rows_of, d, T):
+        """The entries of A of each stage's PSD cone, and its part of b."""
+        svec = [(r, c) for c in range(6) for r in range(c + 1)]  # upper triangle, column-major
+        scale = np.array([1.0 if r == c else SQRT2 for r, c in svec])
+        L, entries = self.layout, []
+        B_rows, B_cols = L.sparsity["B"]
+        for j in range(len(L.stages)):
+            r = rows_of(len(svec))
+            for k, (a, c) in enumerate(svec):
+                if c < 2:  # T_j: t11, t12, t22
+                    entries.append(([r[k]], [T[3 * j + a + c]], -scale[k]))
+                elif a >= 2:  # Y_j = C_j + B_j d: row 16 j + 4 a' + c' of B
+                    chosen = B_rows == 16 * j + 4 * (a - 2) + (c - 2)
+                    rows, cols = B_rows[chosen], B_cols[chosen]
+                    entries.append((np.full(rows.size, r[k]), d[cols],
+                                    lambda v, rows=rows, cols=cols, s=scale[k]: -s * v["B"][rows, cols]))
+
+            def b_psd(v, j=j):
+                M = np.zeros((6, 6))
+                M[:2, 2:] = v["S"][2 * j:2 * j + 2]
+                M[2:, 2:] = v["C"][4 * j:4 * j + 4]
+                return np.array([M[a, c] for a, c in svec]) * scale
+            self._b.append(b_psd)
+        return entries
+
+    def data(self, values: dict):
+        """``(P data, q, A data, b)`` for the subproblem's ``values`` (P, A on the fixed pattern)."""
+        q = self.q_constant.copy()
+        if self.layout.quadratic:
+            q[self.layout.columns["d"]] = values["grad"]
+        b = np.concatenate([part(values) if callable(part) else part for part in self._b])
+        return self.P.data(values), q, self.A.data(values), b
+
+    def objective(self, P_data, q, x) -> float:
+        """``x' P x / 2 + q' x`` with ``P`` given by its upper triangle."""
+        P = self.P.matrix(P_data)
+        return float(q @ x + x @ (P @ x) - 0.5 * np.sum(P.diagonal() * x * x))
 
 
 class ClarabelSolve:
-    """Clarabel on CVXPY's compiled data, without CVXPY's per-solve modelling work.
+    """Clarabel on the data built here (``ConicData``), one solver kept and re-used.
 
-    At build, CVXPY compiles the problem once (``get_problem_data``); its parametrised
-    program holds the solver's data as sparse tensors times the parameter vector.  Each
-    solve fills that vector from the values (each parameter flattened in Fortran order,
-    a sparse one at its pattern, as CVXPY's ``apply_parameters``), multiplies it by the
-    same tensors, places the products where CVXPY's own routines would (``_Placement``),
-    builds a fresh ``clarabel.DefaultSolver`` as CVXPY's Clarabel interface does, and
-    reads the model's value back through CVXPY's own unpacking of the primal solution:
-    the same bits as the ``cvxpy`` backend with Clarabel, whatever was solved before.
-    (Clarabel's ``update()`` would save the setup, but it rescales new data with the
-    equilibration of the first, so an answer would depend on the solves before it.)
+    The first solve builds a ``clarabel.DefaultSolver``; later ones hand it the new data
+    through ``update()`` (it keeps the data's sparsity pattern, the KKT pattern, the
+    ordering and the symbolic factorisation).  With ``conic.CLARABEL_SETTINGS`` an
+    updated solver gives the bits of a fresh one on the same data, so a plan depends on
+    its own request only.  Should an update be refused, or a solve fail, the next solve
+    builds a fresh solver.
     """
 
-    def __init__(self, sub: Subproblem):
-        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
+    def __init__(self, layout: Layout):
+        start = time.perf_counter()
+        self.form = ConicData(layout)
+        self.compile_s = time.perf_counter() - start  # the pattern, built once
+        self.solver = None
 
-        self.sub = sub
-        data, self.chain, self.inverse, self.compile_s = sub.compile("CLARABEL")
-        program = self.program = data["param_prob"]
-        self.cones = dims_to_solver_cones(data["dims"])
-        self.status_map = CLARABEL.STATUS_MAP
-        self.vector = np.zeros(program.total_param_size + 1)
-        self.vector[program.param_id_to_col[-1]] = 1.0  # the constant column (CVXPY's CONSTANT_ID)
-        self.slots = []  # (column, size, key of the value, sparse pattern or None)
-        key_of = {parameter.name(): key for key, parameter in sub.params.items()}
-        for parameter in program.parameters:  # CVXPY's (a sparse one reduced to its pattern, same name)
-            key = key_of[parameter.name()]
-            self.slots.append((program.param_id_to_col[parameter.id], parameter.size, key,
-                               sub.params[key].sparse_idx))
-        in_objective = {parameter.id for parameter in sub.problem.objective.parameters()}
-        self.objective_keys = [key for key, parameter in sub.params.items() if parameter.id in in_objective]
-        self._place(program)
+    def settings(self):
+        import clarabel
 
-    def _place(self, program) -> None:
-        """The placements of A, b and P from CVXPY's ``get_matrix_from_tensor``, and q:
-        each entry of q a single product (checked), so a dense product gives its bits."""
-        from types import SimpleNamespace
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for key, value in CLARABEL_SETTINGS.items():
+            setattr(settings, key, value)
+        return settings
 
-        import scipy.sparse as sp
+    def fresh(self, P_data, q, A_data, b):
+        """A new Clarabel solver on this data."""
+        import clarabel
 
-        def route(tensor, with_offset):
-            """CVXPY's own placement of a flat product: its routine, handed the identity as
-            the tensor (``I @ flat`` is ``flat``, to the bit)."""
-            return lambda flat: tensor.get_matrix_from_tensor.__func__(
-                SimpleNamespace(reduced_mat=sp.identity(flat.size, format="csr"), var_len=tensor.var_len,
-                                mapping_nonzero=tensor.mapping_nonzero, problem_data_index=tensor.problem_data_index),
-                flat, with_offset=with_offset)
-
-        A = program.reduced_A
-        self.A = _Placement(lambda flat: route(A, True)(flat)[0], A.reduced_mat.shape[0])
-        self.b = _Placement(lambda flat: np.atleast_1d(route(A, True)(flat)[1]), A.reduced_mat.shape[0])
-        self.P = None  # a linear objective: CVXPY hands Clarabel an empty P
-        if program.P is not None:
-            P = program.reduced_P
-            P.cache(False)
-            self.P = _Placement(lambda flat: sp.triu(route(P, False)(flat)[0]).tocsc(), P.reduced_mat.shape[0])
-        if np.diff(sp.csr_array(program.q).indptr).max(initial=0) > 1:
-            raise ValueError("an entry of q sums several products")
-        self.n = program.x.size
-
-    def _data(self, values: dict):
-        """Clarabel's ``P`` (upper triangle), ``q``, ``A``, ``b`` and CVXPY's objective
-        offset for ``values``: ``A x + s = b``, ``s`` in the cones."""
-        vector, program = self.vector.copy(), self.program
-        for col, size, key, pattern in self.slots:
-            value = np.asarray(values[key], dtype=float)
-            vector[col:col + size] = value[pattern] if pattern is not None else value.flatten(order="F")
-        flat_A = program.reduced_A.reduced_mat @ vector
-        q = program.q @ vector
-        A = self.A.apply(flat_A)
-        A.data = -A.data
-        if self.P is None:
-            import scipy.sparse as sp
-
-            P = sp.csc_array((self.n, self.n))
-        else:
-            P = self.P.apply(program.reduced_P.reduced_mat @ vector)
-        return P, q[:self.n], A, self.b.apply(flat_A), float(q[self.n])
+        form = self.form
+        return clarabel.DefaultSolver(form.P.matrix(P_data), q, form.A.matrix(A_data), b, form.cones,
+                                      self.settings())
 
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
-        import clarabel
-
         start = time.perf_counter()
-        P, q, A, b, offset = self._data(values)
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
+        P, q, A, b = self.form.data(values)
+        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q)) and np.all(np.isfinite(A))
+                and np.all(np.isfinite(b))):
+            return Result("error: non-finite subproblem data", None, float("nan"), time.perf_counter() - start, 0.0)
         tic = start
         try:
-            solver = clarabel.DefaultSolver(P, q, A, b, self.cones, settings)
+            if self.solver is not None:
+                try:
+                    self.solver.update(P=P, q=q, A=A, b=b)
+                except Exception:  # refused: a fresh solver on the same data gives the same answer
+                    self.solver = None
+            if self.solver is None:
+                self.solver = self.fresh(P, q, A, b)
             tic = time.perf_counter()
-            solution = solver.solve()
+            solution = self.solver.solve()
         except (ArithmeticError, ValueError, RuntimeError) as exc:
+            self.solver = None
             return Result(f"error: {' '.join(str(exc).split())}", None, float("nan"), tic - start,
                           time.perf_counter() - tic)
         solver_s = time.perf_counter() - tic
-        status = self.status_map.get(str(solution.status), "solver_error")
-        if status in ("optimal", "optimal_inaccurate", "user_limit"):  # CVXPY's SOLUTION_PRESENT
-            d, value = self._unpack(solution, offset, values)
-        elif status == "solver_error":
-            status, d, value = f"error: Clarabel {solution.status}", None, float("nan")
-        else:
-            d, value = None, float("nan")
+        status = STATUS.get(str(solution.status))
+        if status is None:
+            self.solver = None
+            return Result(f"error: Clarabel {solution.status}", None, float("nan"),
+                          time.perf_counter() - start - solver_s, solver_s)
+        d, value = None, float("nan")
+        if status in ("optimal", "optimal_inaccurate"):
+            x = np.asarray(solution.x)
+            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(P, q, x)
         return Result(status, d, value, time.perf_counter() - start - solver_s, solver_s)
-
-    def _unpack(self, solution, offset: float, values: dict):
-        """``(d, value)`` through CVXPY's own unpacking of the primal solution: the model's
-        value is CVXPY's objective expression at the solution's variables, with the
-        objective's own parameters set (not the solver's objective: an auxiliary variable,
-        ``R d``, meets its equality only to the solver's tolerance).  The duals are left
-        out (CVXPY's unpacking of the PSD cones' duals costs more than a small solve)."""
-        from types import SimpleNamespace
-
-        from cvxpy.reductions.solvers.solver_inverse_data import SolverInverseData
-
-        last = self.inverse[-1]  # the solver's: as compiled, with this solve's offset (CVXPY's s.OFFSET)
-        inverse = [*self.inverse[:-1], SolverInverseData({**last.inverse_data, "offset": offset},
-                                                         last.solver_instance, last.solver_options)]
-        primal = SimpleNamespace(x=solution.x, z=None, status=solution.status, obj_val=solution.obj_val,
-                                 solve_time=solution.solve_time, iterations=solution.iterations)
-        with quiet_cvxpy():
-            self.sub.set({key: values[key] for key in self.objective_keys})
-            self.sub.problem.unpack_results(primal, self.chain, inverse)
-        return self.sub.d.value, self.sub.problem.value

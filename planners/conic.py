@@ -1,9 +1,9 @@
-"""The convexified planner's conic subproblem, written once in CVXPY (DPP), and the
-backends that solve it: ``cvxpy`` (CVXPY's own ``solve`` path: parameter values applied
-to its cached compilation, the solver, the results unpacked; any installed conic
-solver) and ``clarabel`` (CVXPY's compiled map from parameters to the solver's data
-applied here, Clarabel driven directly: what CVXPY does per solve, without its
-per-solve modelling work; the same data, so the same answer to the bit)."""
+"""The convexified planner's conic subproblem, written twice from one description: in
+CVXPY (DPP: compiled once, re-solved with new parameter values; the ``cvxpy`` backend,
+any installed conic solver) and as Clarabel's own data (``planners.clarabel_direct``,
+the ``clarabel`` backend).  Both have the same variables, the same cones and the same
+rows (a test holds the two to each other); this module holds what they share: the
+layout, the solver settings, the answer's shape, and the CVXPY model."""
 
 from __future__ import annotations
 
@@ -20,6 +20,12 @@ from .horizon import CONSTRAINT_MARGIN
 
 BACKENDS = ("clarabel", "cvxpy")
 
+# Clarabel's settings for both backends.  With presolve, equilibration and chordal
+# decomposition off, a solver re-used through ``update()`` gives the bits of a fresh
+# solver on the same data (``update`` keeps the first data's equilibration, and refuses
+# presolved or decomposed problems); the cvxpy backend uses the same, so the two compare.
+CLARABEL_SETTINGS = {"presolve_enable": False, "equilibrate_enable": False, "chordal_decomposition_enable": False}
+
 
 @contextlib.contextmanager
 def quiet_cvxpy():
@@ -35,8 +41,9 @@ class Result(NamedTuple):
     """One subproblem's answer: ``status`` in CVXPY's names (or "error: ..."), the heading
     increments ``d`` and the model's optimal ``value`` (None and NaN without a solution),
     and the seconds spent in the modelling layer and in the solver: for the ``clarabel``
-    backend the solver's ``solve`` call alone (its setup counts as modelling), for the
-    ``cvxpy`` backend CVXPY's ``solve_via_data`` (the solver's setup included)."""
+    backend the solver's ``solve`` call alone (building or updating the solver counts as
+    modelling), for the ``cvxpy`` backend CVXPY's ``solve_via_data`` (the solver's setup
+    included)."""
 
     status: str
     d: np.ndarray | None
@@ -45,127 +52,166 @@ class Result(NamedTuple):
     solver_s: float
 
 
-class Subproblem:
-    """The convex subproblem about a nominal plan, in CVXPY Parameters (DPP).
+class Layout:
+    """What the subproblem of one (scenario, options) is made of, for both writings.
 
-    Variables: the heading increments ``d`` (H*N, row-major (step, platform)) and the
-    clearance (and hard-threat) slacks.  The turn-rate bounds are linear in the
-    headings, the trust region is a box on ``d``, each clearance (threat) circle of
-    radius ``rho`` around ``c`` is replaced by its tangent half-plane at the radial
-    projection ``a`` of the nominal point, with the positions linear in ``d``, tightened
-    by the bound on what that linearisation leaves out, so that the exact positions
-    keep it too: ``(a' (p0 + Jp d - c) - (v T / 2) sum_{i<=j} d_i^2) / rho >= 1 - s``.
+    Variables, in this order: the heading increments ``d`` (H*N, row-major (step,
+    platform)), the clearance slacks (H*N), the hard-threat slacks (H*N*K), ``u`` (H*N)
+    with ``u_i >= d_i^2``, and for the ``sdp`` model the entries ``(t11, t12, t22)`` of
+    each ``T_j`` of the objective's stages.  ``stages``: the stages in the objective
+    (all H for ``stage="sum"``, the last for ``"terminal"``).
+    """
+
+    def __init__(self, scenario, options):
+        H, N = options.horizon, scenario.n_platforms
+        self.H, self.N = H, N
+        self.K = len(scenario.threats) if options.hard_threats else 0
+        self.n = n = H * N
+        self.model = options.model
+        self.stages = list(range(H)) if getattr(options, "stage", "sum") == "sum" else [H - 1]
+        self.soft_threats = bool(scenario.threats) and not options.hard_threats
+        self.quadratic = options.model == "qp" or self.soft_threats  # a P in the objective
+        sizes = {"d": n, "slack": n, "threat_slack": n * self.K, "u": n,
+                 "T": 3 * len(self.stages) if options.model == "sdp" else 0}
+        ends = np.cumsum(list(sizes.values()))
+        self.columns = {name: slice(end - size, end) for (name, size), end in zip(sizes.items(), ends)}
+        self.n_x = int(ends[-1])
+        self.slack_weight = options.slack_weight
+        # position j of platform n depends on its headings i <= j only
+        self.cumulative = np.kron(np.tril(np.ones((H, H))), np.eye(N))  # (j, n) <- (i <= j, n)
+        self.turn_of = np.eye(n) - np.eye(n, k=-N)  # (turn_of @ d)_j = d_j - d_{j-1}
+        self.phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
+        # |p_j(psi0 + d) - (p_j0 + Jp d)| <= (v T / 2) sum_{i<=j} d_i^2: the half-plane
+        # tightened by that bound keeps the exact positions outside the circle too
+        self.half_step_m = 0.5 * scenario.speed_mps * scenario.dt_s
+        self.d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)
+        self.rho = np.array([np.sqrt(t.kappa_m2) * (1.0 + CONSTRAINT_MARGIN) for t in scenario.threats])[:self.K]
+        # rows ordered (step, platform, threat)
+        self.threat_rows = np.repeat(self.cumulative, self.K, axis=0)
+        self.sparsity = {"A_clear": np.nonzero(self.cumulative), "A_threat": np.nonzero(self.threat_rows)}
+        if options.model == "sdp":  # stage j's information depends on the headings of steps i <= j only
+            rows = np.kron(np.tril(np.ones((H, H))), np.ones((16, N)))
+            self.sparsity["B"] = np.nonzero(rows.reshape(H, 16, n)[self.stages].reshape(-1, n))
+
+    def bend_clear(self) -> np.ndarray:
+        """The coefficients of ``u`` in the clearance rows: ``(v T / 2) / d_min`` cumulative."""
+        return self.cumulative * (self.half_step_m / self.d_min)
+
+    def bend_threat(self) -> np.ndarray:
+        """The coefficients of ``u`` in the hard-threat rows: ``(v T / 2) / rho`` cumulative."""
+        return self.threat_rows * np.tile(self.half_step_m / self.rho, self.n)[:, None]
+
+
+class Subproblem:
+    """The convex subproblem about a nominal plan, in CVXPY Parameters (DPP), on the
+    variables of ``Layout``.
+
+    The turn-rate bounds are linear in the headings, the trust region is a box on
+    ``d``, each clearance (threat) circle of radius ``rho`` around ``c`` is replaced by
+    its tangent half-plane at the radial projection ``a`` of the nominal point, with the
+    positions linear in ``d``, tightened by the bound on what that linearisation leaves
+    out, so that the exact positions keep it too:
+    ``(a' (p0 + Jp d - c) - (v T / 2) sum_{i<=j} u_i) / rho >= 1 - s`` with
+    ``u_i >= d_i^2`` as the cone ``|(2 d_i, u_i - 1)| <= u_i + 1``.
     """
 
     def __init__(self, scenario, options):
         import cvxpy as cp
 
-        H, N = options.horizon, scenario.n_platforms
-        K = len(scenario.threats) if options.hard_threats else 0
-        n = H * N
+        L = self.layout = Layout(scenario, options)
+        n, K = L.n, L.K
         self.model = options.model
 
-        # --- decision variables
+        # --- decision variables (the order of Layout.columns)
         self.d = d = cp.Variable(n, name="d")
-        slack = cp.Variable(n, nonneg=True, name="slack")
-        threat_slack = cp.Variable(n * K, nonneg=True, name="threat_slack") if K else None
+        slack = cp.Variable(n, name="slack")
+        threat_slack = cp.Variable(n * K, name="threat_slack") if K else None
+        u = cp.Variable(n, name="u")
 
-        # --- parameters; position j of platform n depends on its headings i <= j only
-        cumulative = np.kron(np.tril(np.ones((H, H))), np.eye(N))  # (j, n) <- (i <= j, n)
-        self.sparsity = {"A_clear": np.nonzero(cumulative), "A_threat": np.nonzero(np.repeat(cumulative, K, axis=0))}
         p = self.params = {
             "turn0": cp.Parameter(n, name="turn0"),  # turn of the nominal plan, psi0_j - psi0_{j-1}
             "radius": cp.Parameter(nonneg=True, name="radius"),
-            "A_clear": cp.Parameter((n, n), sparsity=self.sparsity["A_clear"], name="A_clear"),
+            "A_clear": cp.Parameter((n, n), sparsity=L.sparsity["A_clear"], name="A_clear"),
             "b_clear": cp.Parameter(n, name="b_clear"),
         }
         if K:
-            p["A_threat"] = cp.Parameter((n * K, n), sparsity=self.sparsity["A_threat"], name="A_threat")
+            p["A_threat"] = cp.Parameter((n * K, n), sparsity=L.sparsity["A_threat"], name="A_threat")
             p["b_threat"] = cp.Parameter(n * K, name="b_threat")
 
         # --- objective: the convex model of the cost about the nominal plan
-        if options.model == "qp":
-            p["grad"] = cp.Parameter(n, name="grad")
-            p["R"] = cp.Parameter((n, n), name="R")  # R' R = clipped Hessian
-            model = p["grad"] @ d + 0.5 * cp.sum_squares(p["R"] @ d)
-            lmis = []
-        else:
-            T = [cp.Variable((2, 2), symmetric=True, name=f"T{j}") for j in range(H)]
-            # stacked over the stages: S_j, C_j are rows 2j.., 4j.. and B_j rows 16j..
-            p["S"] = cp.Parameter((2 * H, 4), name="S")
-            p["C"] = cp.Parameter((4 * H, 4), name="C")
-            # stage j's information depends on the headings of steps i <= j only
-            self.sparsity["B"] = np.nonzero(np.kron(np.tril(np.ones((H, H))), np.ones((16, N))))
-            p["B"] = cp.Parameter((16 * H, n), sparsity=self.sparsity["B"], name="B")
+        lmis, model = [], 0
+        if options.model == "sdp":
+            m = len(L.stages)
+            T = cp.Variable(3 * m, name="T")
+            # stacked over the objective's stages: S_j, C_j are rows 2j.., 4j.. and B_j rows 16j..
+            p["S"] = cp.Parameter((2 * m, 4), name="S")
+            p["C"] = cp.Parameter((4 * m, 4), name="C")
+            p["B"] = cp.Parameter((16 * m, n), sparsity=L.sparsity["B"], name="B")
             Bd = p["B"] @ d
-            lmis = []
-            for j in range(H):
+            for j in range(m):
+                T_j = cp.reshape(T[[3 * j, 3 * j + 1, 3 * j + 1, 3 * j + 2]], (2, 2), order="C")
                 S = p["S"][2 * j:2 * j + 2]
                 Y = p["C"][4 * j:4 * j + 4] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
-                lmis.append(cp.bmat([[T[j], S], [S.T, Y]]) >> 0)
-            model = sum(cp.trace(T_j) for T_j in T)
-            if scenario.threats and not options.hard_threats:
-                p["grad"] = cp.Parameter(n, name="threat_grad")
-                p["R"] = cp.Parameter((n, n), name="threat_R")
-                model = model + p["grad"] @ d + 0.5 * cp.sum_squares(p["R"] @ d)
+                lmis.append(cp.bmat([[T_j, S], [S.T, Y]]) >> 0)
+                model = model + T[3 * j] + T[3 * j + 2]
+        if L.quadratic:  # qp: the cost's gradient and clipped Hessian; sdp: the soft threat term's
+            p["grad"] = cp.Parameter(n, name="grad")
+            p["R"] = cp.Parameter((n, n), name="R")  # R' R = clipped Hessian
+            model = model + p["grad"] @ d + 0.5 * cp.sum_squares(p["R"] @ d)
         penalty = cp.sum(slack) + (cp.sum(threat_slack) if K else 0)
         objective = model + options.slack_weight * penalty
 
         # --- constraints: turn rate (linear in the headings), trust region, half-planes
-        turn_of = np.eye(n) - np.eye(n, k=-N)  # (turn_of @ d)_j = d_j - d_{j-1}
-        phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
-        turn = p["turn0"] + turn_of @ d
-        # |p_j(psi0 + d) - (p_j0 + Jp d)| <= (v T / 2) sum_{i<=j} d_i^2, so the half-plane
-        # tightened by that bound keeps the exact positions outside the circle too
-        step_m = scenario.speed_mps * scenario.dt_s
-        bend = cumulative @ cp.square(d) * (0.5 * step_m)
-        d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)
-        constraints = [turn <= phi, turn >= -phi, d <= p["radius"], d >= -p["radius"],
-                       p["A_clear"] @ d + p["b_clear"] + slack - bend / d_min >= 1.0, *lmis]
+        turn = p["turn0"] + L.turn_of @ d
+        constraints = [turn <= L.phi, turn >= -L.phi, d <= p["radius"], d >= -p["radius"], slack >= 0,
+                       p["A_clear"] @ d + p["b_clear"] + slack - L.bend_clear() @ u >= 1.0,
+                       cp.SOC(u + 1.0, cp.vstack([2.0 * d, u - 1.0])), *lmis]
         if K:
-            rho = np.array([np.sqrt(t.kappa_m2) * (1.0 + CONSTRAINT_MARGIN) for t in scenario.threats])
-            bend_threat = np.repeat(cumulative, K, axis=0) * np.tile(0.5 * step_m / rho, n)[:, None]
-            constraints.append(p["A_threat"] @ d + p["b_threat"] + threat_slack
-                               - bend_threat @ cp.square(d) >= 1.0)
+            constraints += [threat_slack >= 0,
+                            p["A_threat"] @ d + p["b_threat"] + threat_slack - L.bend_threat() @ u >= 1.0]
+        self.variables = {"d": d, "slack": slack, "threat_slack": threat_slack, "u": u,
+                          "T": T if options.model == "sdp" else None}
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
     def set(self, values: dict) -> None:
         """Assign parameter values (``name -> dense array``; sparse ones at their pattern)."""
         import scipy.sparse
 
-        for name, value in values.items():
-            if name in self.sparsity:  # the entries of the pattern only
-                rows, cols = self.sparsity[name]
-                self.params[name].value_sparse = scipy.sparse.coo_array(
-                    (value[rows, cols], (rows, cols)), shape=value.shape)
+        for name, parameter in self.params.items():
+            value = values[name]
+            if name in self.layout.sparsity:  # the entries of the pattern only
+                rows, cols = self.layout.sparsity[name]
+                parameter.value_sparse = scipy.sparse.coo_array((value[rows, cols], (rows, cols)), shape=value.shape)
             else:
-                self.params[name].value = value
+                parameter.value = value
 
     def compile(self, solver: str):
         """Compile the problem for ``solver`` once (CVXPY keeps the map from parameters to
-        the solver's data, so each solve only applies new values): ``(data, chain,
-        inverse data, seconds)``, as ``get_problem_data`` gives them, and the time it took."""
+        the solver's data, so each solve only applies new values): the seconds it took."""
         import cvxpy as cp
 
         self.set({name: np.zeros(parameter.shape) for name, parameter in self.params.items()})
         start = time.perf_counter()
         try:
             with quiet_cvxpy():
-                data, chain, inverse = self.problem.get_problem_data(solver, enforce_dpp=True, solver_opts={})
+                self.problem.get_problem_data(solver, enforce_dpp=True, solver_opts={})
         except (cp.error.SolverError, cp.error.DCPError, cp.error.DPPError) as exc:
             raise InputError(f"planner convex: solver {solver!r} cannot solve the {self.model!r} "
                              f"subproblem: {' '.join(str(exc).split())}") from None
-        return data, chain, inverse, time.perf_counter() - start
+        return time.perf_counter() - start
 
 
 class CvxpySolve:
     """``problem.solve`` in its three documented steps, timed apart: CVXPY applies the
     parameter values to its cached compilation (``get_problem_data``), the solver runs
-    (``solve_via_data``, the solver's setup included), CVXPY unpacks the result."""
+    (``solve_via_data``, a fresh solver each time: ``warm_start=False``, so a solve
+    depends on its own data only; Clarabel with ``CLARABEL_SETTINGS``), CVXPY unpacks
+    the result."""
 
     def __init__(self, sub: Subproblem, solver: str):
         self.sub, self.solver = sub, solver
-        *_, self.compile_s = sub.compile(solver)
+        self.options = dict(CLARABEL_SETTINGS) if solver == "CLARABEL" else {}
+        self.compile_s = sub.compile(solver)
 
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
@@ -178,8 +224,7 @@ class CvxpySolve:
                 self.sub.set(values)
                 data, chain, inverse = problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
                 tic = time.perf_counter()
-                # a fresh solver each time (no warm start): a solve depends on its own data only
-                solution = chain.solve_via_data(problem, data, warm_start=False)
+                solution = chain.solve_via_data(problem, data, warm_start=False, solver_opts=self.options)
                 solver_s = time.perf_counter() - tic
                 problem.unpack_results(solution, chain, inverse)
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
@@ -189,15 +234,10 @@ class CvxpySolve:
                       solver_s)
 
 
-def make_backend(sub: Subproblem, backend: str, solver: str):
-    """The solving backend ``backend`` of ``sub`` (``BACKENDS``), compiled."""
-    if backend == "clarabel":
+def make_backend(scenario, options):
+    """The solving backend of ``options.backend`` (``BACKENDS``) for ``scenario``, built."""
+    if options.backend == "clarabel":
         from .clarabel_direct import ClarabelSolve
 
-        try:
-            return ClarabelSolve(sub)
-        except (ValueError, KeyError, AttributeError, TypeError) as exc:  # CVXPY's compiled form not as expected
-            warnings.warn(f"planner convex: the clarabel backend cannot be built ({' '.join(str(exc).split())}); "
-                          "solving with plain CVXPY and Clarabel (the same plans, slower)", RuntimeWarning,
-                          stacklevel=2)
-    return CvxpySolve(sub, solver)
+        return ClarabelSolve(Layout(scenario, options))
+    return CvxpySolve(Subproblem(scenario, options), options.solver.upper())

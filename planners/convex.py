@@ -1,7 +1,9 @@
 """Convexified receding-horizon planner: sequential convex programming, each
-subproblem a conic program that CVXPY models (DPP: compiled once, re-solved with
-new parameter values) and Clarabel solves.  The convex sibling of ``planners.nlp``:
-the same horizon problem on the same cost model, on the same base (``planners.horizon``)."""
+subproblem a conic program, solved by Clarabel on data built here (``clarabel``
+backend) or modelled by CVXPY (``cvxpy`` backend, DPP: compiled once, re-solved with
+new parameter values; any installed conic solver).  The convex sibling of
+``planners.nlp``: the same horizon problem on the same cost model, on the same base
+(``planners.horizon``)."""
 
 from __future__ import annotations
 
@@ -15,18 +17,17 @@ from models import CostModel, InputError
 from models.bearings import wrap_angle
 
 from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
-from .conic import BACKENDS, Subproblem, make_backend
+from .conic import BACKENDS, Layout, make_backend
 from .convex_model import Linearisation, Nominal, evaluate, subproblem_values
 from .horizon import (CONSTRAINT_MARGIN, SHIFTED_PLAN, SLACK_USED, HorizonOptions, HorizonPlanner, ProblemCache, clamp_plan,
                       clearance_centres, parameter_vector, shift_plan)
 
 # CVXPY's solution statuses -> the toolkit's vocabulary; anything else (and a
-# SolverError) is a failed subproblem.  CVXPY maps Clarabel's own statuses onto its
-# names: Solved -> "optimal", AlmostSolved -> "optimal_inaccurate" (accepted, counted);
-# MaxIterations, MaxTime -> "user_limit"; PrimalInfeasible, DualInfeasible and their
-# Almost- forms -> "infeasible"/"unbounded" (_inaccurate); NumericalError,
-# InsufficientProgress, Unsolved -> a SolverError.  Other conic solvers map the same way;
-# the ``clarabel`` backend uses CVXPY's own table.
+# SolverError) is a failed subproblem.  Clarabel's own statuses map onto these names
+# (``clarabel_direct.STATUS``, as CVXPY maps them): Solved -> "optimal", AlmostSolved ->
+# "optimal_inaccurate" (accepted, counted); MaxIterations, MaxTime -> "user_limit";
+# PrimalInfeasible, DualInfeasible and their Almost- forms -> "infeasible"/"unbounded"
+# (_inaccurate); NumericalError, InsufficientProgress, Unsolved -> an error.
 SOLVER_STATUS = {
     "optimal": OK,
     "optimal_inaccurate": INACCURATE,
@@ -38,16 +39,23 @@ CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is abo
 @dataclass(frozen=True)
 class ConvexOptions(HorizonOptions):
     model: str = option("qp", '"qp" (gradient + clipped Hessian) or "sdp" (information + Schur complement)')
+    objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal; '
+                            'model "qp" only)')
+    stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
     trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem")
-    backend: str = option("clarabel", '"clarabel" (Clarabel driven directly on CVXPY\'s compiled data) or '
-                          '"cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
+    backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
+                          're-used) or "cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
     solver: str = option("CLARABEL", 'the conic solver of the "cvxpy" backend, by CVXPY name (the "sdp" model '
                          'needs PSD cones)')
 
     def __post_init__(self):
         self.check("convex", [
             (self.model in ("qp", "sdp"), f"model must be 'qp' or 'sdp', got {self.model!r}"),
+            (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
+            (self.stage in ("sum", "terminal"), f"stage must be 'sum' or 'terminal', got {self.stage!r}"),
+            (self.model == "qp" or self.objective == "mse",
+             f"objective {self.objective!r} needs model 'qp' (the sdp model bounds the MSE)"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
             (self.trust_region_rad > MIN_RADIUS_RAD,
@@ -70,15 +78,18 @@ class ConvexOptions(HorizonOptions):
 
 
 class _Problem:
-    """The linearisation, the subproblem and its backend of one (scenario, options), built once."""
+    """The linearisation, the subproblem's layout and its backend of one (scenario,
+    options), built once."""
 
     def __init__(self, scenario, options: ConvexOptions):
         start = time.perf_counter()
         self.lin = Linearisation(scenario, CostModel(scenario), options)
-        self.sub = Subproblem(scenario, options)
-        self.build_s = time.perf_counter() - start  # CasADi Functions and the CVXPY model
-        self.backend = make_backend(self.sub, options.backend, options.solver.upper())
-        self.compile_s = self.backend.compile_s  # CVXPY's one compilation
+        self.layout = Layout(scenario, options)
+        self.backend = make_backend(scenario, options)
+        # CasADi Functions and the backend's model; compile_s of it: CVXPY's one compilation,
+        # or the clarabel backend's fixed pattern
+        self.build_s = time.perf_counter() - start - self.backend.compile_s
+        self.compile_s = self.backend.compile_s
 
 
 class ConvexPlanner(HorizonPlanner):
@@ -115,17 +126,19 @@ class ConvexPlanner(HorizonPlanner):
     clearance violation) decreases, the headings propagated through the exact
     kinematics; otherwise the trust region shrinks.  ``iterations=1`` is the
     real-time iteration (one subproblem per step); the trust region is carried
-    from step to step.  The CVXPY problem is compiled once per (scenario,
-    options) and re-solved with new parameter values, by CVXPY itself
-    (``backend="cvxpy"``, any installed conic solver) or by Clarabel on CVXPY's
-    compiled data (``backend="clarabel"``, the default: the same answers, without
-    CVXPY's per-solve modelling work).  When the first subproblem
+    from step to step.  ``objective`` and ``stage`` choose the exact cost as in
+    ``nlp`` (the ``qp`` model of any of them; the ``sdp`` model bounds the MSE).
+    The subproblem is solved by Clarabel on data built here on a pattern fixed once
+    per (scenario, options), one solver re-used through its ``update`` (``backend=
+    "clarabel"``, the default), or by CVXPY, compiled once and re-solved with new
+    parameter values (``backend="cvxpy"``, any installed conic solver); the two
+    agree to the solver's tolerance.  When the first subproblem
     of a step fails the planner flies the nominal plan (the shifted previous plan,
     or the first guess) and says ``fallback``.
     """
 
     name = "convex"
-    description = "receding-horizon SCP (CVXPY + Clarabel): QP or SDP subproblems about the shifted plan"
+    description = "receding-horizon SCP (Clarabel, or CVXPY): QP or SDP subproblems about the shifted plan"
     Options = ConvexOptions
     cache = ProblemCache(_Problem)
 
@@ -141,7 +154,8 @@ class ConvexPlanner(HorizonPlanner):
     @property
     def setup_times(self) -> dict:
         """Seconds spent once per (scenario, options): ``build_s`` (CasADi Functions and
-        the CVXPY model) and ``compile_s`` (CVXPY's compilation for the solver)."""
+        the model) and ``compile_s`` (CVXPY's compilation for the solver, or the
+        ``clarabel`` backend's fixed pattern)."""
         return {"build_s": self._problem.build_s, "compile_s": self._problem.compile_s}
 
     def plan(self, request: PlanRequest) -> Plan:
@@ -211,7 +225,8 @@ class ConvexPlanner(HorizonPlanner):
     # ------------------------------------------------------------ pieces
 
     def _parameters(self, request: PlanRequest) -> np.ndarray:
-        return parameter_vector(request, self.options.horizon)
+        o = self.options
+        return parameter_vector(request, o.horizon, o.objective, o.stage)
 
     def _centers(self, request: PlanRequest) -> np.ndarray:
         return clearance_centres(request, self.options.horizon)
@@ -231,7 +246,7 @@ class ConvexPlanner(HorizonPlanner):
     def _linearise(self, current: Nominal, params, centers, request, radius):
         """The subproblem's parameter values at ``current`` and the model's value there."""
         return subproblem_values(self._problem.lin, current, params, request, self.options, centers, self._d_min,
-                                 self._threats, radius, "grad" in self._problem.sub.params)
+                                 self._threats, radius, self._problem.layout)
 
     def _fallback(self, request, psi0, source, start, solver_status, times) -> Plan:
         """The nominal plan's first heading (it becomes the previous plan)."""

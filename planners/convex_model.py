@@ -20,8 +20,9 @@ class Linearisation:
     """CasADi Functions of the exact horizon cost, built once per (scenario, options).
 
     Parameters ``params``: those of ``planners.horizon.parameter_vector``.
-    ``cost(psi, params) -> (J, positions)`` is the exact scaled objective (the
-    predicted MSE summed over the horizon, plus eq. 26 when threats are soft) and
+    ``cost(psi, params) -> (J, positions)`` is the exact scaled objective (the shared
+    cost model's stage values, ``options.objective``, summed over the horizon or the
+    last one, ``options.stage``, as in ``nlp``; plus eq. 26 when threats are soft) and
     the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` gives what the
     model needs at a nominal plan: for ``qp`` the gradient and Hessian of J, for
     ``sdp`` the position information of each stage (``position_information``), its
@@ -40,7 +41,8 @@ class Linearisation:
         positions = ca.vertcat(*[ca.vec(ca.horzcat(sx, sy).T) for sx, sy in steps])
 
         # the exact cost: the shared cost model rolled over the horizon, scaled as in nlp
-        tracking = ca.sum1(ca.vertcat(*cost.horizon_stages(ops, P_post, x_post, steps, "mse")))
+        stages = cost.horizon_stages(ops, P_post, x_post, steps, options.objective)
+        tracking = ca.sum1(ca.vertcat(*stages)) if options.stage == "sum" else stages[-1]
         threat = ca.SX(0)
         if scenario.threats and not options.hard_threats:
             threat = cost.plan_threat_excess(ops, steps) / threat_scale
@@ -121,9 +123,9 @@ def half_planes(positions, jac, center, rho):
 
 
 def subproblem_values(lin: Linearisation, current: Nominal, params, request, options, centres, d_min, threats,
-                      radius, soft_threat_model: bool):
+                      radius, layout):
     """The subproblem's parameter values at the nominal plan ``current``, and the model's
-    value at ``d = 0`` (for the predicted decrease)."""
+    value at ``d = 0`` (for the predicted decrease); ``layout``: the ``conic.Layout``."""
     N, H = request.scenario.n_platforms, options.horizon
     n = H * N
     out = [np.asarray(v) for v in lin.linearise(current.psi.ravel(), params)]
@@ -140,14 +142,16 @@ def subproblem_values(lin: Linearisation, current: Nominal, params, request, opt
         model0 += options.slack_weight * np.maximum(1.0 - planes[1], 0.0).sum()
     if options.model == "qp":
         grad, hess = out[:2]
-        values["grad"], values["R"] = grad.ravel(), psd_factor(hess)
     else:
-        m, dm, threat_grad, threat_hess = out[:4]
+        m, dm, grad, hess = out[:4]
         S, C, B = information(request, params, H, m.reshape(H, 3), dm.reshape(H, 3, n))
-        values.update(S=S.reshape(2 * H, 4), C=C.reshape(4 * H, 4), B=B.reshape(16 * H, n))
+        S, C, B = S[layout.stages], C[layout.stages], B[layout.stages]  # the objective's stages
+        m = len(layout.stages)
+        values.update(S=S.reshape(2 * m, 4), C=C.reshape(4 * m, 4), B=B.reshape(16 * m, n))
         model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
-        if soft_threat_model:
-            values["grad"], values["R"] = threat_grad.ravel(), psd_factor(threat_hess)
+    if layout.quadratic:  # qp: the cost's model; sdp: the soft threat term's
+        R = psd_factor(hess)
+        values["grad"], values["R"], values["hess"] = grad.ravel(), R, R.T @ R
     return values, model0
 
 
