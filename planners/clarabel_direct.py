@@ -180,10 +180,13 @@ class ConicData:
         b = np.concatenate([part(values) if callable(part) else part for part in self._b])
         return self.P.data(values), q, self.A.data(values), b
 
-    def objective(self, P_data, q, x) -> float:
-        """``x' P x / 2 + q' x`` with ``P`` given by its upper triangle."""
-        P = self.P.matrix(P_data)
-        return float(q @ x + x @ (P @ x) - 0.5 * np.sum(P.diagonal() * x * x))
+    def objective(self, values: dict, q, x) -> float:
+        """``x' P x / 2 + q' x`` at ``x`` (``P``: the clipped Hessian ``values["hess"]`` on ``d``)."""
+        value = float(q @ x)
+        if self.layout.quadratic:
+            d = x[self.layout.columns["d"]]
+            value += 0.5 * float(d @ (values["hess"] @ d))
+        return value
 
 
 class ClarabelSolve:
@@ -224,14 +227,13 @@ class ClarabelSolve:
         """Solve the subproblem with ``values`` as its parameters."""
         start = time.perf_counter()
         P, q, A, b = self.form.data(values)
-        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q)) and np.all(np.isfinite(A))
-                and np.all(np.isfinite(b))):
+        if not np.isfinite(P.sum() + q.sum() + A.sum() + b.sum()):  # a NaN or an infinity anywhere
             return Result("error: non-finite subproblem data", None, float("nan"), time.perf_counter() - start, 0.0)
         tic = start
         try:
             if self.solver is not None:
-                try:
-                    self.solver.update(P=P, q=q, A=A, b=b)
+                try:  # as lists: the wrapper reads a list many times faster than an array
+                    self.solver.update(P=P.tolist(), q=q.tolist(), A=A.tolist(), b=b.tolist())
                 except Exception:  # refused: a fresh solver on the same data gives the same answer
                     self.solver = None
             if self.solver is None:
@@ -251,5 +253,5 @@ class ClarabelSolve:
         d, value = None, float("nan")
         if status in ("optimal", "optimal_inaccurate"):
             x = np.asarray(solution.x)
-            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(P, q, x)
+            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(values, q, x)
         return Result(status, d, value, time.perf_counter() - start - solver_s, solver_s)
