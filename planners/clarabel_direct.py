@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .conic import CLARABEL_SETTINGS, Layout, Result
+from .conic import CLARABEL_SETTINGS, Layout, Result, scale_objective
 
 # Clarabel's statuses -> CVXPY's names (the vocabulary of ``conic.Result``); any other
 # status (NumericalError, InsufficientProgress, ...) is an error.
@@ -142,10 +142,9 @@ class ConicData:
             upper_r, upper_c = np.triu_indices(n)
             self.P.add(d[upper_r], d[upper_c], lambda v: v["hess"][upper_r, upper_c])
         self.P.freeze()
-        self.q_constant = np.zeros(L.n_x)
-        self.q_constant[col["slack"]] = self.q_constant[col["threat_slack"]] = L.slack_weight
+        self.weighted = {"slack_weight": np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])}
         if L.model == "sdp":
-            self.q_constant[np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]]] = 1.0  # tr T_j
+            self.weighted["trace_weight"] = np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]].ravel()  # tr T_j
 
     def _psd_entries(self, rows_of, d, T):
         """The entries of A of each stage's PSD cone, and its part of b."""
@@ -173,8 +172,11 @@ class ConicData:
         return entries
 
     def data(self, values: dict):
-        """``(P data, q, A data, b)`` for the subproblem's ``values`` (P, A on the fixed pattern)."""
-        q = self.q_constant.copy()
+        """``(P data, q, A data, b)`` for the subproblem's ``values``, its objective scaled
+        (``conic.scale_objective``; P, A on the fixed pattern)."""
+        q = np.zeros(self.layout.n_x)
+        for weight, columns in self.weighted.items():
+            q[columns] = values[weight]
         if self.layout.quadratic:
             q[self.layout.columns["d"]] = values["grad"]
         b = np.concatenate([part(values) if callable(part) else part for part in self._b])
@@ -226,7 +228,8 @@ class ClarabelSolve:
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
         start = time.perf_counter()
-        P, q, A, b = self.form.data(values)
+        scaled, c = scale_objective(self.form.layout, values)
+        P, q, A, b = self.form.data(scaled)
         if not np.isfinite(P.sum() + q.sum() + A.sum() + b.sum()):  # a NaN or an infinity anywhere
             return Result("error: non-finite subproblem data", None, float("nan"), time.perf_counter() - start, 0.0)
         tic = start
@@ -253,5 +256,5 @@ class ClarabelSolve:
         d, value = None, float("nan")
         if status in ("optimal", "optimal_inaccurate"):
             x = np.asarray(solution.x)
-            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(values, q, x)
+            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(scaled, q, x) / c
         return Result(status, d, value, time.perf_counter() - start - solver_s, solver_s)

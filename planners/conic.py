@@ -20,11 +20,13 @@ from .horizon import CONSTRAINT_MARGIN
 
 BACKENDS = ("clarabel", "cvxpy")
 
-# Clarabel's settings for both backends.  With presolve, equilibration and chordal
+# Clarabel's settings, for both backends.  With presolve, equilibration and chordal
 # decomposition off, a solver re-used through ``update()`` gives the bits of a fresh
 # solver on the same data (``update`` keeps the first data's equilibration, and refuses
-# presolved or decomposed problems); the cvxpy backend uses the same, so the two compare.
+# presolved or decomposed problems).  The objective is scaled instead on each
+# subproblem's own data (``scale_objective``), the same for both backends.
 CLARABEL_SETTINGS = {"presolve_enable": False, "equilibrate_enable": False, "chordal_decomposition_enable": False}
+SCALE_RANGE = (1e-4, 1e4)  # Clarabel's own bounds on a scaling factor (equilibrate_min/max_scaling)
 
 
 @contextlib.contextmanager
@@ -50,6 +52,25 @@ class Result(NamedTuple):
     value: float
     modelling_s: float
     solver_s: float
+
+
+def scale_objective(layout, values: dict):
+    """The subproblem's values with its objective scaled by Clarabel's cost scaling
+    computed on these values, ``c = 1 / max(mean column norm of P, |q|_inf)`` (clipped
+    to ``SCALE_RANGE``), and ``c``: ``grad``, ``hess`` times c, ``R`` times sqrt c, and
+    the weights of the slacks (``slack_weight``) and of the traces (``trace_weight``).
+    Without it the subproblems, whose slack weight dwarfs the model's terms, end
+    "almost solved" far more often; Clarabel's own equilibration would do this (and
+    more), but ``update()`` keeps the first data's."""
+    q_inf, column_norms = max(layout.slack_weight, 1.0 if layout.model == "sdp" else 0.0), 0.0
+    if layout.quadratic:
+        q_inf = max(q_inf, float(np.abs(values["grad"]).max()))
+        column_norms = float(np.abs(values["hess"]).max(axis=0).sum()) / layout.n_x
+    c = float(np.clip(1.0 / max(q_inf, column_norms, 1e-300), *SCALE_RANGE))
+    scaled = {**values, "slack_weight": c * layout.slack_weight, "trace_weight": c}
+    if layout.quadratic:
+        scaled.update(grad=c * values["grad"], hess=c * values["hess"], R=np.sqrt(c) * values["R"])
+    return scaled, c
 
 
 class Layout:
@@ -104,7 +125,7 @@ class Layout:
 
 class Subproblem:
     """The convex subproblem about a nominal plan, in CVXPY Parameters (DPP), on the
-    variables of ``Layout``.
+    variables of ``Layout``, its objective scaled (``scale_objective``).
 
     The turn-rate bounds are linear in the headings, the trust region is a box on
     ``d``, each clearance (threat) circle of radius ``rho`` around ``c`` is replaced by
@@ -133,6 +154,7 @@ class Subproblem:
             "radius": cp.Parameter(nonneg=True, name="radius"),
             "A_clear": cp.Parameter((n, n), sparsity=L.sparsity["A_clear"], name="A_clear"),
             "b_clear": cp.Parameter(n, name="b_clear"),
+            "slack_weight": cp.Parameter(nonneg=True, name="slack_weight"),  # scaled (scale_objective)
         }
         if K:
             p["A_threat"] = cp.Parameter((n * K, n), sparsity=L.sparsity["A_threat"], name="A_threat")
@@ -147,19 +169,20 @@ class Subproblem:
             p["S"] = cp.Parameter((2 * m, 4), name="S")
             p["C"] = cp.Parameter((4 * m, 4), name="C")
             p["B"] = cp.Parameter((16 * m, n), sparsity=L.sparsity["B"], name="B")
+            p["trace_weight"] = cp.Parameter(nonneg=True, name="trace_weight")
             Bd = p["B"] @ d
             for j in range(m):
                 T_j = cp.reshape(T[[3 * j, 3 * j + 1, 3 * j + 1, 3 * j + 2]], (2, 2), order="C")
                 S = p["S"][2 * j:2 * j + 2]
                 Y = p["C"][4 * j:4 * j + 4] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
                 lmis.append(cp.bmat([[T_j, S], [S.T, Y]]) >> 0)
-                model = model + T[3 * j] + T[3 * j + 2]
+                model = model + p["trace_weight"] * (T[3 * j] + T[3 * j + 2])
         if L.quadratic:  # qp: the cost's gradient and clipped Hessian; sdp: the soft threat term's
             p["grad"] = cp.Parameter(n, name="grad")
             p["R"] = cp.Parameter((n, n), name="R")  # R' R = clipped Hessian
             model = model + p["grad"] @ d + 0.5 * cp.sum_squares(p["R"] @ d)
         penalty = cp.sum(slack) + (cp.sum(threat_slack) if K else 0)
-        objective = model + options.slack_weight * penalty
+        objective = model + p["slack_weight"] * penalty
 
         # --- constraints: turn rate (linear in the headings), trust region, half-planes
         turn = p["turn0"] + L.turn_of @ d
@@ -219,9 +242,10 @@ class CvxpySolve:
 
         start = time.perf_counter()
         solver_s, problem = 0.0, self.sub.problem
+        scaled, c = scale_objective(self.sub.layout, values)
         try:
             with quiet_cvxpy():
-                self.sub.set(values)
+                self.sub.set(scaled)
                 data, chain, inverse = problem.get_problem_data(self.solver, enforce_dpp=True, solver_opts={})
                 tic = time.perf_counter()
                 solution = chain.solve_via_data(problem, data, warm_start=False, solver_opts=self.options)
@@ -230,8 +254,8 @@ class CvxpySolve:
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
             return Result(f"error: {' '.join(str(exc).split())}", None, float("nan"),
                           time.perf_counter() - start - solver_s, solver_s)
-        return Result(problem.status, self.sub.d.value, problem.value, time.perf_counter() - start - solver_s,
-                      solver_s)
+        value = problem.value / c if problem.value is not None else float("nan")
+        return Result(problem.status, self.sub.d.value, value, time.perf_counter() - start - solver_s, solver_s)
 
 
 def make_backend(scenario, options):

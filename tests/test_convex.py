@@ -18,13 +18,14 @@ from compare.testing import check_run
 CONVERGED = {"iterations": 50}  # SCP iterations until the predicted decrease vanishes
 
 
-def exact_cost(request, positions):
+def exact_cost(request, positions, stage="sum"):
     """The horizon cost of planned positions (H, N, 2): the shared cost model's
-    predicted MSE summed over the steps plus eq. 26, m^2 (what both planners minimise)."""
+    predicted MSE summed over the steps (or the last one's) plus eq. 26, m^2 (what both
+    planners minimise)."""
     steps = [(p[:, 0], p[:, 1]) for p in positions]
     cost = request.cost
     stages = cost.horizon_stages(NUMPY, request.posterior.P, request.posterior.x, steps)
-    return sum(stages) + sum(cost.threat_term(NUMPY, px, py) for px, py in steps)
+    return (sum(stages) if stage == "sum" else stages[-1]) + sum(cost.threat_term(NUMPY, px, py) for px, py in steps)
 
 
 @pytest.mark.parametrize("model, every", [("qp", 1), ("sdp", 4)])
@@ -47,27 +48,26 @@ def test_converged_cost_within_1_percent_of_nlp(paper_a, requests_a, horizon, mo
 def test_sdp_model_is_the_exact_cost_without_process_noise():
     """With Q = 0 (paper-b: stationary target, no threat) the Schur-complement model at
     the nominal plan is the cost itself; with process noise (paper-c) it is close."""
-    for name, rtol in [("paper-b", 1e-9), ("paper-c", 1e-2)]:
+    for name, rtol, stage in [("paper-b", 1e-9, "sum"), ("paper-b", 1e-9, "terminal"), ("paper-c", 1e-2, "sum")]:
         scenario = load_scenario(name)
-        planner = make_planner("convex", horizon=5, model="sdp")
+        planner = make_planner("convex", horizon=5, model="sdp", stage=stage)
         planner.reset(scenario)
         for request in replayed_requests("greedy", scenario, steps=40)[5::10]:
             params, centers = planner._parameters(request), planner._centers(request)
             nominal = planner._evaluate(planner._nominal(request)[0], params, centers, request)
             values, model0 = planner._linearise(nominal, params, centers, request, 0.1)
             model0 -= planner.options.slack_weight * np.maximum(1.0 - values["b_clear"], 0.0).sum()
-            exact = exact_cost(request, nominal.positions) / params[-2]  # the planner's scale
+            exact = exact_cost(request, nominal.positions, stage) / params[-2]  # the planner's scale
             assert model0 == pytest.approx(exact, rel=rtol)
 
 
-@pytest.mark.parametrize("backend", ["clarabel", "cvxpy"])
 @pytest.mark.parametrize("model", ["qp", "sdp"])
-def test_subproblem_is_dpp_and_a_resolve_does_not_recompile(paper_a, requests_a, model, backend, monkeypatch):
+def test_the_cvxpy_subproblem_is_dpp_and_a_resolve_does_not_recompile(paper_a, requests_a, model, monkeypatch):
     from cvxpy.reductions.solvers.solving_chain import SolvingChain
 
-    planner = make_planner("convex", horizon=5, model=model, iterations=2, backend=backend)
+    planner = make_planner("convex", horizon=5, model=model, iterations=2, backend="cvxpy")
     planner.reset(paper_a)
-    problem = planner._problem.sub.problem
+    problem = planner._problem.backend.sub.problem
     assert problem.is_dpp()
     compiled = problem._cache.param_prog  # CVXPY's cached map from parameters to solver data
     assert compiled is not None
@@ -183,7 +183,8 @@ def test_another_conic_solver_by_name(paper_a, requests_a):
     ({"horizon": 0}, "horizon"), ({"model": "lp"}, "model"), ({"iterations": 0}, "iterations"),
     ({"trust_region_rad": 0.0}, "trust_region_rad"), ({"backend": "cvxpy", "solver": "nosuchsolver"}, "not installed"),
     ({"slack_weight": -1.0}, "slack_weight"), ({"backend": "cvxpygen"}, "backend must be one of 'clarabel', 'cvxpy'"),
-    ({"solver": "SCS"}, "backend 'clarabel' solves with Clarabel only"),
+    ({"solver": "SCS"}, "backend 'clarabel' solves with Clarabel only"), ({"objective": "aopt"}, "objective"),
+    ({"stage": "last"}, "stage"), ({"model": "sdp", "objective": "logdet"}, "needs model 'qp'"),
 ])
 def test_bad_options(bad, words):
     with pytest.raises(InputError, match=f"planner convex: .*{words}"):
@@ -193,70 +194,6 @@ def test_bad_options(bad, words):
 def test_a_solver_without_psd_cones_is_refused_for_the_sdp_model(paper_a):
     with pytest.raises(InputError, match="cannot solve the 'sdp' subproblem"):
         make_planner("convex", model="sdp", backend="cvxpy", solver="OSQP").reset(paper_a)
-
-
-# ---------------------------------------------------------------- the backends
-
-
-def _subproblem_values(scenario, requests, **options):
-    """The parameter values of every subproblem the planner solves on ``requests``."""
-    planner = make_planner("convex", **options)
-    planner.reset(scenario)
-    backend, seen = planner._problem.backend, []
-    backend.solve = lambda values: (seen.append(values), type(backend).solve(backend, values))[1]
-    try:
-        for request in requests:
-            planner.plan(request)
-    finally:
-        del backend.solve  # the problem is this thread's, shared with later planners
-    return planner, seen
-
-
-CASES = [{"model": "qp", "horizon": 5}, {"model": "sdp", "horizon": 3}, {"model": "qp", "horizon": 3,
-                                                                        "hard_threats": True}]
-
-
-@pytest.mark.parametrize("options", CASES)
-def test_the_clarabel_backend_hands_clarabel_cvxpys_own_data(paper_a, requests_a, options):
-    """P, q, A, b applied here from CVXPY's compiled map equal, entry for entry and
-    pattern for pattern, what CVXPY's get_problem_data hands its Clarabel interface."""
-    import scipy.sparse as sp
-
-    planner, seen = _subproblem_values(paper_a, requests_a[:6], **options)
-    sub, backend = planner._problem.sub, planner._problem.backend
-    for values in seen[::3]:
-        sub.set(values)
-        data, _, _ = sub.problem.get_problem_data("CLARABEL", enforce_dpp=True, solver_opts={})
-        P, q, A, b, _ = backend._data(values)
-        ours, theirs = (P, A), (sp.triu(data["P"]).tocsc(), data["A"])
-        for a, c in zip(ours, theirs):
-            assert np.array_equal(a.indptr, c.indptr) and np.array_equal(a.indices, c.indices)
-            assert np.array_equal(a.data, c.data)
-        assert np.array_equal(q, data["c"]) and np.array_equal(b, data["b"])
-
-
-@pytest.mark.parametrize("options", CASES)
-def test_backends_make_the_same_plans(paper_a, requests_a, options):
-    """The same headings, statuses and objectives, to the bit."""
-    plans = {}
-    for backend in ("clarabel", "cvxpy"):
-        planner = make_planner("convex", backend=backend, **options)
-        planner.reset(paper_a)
-        plans[backend] = [planner.plan(request) for request in requests_a[:25]]
-    for a, b in zip(plans["clarabel"], plans["cvxpy"]):
-        assert np.array_equal(a.headings_rad, b.headings_rad) and a.status == b.status
-        assert a.objective == b.objective
-
-
-@pytest.mark.parametrize("backend", ["clarabel", "cvxpy"])
-def test_a_subproblem_is_solved_the_same_whatever_was_solved_before(paper_a, requests_a, backend):
-    planner, seen = _subproblem_values(paper_a, requests_a[:8], model="qp", horizon=4, backend=backend)
-    solver, last = planner._problem.backend, seen[-1]
-    fresh = solver.solve(last)
-    for values in seen[:4]:
-        solver.solve(values)
-    again = solver.solve(last)
-    assert fresh.status == again.status and np.array_equal(fresh.d, again.d) and fresh.value == again.value
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -282,24 +219,6 @@ def test_a_missing_clarabel_names_the_package(monkeypatch):
     with pytest.raises(InputError, match=r"needs the clarabel package \(pip install clarabel\)"):
         make_planner("convex")
     make_planner("convex", backend="cvxpy", solver="SCS")  # another backend still works
-
-
-def test_a_clarabel_backend_that_cannot_be_built_falls_back_to_plain_cvxpy(paper_a, requests_a, monkeypatch):
-    from planners import clarabel_direct
-    from planners.convex import ConvexPlanner
-
-    def refuse(self, route, size):
-        raise ValueError("the route adds entries together")
-
-    monkeypatch.setattr(clarabel_direct._Placement, "__init__", refuse)
-    monkeypatch.setattr(ConvexPlanner, "cache", type(ConvexPlanner.cache)(ConvexPlanner.cache._build))
-    planner = make_planner("convex", horizon=3, iterations=1)
-    with pytest.warns(RuntimeWarning, match="clarabel backend cannot be built .*solving with plain CVXPY"):
-        planner.reset(paper_a)
-    reference = make_planner("convex", horizon=3, iterations=1, backend="cvxpy")
-    reference.reset(paper_a)
-    for request in requests_a[:5]:
-        assert np.array_equal(planner.plan(request).headings_rad, reference.plan(request).headings_rad)
 
 
 def test_a_later_subproblem_that_fails_ends_the_step_without_marking_it_inaccurate(paper_a, requests_a):

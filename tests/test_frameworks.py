@@ -26,8 +26,9 @@ def test_rows_table_and_csv_agree(tmp_path, capsys):
         assert r["max_violation"] <= 1e-6  # constraints inside the problem: plans keep them
     ipopt, clarabel, cvxpy = rows[:3]
     assert ipopt["gap_median"] >= 0.0  # the best converged objective is at most IPOPT's own
-    # the two Clarabel backends make the same plans: the same objectives, to the bit
-    assert (clarabel["gap_median"], clarabel["gap_p95"]) == (cvxpy["gap_median"], cvxpy["gap_p95"])
+    # the two Clarabel backends make the same plans, to the solver's tolerance
+    assert clarabel["gap_median"] == pytest.approx(cvxpy["gap_median"], abs=1e-8)
+    assert clarabel["gap_p95"] == pytest.approx(cvxpy["gap_p95"], abs=1e-8)
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -1,0 +1,220 @@
+"""The convexified planner's two backends: the clarabel backend's own conic data equal
+CVXPY's compiled data of the same subproblem (up to the order of rows and cones), its
+re-used solver answers as a fresh one does whatever was solved before, the two backends
+plan alike, and the convex model of every objective and stage is the exact cost's."""
+
+import numpy as np
+import pytest
+
+from compare.testing import check_lockstep, check_planner, check_threads
+from models.ops import NUMPY
+from planners import INACCURATE, OK, make_planner
+from planners.conic import scale_objective
+
+CASES = [{"model": "qp", "horizon": 5}, {"model": "sdp", "horizon": 3},
+         {"model": "qp", "horizon": 3, "hard_threats": True},
+         {"model": "sdp", "horizon": 3, "stage": "terminal", "hard_threats": True},
+         {"model": "qp", "horizon": 4, "objective": "logdet", "stage": "terminal"}]
+
+
+def _subproblem_values(scenario, requests, **options):
+    """The planner and the parameter values of every subproblem it solves on ``requests``."""
+    planner = make_planner("convex", **options)
+    planner.reset(scenario)
+    backend, seen = planner._problem.backend, []
+    backend.solve = lambda values: (seen.append(values), type(backend).solve(backend, values))[1]
+    try:
+        for request in requests:
+            planner.plan(request)
+    finally:
+        del backend.solve  # the problem is this thread's, shared with later planners
+    return planner, seen
+
+
+def _cone_blocks(A, b, kinds):
+    """``{kind: [rows of (b | A) of one cone]}`` for cones ``kinds``: [(kind, rows)]."""
+    blocks, row = {}, 0
+    for kind, size in kinds:
+        blocks.setdefault(kind, []).append(np.hstack([b[row:row + size, None], A[row:row + size]]))
+        row += size
+    assert row == A.shape[0]
+    return blocks
+
+
+def _same_blocks_up_to_order(ours, theirs, kind):
+    assert len(ours) == len(theirs), kind
+    free = list(range(len(theirs)))
+    for block in ours:  # each of our cones is one of theirs, each of theirs used once
+        scale = 1.0 + np.abs(block).max()
+        match = [i for i in free if theirs[i].shape == block.shape and np.abs(theirs[i] - block).max() <= 1e-12 * scale]
+        assert match, f"a {kind} cone of ours is not in CVXPY's data"
+        free.remove(match[0])
+
+
+@pytest.mark.parametrize("options", CASES)
+def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, requests_a, options):
+    """A, b and the cones built by the clarabel backend are CVXPY's own compilation of
+    ``conic.Subproblem`` (public ``get_problem_data``) for the same values, row for row
+    up to the order of rows and of cones, on the columns of the shared variables; CVXPY's
+    other columns (its auxiliary ``R d`` of the quadratic) appear only in its equality
+    rows; the objective is CVXPY's objective expression at random points."""
+    from planners.conic import Subproblem, quiet_cvxpy
+
+    planner, seen = _subproblem_values(paper_a, requests_a[:3], **options)
+    form, layout = planner._problem.backend.form, planner._problem.layout
+    sub = Subproblem(paper_a, planner.options)
+    rng = np.random.default_rng(0)
+    for values in seen[::2]:
+        values, _ = scale_objective(layout, values)  # as both backends hand them to Clarabel
+        with quiet_cvxpy():
+            sub.set(values)
+            data, _, inverse = sub.problem.get_problem_data("CLARABEL", enforce_dpp=True, solver_opts={})
+        offsets = [i.var_offsets for i in inverse if sub.d.id in getattr(i, "var_offsets", {})][-1]
+        columns = np.concatenate([offsets[sub.variables[name].id] + np.arange(sub.variables[name].size)
+                                  for name in layout.columns if sub.variables[name] is not None])
+        theirs_A = data["A"].toarray()
+        others = np.setdiff1d(np.arange(theirs_A.shape[1]), columns)
+        dims = data["dims"]
+        involved = np.flatnonzero(np.abs(theirs_A[:, others]).sum(axis=1)) if others.size else np.array([], int)
+        assert np.all(involved < dims.zero)  # only the auxiliary's own equalities
+        keep = np.setdiff1d(np.arange(dims.zero), involved)
+        assert keep.size == 0  # and nothing else is an equality
+        kinds = ([("zero", 1)] * dims.zero + [("nonneg", 1)] * dims.nonneg + [("soc", k) for k in dims.soc]
+                 + [("psd", k * (k + 1) // 2) for k in dims.psd])
+        theirs = _cone_blocks(theirs_A[:, columns], data["b"], kinds)
+        theirs.pop("zero", None)
+        P, q, A, b = form.data(values)
+        n_psd = len(layout.stages) if layout.model == "sdp" else 0
+        ours = _cone_blocks(form.A.matrix(A).toarray(), b, [("nonneg", 1)] * (form.m - 3 * layout.n - 21 * n_psd)
+                            + [("soc", 3)] * layout.n + [("psd", 21)] * n_psd)
+        assert sorted(ours) == sorted(theirs)
+        for kind in ours:
+            _same_blocks_up_to_order(ours[kind], theirs[kind], kind)
+        for _ in range(3):  # the objective at random points
+            x = rng.normal(size=layout.n_x)
+            for name, column in layout.columns.items():
+                if sub.variables[name] is not None:
+                    sub.variables[name].value = x[column]
+            assert form.objective(values, q, x) == pytest.approx(sub.problem.objective.value, rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("options", CASES[:3] + CASES[4:])
+def test_a_reused_solver_answers_as_a_fresh_one_whatever_came_before(paper_a, requests_a, options):
+    """Subproblems A, B, A through one re-used Clarabel solver: both answers to A are the
+    bits of a fresh Clarabel solver on A's data; and a planner instance that planned
+    other requests before plans request A as a fresh instance does."""
+    planner, seen = _subproblem_values(paper_a, requests_a[:6], **options)
+    backend = planner._problem.backend
+    a, b = seen[1], seen[-1]
+    first, _, again = backend.solve(a), backend.solve(b), backend.solve(a)
+    fresh = backend.fresh(*backend.form.data(scale_objective(planner._problem.layout, a)[0])).solve()
+    for answer in (first, again):
+        assert answer.status == "optimal"
+        assert np.array_equal(answer.d, np.asarray(fresh.x)[planner._problem.layout.columns["d"]])
+        assert answer.value == first.value
+    used = make_planner("convex", **options)
+    plans = []
+    for request in (requests_a[3], requests_a[5], requests_a[3]):
+        used.reset(paper_a)
+        plans.append(used.plan(request))
+    alone = make_planner("convex", **options)
+    alone.reset(paper_a)
+    reference = alone.plan(requests_a[3])
+    for plan in (plans[0], plans[2]):
+        assert np.array_equal(plan.headings_rad, reference.headings_rad) and plan.objective == reference.objective
+
+
+def test_a_refused_update_builds_a_fresh_solver_with_the_same_answer(paper_a, requests_a):
+    planner, seen = _subproblem_values(paper_a, requests_a[:3], horizon=3)
+    backend = planner._problem.backend
+    expected = backend.solve(seen[0])
+
+    class Refusing:
+        def update(self, **data):
+            raise ValueError("pattern changed")
+
+    backend.solver = Refusing()
+    answer = backend.solve(seen[0])
+    assert np.array_equal(answer.d, expected.d) and not isinstance(backend.solver, Refusing)
+
+
+QP_CASES = [case for case in CASES if case["model"] == "qp"]
+
+
+@pytest.mark.parametrize("options", QP_CASES)
+def test_the_backends_plan_alike(paper_a, requests_a, options):
+    """The same statuses and headings within 1e-6 rad on 12 replayed requests."""
+    plans = {}
+    for backend in ("clarabel", "cvxpy"):
+        planner = make_planner("convex", backend=backend, **options)
+        planner.reset(paper_a)
+        plans[backend] = [planner.plan(request) for request in requests_a[:12]]
+    for a, b in zip(plans["clarabel"], plans["cvxpy"]):
+        assert a.status == b.status and a.status in (OK, INACCURATE)
+        np.testing.assert_allclose(a.headings_rad, b.headings_rad, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("options", CASES)
+def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
+    """Each subproblem of 4 requests solved by both backends: the same status, the
+    model's optimal value within 1e-7, and the increments within 1e-6 rad for the qp
+    model.  The sdp model's optimum can be flat in some increments (its objective sees
+    them only through the information of its stages; with ``stage="terminal"``, the
+    last one's), so there Clarabel's tolerances pin them only to ~1e-4 rad: 1e-3."""
+    from planners.conic import CvxpySolve, Subproblem
+
+    planner, seen = _subproblem_values(paper_a, requests_a[:4], **options)
+    other = CvxpySolve(Subproblem(paper_a, planner.options), "CLARABEL")
+    for values in seen:
+        a, b = planner._problem.backend.solve(values), other.solve(values)
+        assert a.status == b.status == "optimal"
+        assert a.value == pytest.approx(b.value, abs=1e-7)
+        np.testing.assert_allclose(a.d, b.d, rtol=0, atol=1e-3 if options["model"] == "sdp" else 1e-6)
+
+
+def _exact(request, psi, options, params):
+    """The exact scaled horizon cost of headings ``psi`` (H, N) in NumPy: the shared cost
+    model's stages (objective, stage) over the positions flown, plus the eq. 26 excess."""
+    s = request.scenario
+    steps, p = [], request.positions_m
+    for heading in psi:
+        p = p + s.speed_mps * s.dt_s * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        steps.append((p[:, 0], p[:, 1]))
+    cost = request.cost
+    stages = cost.horizon_stages(NUMPY, request.posterior.P, request.posterior.x, steps, options["objective"])
+    tracking = sum(stages) if options["stage"] == "sum" else stages[-1]
+    threat = sum(cost.threat_term(NUMPY, px, py) for px, py in steps)
+    threat -= cost.threat_weight_m2 * len(cost.threats) * s.n_platforms * len(steps)
+    return tracking / params[-2] + threat / params[-1]
+
+
+@pytest.mark.parametrize("objective", ["mse", "logdet"])
+@pytest.mark.parametrize("stage", ["sum", "terminal"])
+def test_the_qp_model_is_the_exact_costs_value_and_gradient(paper_a, requests_a, objective, stage):
+    """At the nominal plan the convex model's value and gradient equal the exact horizon
+    cost's, computed apart in NumPy (central finite differences for the gradient)."""
+    options = {"objective": objective, "stage": stage}
+    planner = make_planner("convex", horizon=4, **options)
+    planner.reset(paper_a)
+    for request in requests_a[10:40:10]:
+        params = planner._parameters(request)
+        psi = planner._nominal(request)[0]
+        J, _ = planner._problem.lin.cost(psi.ravel(), params)
+        assert float(J[0, 0]) == pytest.approx(_exact(request, psi, options, params), rel=1e-10, abs=1e-12)
+        grad = planner._problem.lin.linearise(psi.ravel(), params)[0].ravel()
+        h, fd = 1e-4, np.empty(psi.size)
+        for i in range(psi.size):
+            e = np.zeros(psi.size)
+            e[i] = h
+            fd[i] = (_exact(request, psi + e.reshape(psi.shape), options, params)
+                     - _exact(request, psi - e.reshape(psi.shape), options, params)) / (2 * h)
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("options", [{"objective": "logdet", "stage": "terminal", "horizon": 2},
+                                     {"model": "sdp", "stage": "terminal", "horizon": 2, "iterations": 1},
+                                     {"backend": "cvxpy", "objective": "logdet", "horizon": 2, "iterations": 1}])
+def test_the_contract_for_the_new_options(options):
+    check_planner(lambda: make_planner("convex", **options))
+    check_threads(lambda: make_planner("convex", **options), steps=12)
+    check_lockstep(lambda: make_planner("convex", **options), steps=12)
