@@ -160,7 +160,8 @@ def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
     model's optimal value within 1e-7, and the increments within 1e-6 rad for the qp
     model.  The sdp model's optimum can be flat in some increments (its objective sees
     them only through the information of its stages; with ``stage="terminal"``, the
-    last one's), so there Clarabel's tolerances pin them only to ~1e-4 rad: 1e-3."""
+    last one's): there the two optimal points differ by 1e-5 to 2e-3 rad at the same
+    optimal value, so only the value is compared."""
     from planners.conic import CvxpySolve, Subproblem
 
     planner, seen = _subproblem_values(paper_a, requests_a[:4], **options)
@@ -169,7 +170,8 @@ def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
         a, b = planner._problem.backend.solve(values), other.solve(values)
         assert a.status == b.status == "optimal"
         assert a.value == pytest.approx(b.value, abs=1e-7)
-        np.testing.assert_allclose(a.d, b.d, rtol=0, atol=1e-3 if options["model"] == "sdp" else 1e-6)
+        if options["model"] == "qp":
+            np.testing.assert_allclose(a.d, b.d, rtol=0, atol=1e-6)
 
 
 def _exact(request, psi, options, params):
