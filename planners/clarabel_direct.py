@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .conic import CLARABEL_SETTINGS, Layout, Result, scale_objective
+from .conic import CLARABEL_SETTINGS, Layout, Result, objective_scale
 
 # Clarabel's statuses -> CVXPY's names (the vocabulary of ``conic.Result``); any other
 # status (NumericalError, InsufficientProgress, ...) is an error.
@@ -140,7 +140,8 @@ class ConicData:
         self.P = _Pattern((L.n_x, L.n_x))
         if L.quadratic:  # the upper triangle of the clipped Hessian on d
             upper_r, upper_c = np.triu_indices(n)
-            self.P.add(d[upper_r], d[upper_c], lambda v: v["hess"][upper_r, upper_c])
+            flat = upper_r * n + upper_c
+            self.P.add(d[upper_r], d[upper_c], lambda v: np.take(v["hess"], flat))
         self.P.freeze()
         self.weighted = {"slack_weight": np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])}
         if L.model == "sdp":
@@ -171,23 +172,28 @@ class ConicData:
             self._b.append(b_psd)
         return entries
 
-    def data(self, values: dict):
-        """``(P data, q, A data, b)`` for the subproblem's ``values``, its objective scaled
-        (``conic.scale_objective``; P, A on the fixed pattern)."""
+    def data(self, values: dict, scale: float = 1.0):
+        """``(P data, q, A data, b)`` for the subproblem's ``values`` (P, A on the fixed
+        pattern), the objective times ``scale`` (``conic.scale_objective``'s factor:
+        ``data(values, c)`` is ``data(scale_objective(layout, values)[0])``, bit for bit)."""
         q = np.zeros(self.layout.n_x)
-        for weight, columns in self.weighted.items():
-            q[columns] = values[weight]
+        q[self.weighted["slack_weight"]] = scale * self.layout.slack_weight
+        if "trace_weight" in self.weighted:
+            q[self.weighted["trace_weight"]] = scale
+        P = self.P.data(values)
         if self.layout.quadratic:
-            q[self.layout.columns["d"]] = values["grad"]
+            q[self.layout.columns["d"]] = scale * values["grad"]
+            P *= scale
         b = np.concatenate([part(values) if callable(part) else part for part in self._b])
-        return self.P.data(values), q, self.A.data(values), b
+        return P, q, self.A.data(values), b
 
-    def objective(self, values: dict, q, x) -> float:
-        """``x' P x / 2 + q' x`` at ``x`` (``P``: the clipped Hessian ``values["hess"]`` on ``d``)."""
+    def objective(self, values: dict, q, x, scale: float = 1.0) -> float:
+        """``x' P x / 2 + q' x`` at ``x`` (``P``: the clipped Hessian ``values["hess"]`` on
+        ``d``, times ``scale``)."""
         value = float(q @ x)
         if self.layout.quadratic:
             d = x[self.layout.columns["d"]]
-            value += 0.5 * float(d @ (values["hess"] @ d))
+            value += 0.5 * scale * float(d @ (values["hess"] @ d))
         return value
 
 
@@ -228,8 +234,8 @@ class ClarabelSolve:
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
         start = time.perf_counter()
-        scaled, c = scale_objective(self.form.layout, values)
-        P, q, A, b = self.form.data(scaled)
+        c = objective_scale(self.form.layout, values)
+        P, q, A, b = self.form.data(values, c)
         if not np.isfinite(P.sum() + q.sum() + A.sum() + b.sum()):  # a NaN or an infinity anywhere
             return Result("error: non-finite subproblem data", None, float("nan"), time.perf_counter() - start, 0.0)
         tic = start
@@ -256,5 +262,5 @@ class ClarabelSolve:
         d, value = None, float("nan")
         if status in ("optimal", "optimal_inaccurate"):
             x = np.asarray(solution.x)
-            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(scaled, q, x) / c
+            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(values, q, x, c) / c
         return Result(status, d, value, time.perf_counter() - start - solver_s, solver_s)

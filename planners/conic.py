@@ -54,19 +54,24 @@ class Result(NamedTuple):
     solver_s: float
 
 
-def scale_objective(layout, values: dict):
-    """The subproblem's values with its objective scaled by Clarabel's cost scaling
-    computed on these values, ``c = 1 / max(mean column norm of P, |q|_inf)`` (clipped
-    to ``SCALE_RANGE``), and ``c``: ``grad``, ``hess`` times c, ``R`` times sqrt c, and
-    the weights of the slacks (``slack_weight``) and of the traces (``trace_weight``).
-    Without it the subproblems, whose slack weight dwarfs the model's terms, end
-    "almost solved" far more often; Clarabel's own equilibration would do this (and
-    more), but ``update()`` keeps the first data's."""
+def objective_scale(layout, values: dict) -> float:
+    """Clarabel's cost scaling computed on this subproblem's own values: ``c = 1 /
+    max(mean column norm of P, |q|_inf)``, clipped to ``SCALE_RANGE``.  Without it the
+    subproblems, whose slack weight dwarfs the model's terms, end "almost solved" far
+    more often; Clarabel's own equilibration would do this (and more), but ``update()``
+    keeps the first data's."""
     q_inf, column_norms = max(layout.slack_weight, 1.0 if layout.model == "sdp" else 0.0), 0.0
     if layout.quadratic:
         q_inf = max(q_inf, float(np.abs(values["grad"]).max()))
         column_norms = float(np.abs(values["hess"]).max(axis=0).sum()) / layout.n_x
-    c = float(np.clip(1.0 / max(q_inf, column_norms, 1e-300), *SCALE_RANGE))
+    return float(np.clip(1.0 / max(q_inf, column_norms, 1e-300), *SCALE_RANGE))
+
+
+def scale_objective(layout, values: dict):
+    """The subproblem's values with its objective times ``c = objective_scale(...)``, and
+    ``c``: ``grad``, ``hess`` times c, ``R`` times sqrt c, and the weights of the slacks
+    (``slack_weight``) and of the traces (``trace_weight``)."""
+    c = objective_scale(layout, values)
     scaled = {**values, "slack_weight": c * layout.slack_weight, "trace_weight": c}
     if layout.quadratic:
         scaled.update(grad=c * values["grad"], hess=c * values["hess"], R=np.sqrt(c) * values["R"])

@@ -9,7 +9,7 @@ import pytest
 from compare.testing import check_lockstep, check_planner, check_threads
 from models.ops import NUMPY
 from planners import INACCURATE, OK, make_planner
-from planners.conic import scale_objective
+from planners.conic import objective_scale, scale_objective
 
 CASES = [{"model": "qp", "horizon": 5}, {"model": "sdp", "horizon": 3},
          {"model": "qp", "horizon": 3, "hard_threats": True},
@@ -64,8 +64,9 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
     form, layout = planner._problem.backend.form, planner._problem.layout
     sub = Subproblem(paper_a, planner.options)
     rng = np.random.default_rng(0)
-    for values in seen[::2]:
-        values, _ = scale_objective(layout, values)  # as both backends hand them to Clarabel
+    for raw in seen[::2]:
+        c = objective_scale(layout, raw)
+        values, _ = scale_objective(layout, raw)  # as the cvxpy backend sets them
         with quiet_cvxpy():
             sub.set(values)
             data, _, inverse = sub.problem.get_problem_data("CLARABEL", enforce_dpp=True, solver_opts={})
@@ -83,7 +84,7 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
                  + [("psd", k * (k + 1) // 2) for k in dims.psd])
         theirs = _cone_blocks(theirs_A[:, columns], data["b"], kinds)
         theirs.pop("zero", None)
-        P, q, A, b = form.data(values)
+        P, q, A, b = form.data(raw, c)  # as the clarabel backend hands them to Clarabel
         n_psd = len(layout.stages) if layout.model == "sdp" else 0
         ours = _cone_blocks(form.A.matrix(A).toarray(), b, [("nonneg", 1)] * (form.m - 3 * layout.n - 21 * n_psd)
                             + [("soc", 3)] * layout.n + [("psd", 21)] * n_psd)
@@ -95,7 +96,7 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
             for name, column in layout.columns.items():
                 if sub.variables[name] is not None:
                     sub.variables[name].value = x[column]
-            assert form.objective(values, q, x) == pytest.approx(sub.problem.objective.value, rel=1e-12, abs=1e-12)
+            assert form.objective(raw, q, x, c) == pytest.approx(sub.problem.objective.value, rel=1e-12, abs=1e-12)
 
 
 @pytest.mark.parametrize("options", CASES[:3] + CASES[4:])
@@ -107,7 +108,7 @@ def test_a_reused_solver_answers_as_a_fresh_one_whatever_came_before(paper_a, re
     backend = planner._problem.backend
     a, b = seen[1], seen[-1]
     first, _, again = backend.solve(a), backend.solve(b), backend.solve(a)
-    fresh = backend.fresh(*backend.form.data(scale_objective(planner._problem.layout, a)[0])).solve()
+    fresh = backend.fresh(*backend.form.data(a, objective_scale(planner._problem.layout, a))).solve()
     for answer in (first, again):
         assert answer.status == "optimal"
         assert np.array_equal(answer.d, np.asarray(fresh.x)[planner._problem.layout.columns["d"]])
