@@ -71,7 +71,7 @@ class ConicData:
     cone per objective stage, ``[[T_j, S_j], [S_j', C_j + B_j d]]`` by its upper
     triangle column by column (off-diagonal entries times sqrt 2, as Clarabel's
     ``PSDTriangleConeT``).  The pattern (every entry any request can fill) is fixed here
-    once; ``data(values)`` fills it.
+    once; ``data(values, scale)`` fills it.
     """
 
     def __init__(self, layout: Layout):
@@ -81,7 +81,7 @@ class ConicData:
         n, K, col = L.n, L.K, L.columns
         d, slack, u = (np.arange(L.n_x)[col[name]] for name in ("d", "slack", "u"))
         threat_slack = np.arange(L.n_x)[col["threat_slack"]]
-        self._b, self._A, row = [], [], 0
+        self._b, row = [], 0
         entries = []  # (rows, cols, values) of A, added once the row count is known
 
         def rows_of(count):
