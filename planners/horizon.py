@@ -217,3 +217,319 @@ class HorizonPlanner(Planner):
         """The ``fallback`` answer: ``heading`` flown, no objective, ``source`` said."""
         return Plan(heading, FALLBACK, float("nan"), None, iterations, time.perf_counter() - start,
                     {"fallback": source, **diagnostics})
+
+
+# ------------------------------------------------------------------ the stage-structured problem
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Which entries of ``parameter_vector`` are what (``symbolic_parameters``'s order)."""
+
+    n_platforms: int
+
+    def _cut(self, i: int) -> slice:
+        n = self.n_platforms
+        ends = np.cumsum([0, 2 * n, n, 4, 16, 1, 1])
+        return slice(int(ends[i]), int(ends[i + 1]))
+
+    @property
+    def positions(self) -> slice:  # p_k, [x_1, y_1, x_2, ...], m
+        return self._cut(0)
+
+    @property
+    def headings(self) -> slice:  # the last headings, rad
+        return self._cut(1)
+
+    @property
+    def target_mean(self) -> slice:  # x_{k|k}
+        return self._cut(2)
+
+    @property
+    def target_covariance(self) -> slice:  # P_{k|k}, column-major
+        return self._cut(3)
+
+    @property
+    def scale(self) -> slice:  # the tracking term's divisor
+        return self._cut(4)
+
+    @property
+    def threat_scale(self) -> slice:  # the threat term's divisor
+        return self._cut(5)
+
+    @property
+    def size(self) -> int:
+        return self._cut(5).stop
+
+
+# the unique entries of a symmetric 4x4 covariance, in this order (row <= column)
+COVARIANCE_ENTRIES = tuple((i, j) for i in range(4) for j in range(i, 4))
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """The variables of the multiple-shooting problem, stage by stage:
+    ``[s_0, u_0, s_1, u_1, ..., s_{H-1}, u_{H-1}, s_H]``.
+
+    The state ``s_j`` (after the first j planned headings): platform positions p_{k+j}
+    (2N, ``[x_1, y_1, ...]``), the last headings (N), and the ten unique entries
+    (``COVARIANCE_ENTRIES``) of the predicted covariance ``P_{k+j+1|k+j}`` (``s_0``
+    holds ``P_{k+1|k}``).  The control ``u_j``: the headings of step k+j+1 (N), the
+    clearance slacks of the positions they reach (N), then the keep-out slacks of those
+    positions (N per hard threat, threat-major).  Slices are into the whole vector.
+    """
+
+    horizon: int
+    n_platforms: int
+    n_threat_slacks: int = 0  # hard threats; 0 when threats are soft
+
+    @property
+    def n_state(self) -> int:
+        return 3 * self.n_platforms + len(COVARIANCE_ENTRIES)
+
+    @property
+    def n_control(self) -> int:
+        return self.n_platforms * (2 + self.n_threat_slacks)
+
+    @property
+    def size(self) -> int:
+        return self.horizon * (self.n_state + self.n_control) + self.n_state
+
+    def state(self, j: int) -> slice:
+        start = j * (self.n_state + self.n_control)
+        return slice(start, start + self.n_state)
+
+    def control(self, j: int) -> slice:
+        start = self.state(j).stop
+        return slice(start, start + self.n_control)
+
+    def _in_state(self, j: int, offset: int, length: int) -> slice:
+        start = self.state(j).start + offset
+        return slice(start, start + length)
+
+    def positions(self, j: int) -> slice:
+        return self._in_state(j, 0, 2 * self.n_platforms)
+
+    def last_headings(self, j: int) -> slice:
+        return self._in_state(j, 2 * self.n_platforms, self.n_platforms)
+
+    def covariance(self, j: int) -> slice:
+        return self._in_state(j, 3 * self.n_platforms, len(COVARIANCE_ENTRIES))
+
+    def headings(self, j: int) -> slice:
+        start = self.control(j).start
+        return slice(start, start + self.n_platforms)
+
+    def clearance_slacks(self, j: int) -> slice:
+        start = self.headings(j).stop
+        return slice(start, start + self.n_platforms)
+
+    def threat_slacks(self, j: int) -> slice:
+        start = self.clearance_slacks(j).stop
+        return slice(start, start + self.n_platforms * self.n_threat_slacks)
+
+    def index(self, part: str) -> np.ndarray:
+        """The indices of one named part (``"headings"``, ``"clearance_slacks"``,
+        ``"threat_slacks"``) over the horizon, step by step; states' parts over j = 0..H."""
+        stages = range(self.horizon + 1) if part in ("positions", "last_headings", "covariance") else range(self.horizon)
+        return np.concatenate([np.arange(self.size)[getattr(self, part)(j)] for j in stages])
+
+    def stage_sizes(self) -> tuple[list, list]:
+        """``(nx, nu)`` per stage j = 0..H, as FATROP's and HPIPM's structure options want."""
+        return [self.n_state] * (self.horizon + 1), [self.n_control] * self.horizon + [0]
+
+
+def interleave(px, py):
+    """``[x_1, y_1, x_2, y_2, ...]`` from the coordinate vectors (the layout of positions)."""
+    import casadi as ca
+
+    return ca.vertcat(*[v for pair in zip(ca.vertsplit(px, 1), ca.vertsplit(py, 1)) for v in pair])
+
+
+def vech(P):
+    """The ``COVARIANCE_ENTRIES`` of a symmetric 4x4 CasADi matrix, stacked."""
+    import casadi as ca
+
+    return ca.vertcat(*[P[i, j] for i, j in COVARIANCE_ENTRIES])
+
+
+def unvech(v):
+    """The symmetric 4x4 CasADi matrix whose ``COVARIANCE_ENTRIES`` are ``v``."""
+    import casadi as ca
+
+    rows = [[None] * 4 for _ in range(4)]
+    for n, (i, j) in enumerate(COVARIANCE_ENTRIES):
+        rows[i][j] = rows[j][i] = v[n]
+    return ca.vertcat(*[ca.horzcat(*row) for row in rows])
+
+
+@dataclass
+class StageProblem:
+    """The multiple-shooting problem in CasADi symbols (``stage_problem``): variables
+    ``x`` (``layout``), parameters ``p`` (``ParameterLayout``), objective ``f``, and the
+    constraints ``g`` ordered stage by stage (``[gap_0, path_0, gap_1, path_1, ...]``,
+    gap_j: ``s_{j+1} - step(s_j, u_j) = 0``; path_0 starts with ``s_0`` = its value from
+    the parameters) with their bounds; ``ng`` the path rows per stage j = 0..H.
+    ``rows`` names the rows: for each of ``"gap"``, ``"initial"``, ``"turn"``,
+    ``"clearance"``, ``"keep_out"``, their indices into ``g``, step by step (the last
+    three as single shooting orders its constraints)."""
+
+    layout: StageLayout
+    x: object
+    p: object
+    f: object
+    g: object
+    lbg: np.ndarray
+    ubg: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    ng: list
+    rows: dict
+    tracking: object  # the tracking term alone, unscaled (m^2, or the log-determinant)
+
+
+def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard_threats: bool,
+                  d_min_m: float, threat_margin: float, turn_limit_rad: float, slack_weight: float) -> StageProblem:
+    """The receding-horizon problem of ``planners.nlp`` in multiple-shooting form: the same
+    objective and constraints as the single-shooting rollout at any plan whose states
+    follow its headings, with every term a function of one stage's variables, so the
+    Lagrangian's Hessian is block diagonal (stage by stage) and its KKT system banded.
+    The covariance step is the shared cost model's ``next_covariance`` (eqs. 8b-8f);
+    the predicted target mean ``F^j x_{k|k}`` is computed from the parameters."""
+    import casadi as ca
+
+    from models.covariance import position_mse, predict_covariance
+    from models.ops import casadi_ops
+
+    ops = casadi_ops()
+    N, H = scenario.n_platforms, horizon
+    K = len(scenario.threats) if hard_threats else 0
+    layout = StageLayout(H, N, K)
+    step_m = scenario.speed_mps * scenario.dt_s
+    x = ca.SX.sym("w", layout.size)
+    (p0, psi_prev, x_post, P_post, scale, threat_scale), params = symbolic_parameters(ca, N)
+
+    def at(part, j):
+        return x[getattr(layout, part)(j)]
+
+    stages, reached, g, lbg, ubg, ng = [], [], [], [], [], []
+    rows = {"gap": [], "initial": [], "turn": [], "clearance": [], "keep_out": []}
+    inf = np.inf
+    target = x_post
+    for j in range(H):
+        target = ca.mtimes(cost.F, target)  # x_{k+j+1|k}
+        pos, psi = at("positions", j), at("headings", j)
+        px = pos[0::2] + step_m * ca.cos(psi)  # eq. 13
+        py = pos[1::2] + step_m * ca.sin(psi)
+        P_next = cost.next_covariance(ops, unvech(at("covariance", j)), (target[0], target[2]), px, py)
+        gap = ca.vertcat(interleave(px, py), psi, vech(P_next))
+        row = sum(len(v) for v in lbg)
+        rows["gap"].append(np.arange(row, row + layout.n_state))
+        g.append(x[layout.state(j + 1)] - gap)
+        lbg.append(np.zeros(layout.n_state)), ubg.append(np.zeros(layout.n_state))
+        path, lo, hi = [], [], []
+        if j == 0:  # s_0 from the parameters: p_k, the last headings, P_{k+1|k} (eq. 8b)
+            path.append(x[layout.state(0)] - ca.vertcat(p0, psi_prev, vech(predict_covariance(ops, P_post, cost.F,
+                                                                                                 cost.Q))))
+            lo.append(np.zeros(layout.n_state)), hi.append(np.zeros(layout.n_state))
+            rows["initial"].append(np.arange(row + layout.n_state, row + 2 * layout.n_state))
+        start = sum(len(v) for v in lbg) + sum(len(v) for v in lo)
+        rows["turn"].append(np.arange(start, start + N))
+        path.append(psi - at("last_headings", j))
+        lo.append(np.full(N, -turn_limit_rad)), hi.append(np.full(N, turn_limit_rad))
+        d2 = (px - target[0]) ** 2 + (py - target[2]) ** 2
+        rows["clearance"].append(np.arange(start + N, start + 2 * N))
+        path.append(d2 / d_min_m**2 - 1.0 + at("clearance_slacks", j))
+        lo.append(np.zeros(N)), hi.append(np.full(N, inf))
+        slacks = at("threat_slacks", j)
+        for t, threat in enumerate(scenario.threats if K else ()):
+            c = threat.center_m
+            t2 = ((px - c[0]) ** 2 + (py - c[1]) ** 2) / (threat.kappa_m2 * (1.0 + threat_margin) ** 2)
+            first = start + 2 * N + t * N
+            rows["keep_out"].append(np.arange(first, first + N))
+            path.append(t2 - 1.0 + slacks[t * N:(t + 1) * N])
+            lo.append(np.zeros(N)), hi.append(np.full(N, inf))
+        g += path
+        lbg += lo
+        ubg += hi
+        ng.append(sum(len(v) for v in lo))
+        P_state = unvech(at("covariance", j + 1))  # P_{k+j+2|k+j+1}: the stage value of step j+1
+        if objective == "mse":
+            stages.append(position_mse(ops, P_state))
+        else:
+            stages.append(ops.log(P_state[0, 0] * P_state[2, 2] - P_state[0, 2] ** 2))
+        pos_next = at("positions", j + 1)
+        reached.append((pos_next[0::2], pos_next[1::2]))
+    ng.append(0)
+    tracking = ca.sum1(ca.vertcat(*stages)) if stage == "sum" else stages[-1]
+    f = tracking / scale
+    if scenario.threats and not hard_threats:  # a sum of one term per state
+        f += cost.plan_threat_excess(ops, reached) / threat_scale
+    slack = ca.vertcat(*[x[layout.control(j)][N:] for j in range(H)])
+    f += slack_weight * ca.sum1(slack)
+    lbx = np.full(layout.size, -inf)
+    lbx[np.concatenate([layout.index("clearance_slacks"), layout.index("threat_slacks")])] = 0.0
+    rows = {k: (np.concatenate(v) if v else np.zeros(0, dtype=int)) for k, v in rows.items()}
+    return StageProblem(layout, x, params, f, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), lbx,
+                        np.full(layout.size, inf), ng, rows, tracking)
+
+
+def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: float, threat_margin: float):
+    """A CasADi Function ``(headings (H*N), p) -> x``: the multiple-shooting variables
+    whose states follow ``headings`` from the parameters (the single-shooting rollout),
+    with the least clearance and keep-out slacks their constraints need there.  The
+    warm start of every solve and the projection of a real-time iteration's step."""
+    import casadi as ca
+
+    from models.covariance import predict_covariance
+    from models.ops import casadi_ops
+
+    ops = casadi_ops()
+    N, H = scenario.n_platforms, horizon
+    K = len(scenario.threats) if hard_threats else 0
+    layout = StageLayout(H, N, K)
+    step_m = scenario.speed_mps * scenario.dt_s
+    psi_all = ca.SX.sym("headings", H * N)
+    (p0, psi_prev, x_post, P_post, _, _), params = symbolic_parameters(ca, N)
+    P = predict_covariance(ops, P_post, cost.F, cost.Q)
+    pos, last, target, parts = p0, psi_prev, x_post, []
+    for j in range(H):
+        target = ca.mtimes(cost.F, target)
+        psi = psi_all[j * N:(j + 1) * N]
+        parts.append(ca.vertcat(pos, last, vech(P)))
+        px, py = pos[0::2] + step_m * ca.cos(psi), pos[1::2] + step_m * ca.sin(psi)
+        d2 = (px - target[0]) ** 2 + (py - target[2]) ** 2
+        slacks = [ca.fmax(0, 1.0 - d2 / d_min_m**2)]
+        for threat in (scenario.threats if K else ()):
+            c = threat.center_m
+            t2 = ((px - c[0]) ** 2 + (py - c[1]) ** 2) / (threat.kappa_m2 * (1.0 + threat_margin) ** 2)
+            slacks.append(ca.fmax(0, 1.0 - t2))
+        parts.append(ca.vertcat(psi, *slacks))
+        P = cost.next_covariance(ops, P, (target[0], target[2]), px, py)
+        pos, last = interleave(px, py), psi
+    parts.append(ca.vertcat(pos, last, vech(P)))
+    return ca.Function("lift", [psi_all, params], [ca.vertcat(*parts)])
+
+
+def shift_stage_values(values: np.ndarray, index: np.ndarray, per_step: int) -> np.ndarray:
+    """``values`` with the entries at ``index`` (step-major, ``per_step`` a step) moved one
+    step earlier, the last step's repeated: a warm start's shifted multipliers."""
+    out = values.copy()
+    block = values[index].reshape(-1, per_step)
+    out[index] = np.vstack([block[1:], block[-1:]]).ravel()
+    return out
+
+
+def shift_stage_multipliers(problem: StageProblem, lam_x: np.ndarray, lam_g: np.ndarray):
+    """The multipliers of a multiple-shooting solve shifted by one step (states, controls,
+    gaps and path rows each by their own stage blocks; the initial rows kept)."""
+    layout = problem.layout
+    lam_x = shift_stage_values(lam_x, np.concatenate([np.arange(layout.size)[layout.state(j)]
+                                                      for j in range(layout.horizon + 1)]), layout.n_state)
+    lam_x = shift_stage_values(lam_x, np.concatenate([np.arange(layout.size)[layout.control(j)]
+                                                      for j in range(layout.horizon)]), layout.n_control)
+    for part in ("gap", "turn", "clearance", "keep_out"):
+        index = problem.rows[part]
+        if index.size:
+            lam_g = shift_stage_values(lam_g, index, index.size // layout.horizon)
+    return lam_x, lam_g

@@ -17,8 +17,8 @@ from models.safety import rollout_positions
 from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      SHIFTED_PLAN, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
-                      shift_plan, symbolic_parameters)
+                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, lift_function, parameter_vector, rollout,
+                      shift_blocks, shift_plan, shift_stage_multipliers, stage_problem, symbolic_parameters)
 from .rti import RealTimeIteration
 
 # Solver return statuses -> the toolkit's vocabulary (anything else is a failure).
@@ -27,7 +27,10 @@ SOLVER_STATUS = {
     "Solved_To_Acceptable_Level": INACCURATE,
     "Feasible_Point_Found": INACCURATE,
 }
-RTI_STATUS = {"Maximum_Iterations_Exceeded": OK}  # a real-time iteration stops there by design
+RTI_STATUS = {"Maximum_Iterations_Exceeded": OK}
+TRANSCRIPTIONS = ("single", "multiple")
+SOLVERS = ("ipopt", "fatrop", "sqp")
+QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
 
 def inflated_clearance(d_min_m: float, step_m: float) -> float:
@@ -45,8 +48,13 @@ def inflated_clearance(d_min_m: float, step_m: float) -> float:
 class NLPOptions(HorizonOptions):
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
-    solver: str = option("ipopt", '"ipopt" (to convergence), or "sqp" (real-time iterations: exact Hessian, '
-                         'convexified, qpOASES)')
+    transcription: str = option("single", '"single" (headings only, the covariance rolled out in one expression) or '
+                                '"multiple" (stage states lifted, dynamics as equalities; planners.horizon.stage_problem)')
+    solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
+                         'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
+                         'convexified, one QP by qp_solver)')
+    qp_solver: str = option("qpoases", 'the real-time iteration\'s QP solver (sqp only): "qpoases", "hpipm" '
+                            '(multiple shooting only), "osqp", "daqp", "qrqp", "proxqp"')
     max_iter: int | None = option(None, "iterations of one solve: default 100 for ipopt, 1 for sqp")
     jit: bool = option(False, "compile the problem's functions to C (needs a C compiler; tens of seconds at "
                        "H = 10, in every thread that builds the problem)")
@@ -58,12 +66,29 @@ class NLPOptions(HorizonOptions):
         self.check("nlp", [
             (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
             (self.stage in ("sum", "terminal"), f"stage must be 'sum' or 'terminal', got {self.stage!r}"),
-            (self.solver in ("ipopt", "sqp"), f"solver must be 'ipopt' or 'sqp', got {self.solver!r}"),
+            (self.transcription in TRANSCRIPTIONS,
+             f"transcription must be one of {', '.join(TRANSCRIPTIONS)}, got {self.transcription!r}"),
+            (self.solver in SOLVERS, f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"),
+            (self.qp_solver in QP_SOLVERS, f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}"),
+            (self.solver != "fatrop" or self.transcription == "multiple",
+             "solver 'fatrop' needs transcription = 'multiple' (it solves stage-structured problems)"),
+            (self.qp_solver != "hpipm" or self.transcription == "multiple",
+             "qp_solver 'hpipm' needs transcription = 'multiple' (it solves stage-structured QPs)"),
+            _plugin_available("nlpsol", self.solver if self.solver != "sqp" else "ipopt"),
+            _plugin_available("conic", self.qp_solver if self.solver == "sqp" else "qpoases"),
             (self.max_iter is None or (isinstance(self.max_iter, int) and self.max_iter >= 1),
              f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
             (self.max_time_s is None or self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
             (isinstance(self.jit, bool), f"jit must be true or false, got {self.jit!r}"),
         ])
+
+
+def _plugin_available(kind: str, name: str) -> tuple:
+    """``(ok, message)``: whether the installed CasADi loads the solver plugin ``name``."""
+    import casadi as ca
+
+    loads = ca.has_nlpsol(name) if kind == "nlpsol" else ca.has_conic(name)
+    return loads, f"the installed CasADi ({ca.__version__}) has no {kind} plugin {name!r}"
 
 
 def _jit_options(options: NLPOptions) -> dict:
@@ -78,10 +103,13 @@ def _jit_options(options: NLPOptions) -> dict:
 class _Problem:
     """The NLP for one (scenario, options), built once and re-solved with new parameters.
 
-    Parameters: platform positions p_k (2N), last headings (N), x_{k|k} (4),
-    P_{k|k} (16), objective scale, threat scale.  Variables: headings psi
-    (H x N, row j = step k+j, unwrapped), then the clearance slacks (H x N),
-    then the threat slacks (H x N x K, when threats are hard).
+    Parameters: ``symbolic_parameters`` (named by ``ParameterLayout``).  Variables, in
+    single shooting: headings psi (H x N, row j = step k+j, unwrapped), then the
+    clearance slacks (H x N), then the threat slacks (H x N x K, when threats are hard);
+    in multiple shooting: ``StageLayout``'s states and controls, stage by stage.
+    ``heading_index`` and ``slack_index`` say where the headings and slacks are in
+    either; ``complete(psi, p)`` is the variable vector that follows the headings ``psi``
+    (the states rolled out, the least slacks), the warm start of every solve.
     """
 
     def __init__(self, scenario, cost, options: NLPOptions):
@@ -89,12 +117,59 @@ class _Problem:
 
         single_threaded_casadi_blas()
 
-        ops = casadi_ops()
         H, N = options.horizon, scenario.n_platforms
         K = len(scenario.threats) if options.hard_threats else 0
         step_m = scenario.speed_mps * scenario.dt_s
         self.H, self.N, self.K = H, N, K
+        self.transcription = options.transcription
+        d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
+        margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
+        d_min *= 1.0 + margin
+        # a slack above this (relative to the radius squared) enters the true circle
+        self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
+        phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
+        if options.transcription == "single":
+            variables, params, objective, g, tracking = self._single_shooting(scenario, cost, options, d_min, margin,
+                                                                              phi)
+        else:
+            variables, params, objective, g, tracking = self._multiple_shooting(scenario, cost, options, d_min,
+                                                                                margin, phi)
+        self.n_x, self.n_g = variables.shape[0], g.shape[0]
+        self.objective = ca.Function("objective", [variables, params], [objective])
+        self.tracking = ca.Function("tracking", [self.psi, params], [ca.substitute(
+            tracking, variables, self._complete_sym(self.psi, params))])
 
+        # --- solver
+        if options.solver == "sqp":
+            self.solve = RealTimeIteration(variables, params, objective, g, self, options.max_iter or 1,
+                                           _jit_options(options), self._curvature_blocks(), options.qp_solver,
+                                           self._qp_structure())
+            return
+        nlp = {"x": variables, "p": params, "f": objective, "g": g}
+        with quiet_stdout():
+            self.solver = ca.nlpsol("aoa_nlp", options.solver, nlp, self._solver_options(options))
+
+        # --- one call per solve: the inputs stacked in one vector, the outputs in another, the
+        # bounds inside (each array that crosses from NumPy into CasADi has a fixed cost, and a
+        # plain solver call passes eight)
+        n_p = params.shape[0]
+        stacked = ca.MX.sym("stacked", 2 * self.n_x + n_p + self.n_g)
+        cut = np.cumsum([0, self.n_x, n_p, self.n_x, self.n_g])
+        x0_, p_, lam_x0_, lam_g0_ = (stacked[cut[i]:cut[i + 1]] for i in range(4))
+        sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                          ubg=self.ubg)
+        self.solve = InPlace(ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"],
+                                                                           sol["lam_g"])]))
+
+    # ------------------------------------------------------------ the two transcriptions
+
+    def _single_shooting(self, scenario, cost, options, d_min, margin, phi):
+        """Headings (and slacks) only: the covariance rolled over the horizon in one expression."""
+        import casadi as ca
+
+        ops = casadi_ops()
+        H, N, K = self.H, self.N, self.K
+        step_m = scenario.speed_mps * scenario.dt_s
         # --- decision variables
         psi = ca.SX.sym("psi", H * N)
         slack = ca.SX.sym("slack", H * N)
@@ -116,11 +191,6 @@ class _Problem:
         # --- constraints: turn rate (linear), clearance and hard threats (with slack)
         previous = ca.vertcat(psi_prev, psi[:-N]) if H > 1 else psi_prev
         turn = psi - previous
-        d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
-        margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
-        d_min *= 1.0 + margin
-        # a slack above this (relative to the radius squared) enters the true circle
-        self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
         clearance, keep_out = [], []
         x = x_post
         for j, (sx, sy) in enumerate(steps):
@@ -133,42 +203,76 @@ class _Problem:
                 base = (j * K + t) * N
                 keep_out.append(t2 - 1.0 + threat_slack[base:base + N])
         g = ca.vertcat(turn, *clearance, *keep_out)
-        phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
         self.lbg = np.concatenate([np.full(H * N, -phi), np.zeros(H * N * (1 + K))])
         self.ubg = np.concatenate([np.full(H * N, phi), np.full(H * N * (1 + K), np.inf)])
         n_slack = H * N * (1 + K)
         self.lbx = np.concatenate([np.full(H * N, -np.inf), np.zeros(n_slack)])
         self.ubx = np.full(H * N + n_slack, np.inf)
-        self.n_x, self.n_g = H * N + n_slack, g.shape[0]
+        self.heading_index = np.arange(H * N)
+        self.slack_index = np.arange(H * N, H * N + n_slack)
+        self.psi = psi
+        # the least slacks the constraints need at the headings (they enter linearly)
+        at_zero = ca.Function("constraints", [psi, params], [ca.substitute(
+            g[H * N:], ca.vertcat(slack, threat_slack), ca.SX.zeros(n_slack))])
+        self._complete_sym = lambda h, p: ca.vertcat(h, ca.fmax(0, -at_zero(h, p)))
+        self.stage = None
+        return ca.vertcat(psi, slack, threat_slack), params, objective, g, tracking
 
-        # --- solver
-        variables = ca.vertcat(psi, slack, threat_slack)
-        self.objective = ca.Function("objective", [variables, params], [objective])
-        self.tracking = ca.Function("tracking", [psi, params], [tracking])
-        if options.solver == "sqp":
-            self.solve = RealTimeIteration(variables, psi, params, objective, g, self, options.max_iter or 1,
-                                           _jit_options(options))
-            return
-        nlp = {"x": variables, "p": params, "f": objective, "g": g}
-        with quiet_stdout():
-            self.solver = ca.nlpsol("aoa_nlp", "ipopt", nlp, self._solver_options(options))
+    def _multiple_shooting(self, scenario, cost, options, d_min, margin, phi):
+        """``horizon.stage_problem``: states lifted stage by stage, the dynamics as equalities."""
+        import casadi as ca
 
-        # --- one call per solve: the inputs stacked in one vector, the outputs in another, the
-        # bounds inside (each array that crosses from NumPy into CasADi has a fixed cost, and a
-        # plain solver call passes eight)
-        n_p = params.shape[0]
-        stacked = ca.MX.sym("stacked", 2 * self.n_x + n_p + self.n_g)
-        cut = np.cumsum([0, self.n_x, n_p, self.n_x, self.n_g])
-        x0_, p_, lam_x0_, lam_g0_ = (stacked[cut[i]:cut[i + 1]] for i in range(4))
-        sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
-                          ubg=self.ubg)
-        self.solve = InPlace(ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"],
-                                                                           sol["lam_g"])]))
+        sp = stage_problem(cost, scenario, self.H, options.objective, options.stage, options.hard_threats, d_min,
+                           margin, phi, options.slack_weight)
+        self.stage = sp
+        self.lbg, self.ubg, self.lbx, self.ubx = sp.lbg, sp.ubg, sp.lbx, sp.ubx
+        layout = sp.layout
+        self.heading_index = layout.index("headings")
+        self.slack_index = np.sort(np.concatenate([layout.index("clearance_slacks"), layout.index("threat_slacks")]))
+        self.psi = ca.SX.sym("psi", self.H * self.N)
+        lift = lift_function(cost, scenario, self.H, options.hard_threats, d_min, margin)
+        self._complete_sym = lambda h, p: lift(h, p)
+        return sp.x, sp.p, sp.f, sp.g, sp.tracking
 
-    @staticmethod
-    def _solver_options(options: NLPOptions) -> dict:
+    def complete_function(self):
+        """``(psi, p) -> x`` as a CasADi Function (built on first use)."""
+        import casadi as ca
+
+        if getattr(self, "_complete", None) is None:
+            p = ca.SX.sym("p", ParameterLayout(self.N).size)
+            self._complete = ca.Function("complete", [self.psi, p], [self._complete_sym(self.psi, p)])
+        return self._complete
+
+    def complete(self, psi: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The variables that follow the headings ``psi`` (H, N) (``complete_function``)."""
+        return np.asarray(self.complete_function()(np.ravel(psi), params)).ravel()
+
+    def _curvature_blocks(self) -> list:
+        """The variables the Lagrangian is curved in, as the index sets of its diagonal
+        blocks: all headings in single shooting; each stage's state and headings in multiple."""
+        if self.stage is None:
+            return [self.heading_index]
+        layout = self.stage.layout
+        index = np.arange(layout.size)
+        return [np.concatenate([index[layout.state(j)], index[layout.headings(j)]]) for j in range(self.H)] + \
+            [index[layout.state(self.H)]]
+
+    def _qp_structure(self) -> dict:
+        """The stage structure (HPIPM's N, nx, nu, ng) of the multiple-shooting QP."""
+        if self.stage is None:
+            return {}
+        nx, nu = self.stage.layout.stage_sizes()
+        return {"N": self.H, "nx": nx, "nu": nu, "ng": self.stage.ng}
+
+    def _solver_options(self, options: NLPOptions) -> dict:
+        common = {**_jit_options(options), "print_time": False, "error_on_fail": False}
+        if options.solver == "fatrop":
+            nx, nu = self.stage.layout.stage_sizes()
+            return {**common, "structure_detection": "manual", "N": self.H, "nx": nx, "nu": nu, "ng": self.stage.ng,
+                    "fatrop": {"print_level": 0, "max_iter": options.max_iter or 100, "tol": 1e-6,
+                               "mu_init": 1e-4, "warm_start_init_point": True}}
         cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
-        return {**_jit_options(options), "print_time": False, "error_on_fail": False, "calc_lam_p": False, "ipopt": {
+        return {**common, "calc_lam_p": False, "ipopt": {
             **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
             "tol": 1e-6, "acceptable_tol": 1e-4,
             "mu_strategy": "adaptive", "mu_init": 1e-4,
@@ -216,7 +320,7 @@ class NLPPlanner(HorizonPlanner):
         start = time.perf_counter()
         problem = self._problem
         params = parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
-        x0, lam_x, lam_g, first_guess = self._initial_guess(request)
+        x0, lam_x, lam_g, first_guess = self._initial_guess(request, params)
         solve = self._solve
         quiet = quiet_stdout() if not solve.solved_once else contextlib.nullcontext()  # qpOASES's banner
         tic = time.perf_counter()
@@ -234,14 +338,14 @@ class NLPPlanner(HorizonPlanner):
         if status == FALLBACK:
             return self._fallback(request, start, stats, iterations)
         H, N = problem.H, problem.N
-        psi = x[:H * N].reshape(H, N)
+        psi = x[problem.heading_index].reshape(H, N)
         self._previous = (psi, out[problem.n_x + 1:2 * problem.n_x + 1], out[2 * problem.n_x + 1:])
-        slack = x[H * N:]
+        slack = x[problem.slack_index]
         s = request.scenario  # p_{k+1..k+H} (H, N, 2): the dynamics of the problem, eq. 13
         positions = rollout_positions(request.positions_m, psi, s.speed_mps, s.dt_s)
         return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > problem.slack_used),
-                     "solver_status": stats.get("return_status", ""), "first_guess": first_guess, "solve_s": solve_s,
+                     "solver_status": str(stats.get("return_status", "")), "first_guess": first_guess, "solve_s": solve_s,
                      "casadi_s": _casadi_seconds(stats)})
 
     # ------------------------------------------------------------ pieces
@@ -250,7 +354,7 @@ class NLPPlanner(HorizonPlanner):
         """The parameter vector of this planner's problem for ``request``."""
         return parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
 
-    def _initial_guess(self, request: PlanRequest):
+    def _initial_guess(self, request: PlanRequest, params: np.ndarray):
         """``(x0, lam_x, lam_g, source)``: the previous plan and multipliers shifted by one
         step, else the base's ``first_guess``; headings anchored at the last ones."""
         problem = self._problem
@@ -259,23 +363,31 @@ class NLPPlanner(HorizonPlanner):
         lam_g = np.zeros(problem.n_g)
         if self._previous is not None:
             psi, prev_lam_x, prev_lam_g = self._previous
-            lam_x[:] = shift_blocks(prev_lam_x, H, N)  # headings, then each block of slacks
-            lam_g[:] = shift_blocks(prev_lam_g, H, N)
+            if problem.stage is None:
+                lam_x[:] = shift_blocks(prev_lam_x, H, N)  # headings, then each block of slacks
+                lam_g[:] = shift_blocks(prev_lam_g, H, N)
+            else:  # states, controls, gaps and path rows, each by its stage blocks
+                lam_x[:], lam_g[:] = shift_stage_multipliers(problem.stage, prev_lam_x, prev_lam_g)
             psi, source = anchor(shift_plan(psi), request.headings_rad), SHIFTED_PLAN
         else:
             psi, source = self.first_guess(request)
-        x0 = np.concatenate([psi.ravel(), np.zeros(problem.n_x - H * N)])
+        if problem.stage is None:
+            x0 = np.concatenate([psi.ravel(), np.zeros(problem.n_x - H * N)])
+        else:  # the lifted states rolled out from the headings: dynamics met exactly
+            x0 = problem.complete(psi, params)
         return x0, lam_x, lam_g, source
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):
             return FALLBACK
+        if self.options.solver == "fatrop":  # its statuses are numbers; CasADi says success
+            return OK if stats.get("success", False) else FALLBACK
         table = {**SOLVER_STATUS, **(RTI_STATUS if self.options.solver == "sqp" else {})}
         return table.get(stats.get("return_status", ""), FALLBACK)
 
     def _fallback(self, request: PlanRequest, start: float, stats: dict, iterations: int) -> Plan:
         """The shifted previous plan's next heading, else the greedy heading."""
-        solver_status = stats.get("return_status", "")
+        solver_status = str(stats.get("return_status", ""))
         if self._previous is None:
             return self._fallback_plan(self._greedy_heading(request), "greedy heading", start, iterations,
                                        solver_status=solver_status)

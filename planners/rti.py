@@ -1,5 +1,6 @@
-"""The NLP planner's real-time iteration: SQP steps with the exact Hessian, convexified,
-one QP each (qpOASES), and a line search on the exact L1 merit function."""
+"""The NLP planner's real-time iteration: SQP steps with the exact Hessian, convexified
+block by block, one QP each (qpOASES, HPIPM, OSQP, ...), and a line search on the exact
+L1 merit function."""
 
 from __future__ import annotations
 
@@ -15,14 +16,19 @@ class RealTimeIteration:
     """``max_iter`` SQP steps from the warm start (one: a real-time iteration).  Each step:
 
     1. the objective, its gradient, the constraints, their Jacobian and the exact Hessian of
-       the Lagrangian (heading block; the slacks enter linearly) at the warm start;
-    2. that Hessian made positive definite by reflecting its eigenvalues (``|lambda|``,
+       the Lagrangian at the warm start (its diagonal blocks ``blocks``, index sets of the
+       variables: the heading block in single shooting, one block a stage in multiple
+       shooting; the slacks enter linearly);
+    2. each block made positive definite by reflecting its eigenvalues (``|lambda|``,
        floored at ``EIGEN_FLOOR``; the objective is scaled to about 1), skipped when a
-       Cholesky test finds every eigenvalue above the floor (two steps in three here);
-    3. the QP in the step (qpOASES), then a line search over ``STEP_LENGTHS`` on the exact
-       L1 merit function: the objective with the slacks the least their constraints need at
-       the trial headings (the slack part of the problem is separable and linear, so this
-       minimises over it exactly).
+       Cholesky test finds every eigenvalue above the floor;
+    3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
+       multiple-shooting problem, given their ``structure``), then a line search over
+       ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
+       ``problem.complete(headings)``, the variables that follow the trial headings (the
+       states rolled out, the least slacks their constraints need: the slack part of the
+       problem is separable and linear, so this minimises over it exactly).  The accepted
+       iterate is that completion, so the dynamics of a lifted problem hold exactly.
 
     Called like the IPOPT problem's ``solve``: one stacked vector ``[x0, p, lam_x0, lam_g0]``
     in, ``[x, f, lam_x, lam_g]`` out, ``stats()`` after.  It stands in for CasADi's
@@ -35,54 +41,72 @@ class RealTimeIteration:
 
     EIGEN_FLOOR = 1e-6
     STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125)  # tried in this order; if none lowers the merit, no step
-    QP_SOLVER, QP_OPTIONS = "qpoases", {"printLevel": "none"}
+    QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
+                                                                        "eps_rel": 1e-9, "max_iter": 20000}},
+                  "hpipm": {"hpipm": {"mode": "robust", "iter_max": 100}}, "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
-    def __init__(self, variables, psi, params, objective, g, problem, max_iter: int, jit: dict):
+    def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
+                 qp_solver: str = "qpoases", structure: dict | None = None):
         import casadi as ca
 
         self.max_iter, self.problem = max_iter, problem
-        n_x, n_g, n_psi, n_p = problem.n_x, problem.n_g, psi.shape[0], params.shape[0]
+        self.qp_solver, self.structure = qp_solver, dict(structure or {})
+        n_x, n_g, n_p = problem.n_x, problem.n_g, params.shape[0]
+        heading_index = problem.heading_index
+        n_psi = heading_index.size
         self.n_x, self.n_g, self.n_psi, self.n_p = n_x, n_g, n_psi, n_p
-        # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (heading block)
+        self.heading_index = heading_index
+        # --- the Hessian's sparsity: its dense diagonal blocks, and a diagonal for the rest
+        curved = np.zeros(n_x, dtype=bool)
+        rows, cols = [], []
+        for block in blocks:
+            curved[block] = True
+            r, c = np.meshgrid(block, block, indexing="ij")
+            rows.append(r.ravel()), cols.append(c.ravel())
+        flat = np.flatnonzero(~curved)
+        rows.append(flat), cols.append(flat)
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        h_sp = ca.Sparsity.triplet(n_x, n_x, rows.tolist(), cols.tolist())
+        where = ca.DM(h_sp, np.arange(h_sp.nnz(), dtype=float))  # nonzero number of each entry
+        dense = np.array(ca.densify(where))
+        self.blocks = [(np.ix_(b, b), dense[np.ix_(b, b)].astype(int)) for b in blocks]
+        self.flat_nz = dense[flat, flat].astype(int)
+        self.h_sp = h_sp
+        # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
         lam_g = ca.SX.sym("lam_g", n_g)
         jac = ca.jacobian(g, variables)
-        hess = ca.hessian(objective + ca.dot(lam_g, g), psi)[0]  # the slacks enter linearly
+        hess = ca.project(ca.hessian(objective + ca.dot(lam_g, g), variables)[0], h_sp)
         self.evaluate = InPlace(ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
             objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
-            ca.vec(ca.densify(hess)))], jit))
-        value = ca.Function("rti_objective", [variables, params], [objective])
+            ca.vertcat(*hess.nonzeros()))], jit))
         self.n_jac = jac.nnz()
         self.cut = np.cumsum([0, 1, n_x, n_g, self.n_jac])  # f, grad f, g, jac g, Hessian
-        self.floor_eye = self.EIGEN_FLOOR * np.eye(n_psi)
-        n_slack = n_x - n_psi
-        # the line search on the exact L1 merit function: the objective at trial headings with
-        # the slacks the least their constraints need there (the slack part of the problem is
-        # separable and linear, so this minimises over it exactly); the full step and the warm
-        # start are tried inside the QP's call (the full step is taken 98 steps in 100 here)
-        constraints = ca.Function("rti_constraints", [variables, params], [g[n_psi:]])
+        # the line search on the exact L1 merit function of the headings (see the class's
+        # docstring); the full step and the warm start are tried inside the QP's call
+        value = ca.Function("rti_objective", [variables, params], [objective])
+        complete = problem.complete_function()
         headings, p_ = ca.MX.sym("headings", n_psi), ca.MX.sym("p", n_p)
-        slacks = ca.fmax(0, -constraints(ca.vertcat(headings, ca.MX.zeros(n_slack)), p_))
-        self._merit = ca.Function("rti_merit", [headings, p_],
-                                  [ca.vertcat(value(ca.vertcat(headings, slacks), p_), slacks)])
+        x_trial = complete(headings, p_)
+        self._merit = ca.Function("rti_merit", [headings, p_], [ca.vertcat(value(x_trial, p_), x_trial)])
         trial = ca.MX.sym("trial", n_psi + n_p)
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
         self._jac_sparsity = jac.sparsity()
         self.qp = self._qp_function()
-        self.n_slack = n_slack
-        self.slack_curvature = np.full(n_slack, self.EIGEN_FLOOR)
         self._stats, self.solved_once = {}, False
 
     def _qp_function(self) -> InPlace:
-        """The QP in the step d (qpOASES): min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
+        """The QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
         lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
         and the merit after the full step and at the warm start out."""
         import casadi as ca
 
         n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
-        h_sp = ca.diagcat(ca.Sparsity.dense(n_psi, n_psi), ca.Sparsity.diag(n_x - n_psi))
+        h_sp = self.h_sp
+        options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
+        if self.qp_solver == "hpipm":
+            options.update(self.structure)
         with quiet_stdout():  # qpOASES's banner
-            qp = ca.conic("aoa_rti_qp", self.QP_SOLVER, {"h": h_sp, "a": self._jac_sparsity},
-                          {**self.QP_OPTIONS, "error_on_fail": False})
+            qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": self._jac_sparsity}, options)
             sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
             stacked = ca.MX.sym("qp_data", sum(sizes))
             cut = np.cumsum([0, *sizes])
@@ -90,10 +114,11 @@ class RealTimeIteration:
                                                                     for i in range(len(sizes)))
             sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(self._jac_sparsity, a), lba=lba, uba=uba, lbx=lbx,
                      ubx=ubx, x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
+            headings = x[self.heading_index.tolist()]
+            step = sol["x"][self.heading_index.tolist()]
             merit = self._merit
             return InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
-                sol["x"], sol["lam_x"], sol["lam_a"], merit(x[:n_psi] + sol["x"][:n_psi], p),
-                merit(x[:n_psi], p))]))
+                sol["x"], sol["lam_x"], sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
 
     def stats(self) -> dict:
         return self._stats
@@ -108,9 +133,26 @@ class RealTimeIteration:
         copy.qp, copy._stats, copy.solved_once = self._qp_function(), {}, False
         return copy
 
+    def _convexified(self, nz: np.ndarray) -> np.ndarray:
+        """The Hessian's nonzeros with each diagonal block's eigenvalues reflected and
+        floored (a block already above the floor is kept), the rest floored."""
+        out = nz.copy()
+        for ix, where in self.blocks:
+            h = nz[where]
+            try:  # every eigenvalue above the floor: reflecting changes nothing
+                np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(len(h)))
+            except np.linalg.LinAlgError:
+                # SciPy's LAPACK: NumPy's eigh runs on OpenBLAS threads, which stall whenever
+                # the other cores are busy
+                w, V = scipy.linalg.eigh(h, driver="evd", check_finite=False)
+                w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
+                out[where] = (V * w) @ V.T
+        out[self.flat_nz] = np.maximum(out[self.flat_nz], self.EIGEN_FLOOR)  # the slacks: the floor
+        return out
+
     def __call__(self, stacked: np.ndarray):
         n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
-        problem = self.problem
+        problem, hi = self.problem, self.heading_index
         x, p = stacked[:n_x].copy(), stacked[n_x:n_x + n_p]
         lam_x, lam_g = stacked[n_x + n_p:2 * n_x + n_p], stacked[2 * n_x + n_p:]
         # wall time in CasADi's derivative evaluations and in the QP, for the benchmarks
@@ -126,33 +168,26 @@ class RealTimeIteration:
                 break
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
-            h = hess.reshape(n_psi, n_psi)
-            try:  # every eigenvalue above the floor (about two steps in three): reflecting changes nothing
-                np.linalg.cholesky(h - self.floor_eye)
-            except np.linalg.LinAlgError:
-                # SciPy's LAPACK: NumPy's eigh runs on OpenBLAS threads, which stall whenever
-                # the other cores are busy
-                w, V = scipy.linalg.eigh(h, driver="evd", check_finite=False)
-                w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
-                h = (V * w) @ V.T
+            h = self._convexified(hess)
             tic = time.perf_counter()
-            qp = self.qp(np.concatenate([h.ravel(order="F"), self.slack_curvature, grad, jac, problem.lbg - g,
-                                         problem.ubg - g, problem.lbx - x, problem.ubx - x, lam_x, lam_g, x, p]))
+            qp = self.qp(np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
+                                         problem.ubx - x, lam_x, lam_g, x, p]))
             self._stats["t_wall_qp"] += time.perf_counter() - tic
             qp_stats = self.qp.stats()
             if not qp_stats.get("success", False):
                 self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
                 break
-            step, qp_lam_x, qp_lam_g = qp[:n_psi], qp[n_x:2 * n_x], qp[2 * n_x:2 * n_x + n_g]
-            full, start = qp[2 * n_x + n_g:].reshape(2, 1 + self.n_slack)
+            step, qp_lam_x, qp_lam_g = qp[:n_x][hi], qp[n_x:2 * n_x], qp[2 * n_x:2 * n_x + n_g]
+            full, start = qp[2 * n_x + n_g:].reshape(2, 1 + n_x)
             # the longest step that lowers the merit function, else the warm start
+            headings = x[hi]
             alpha, trial = 0.0, start
             for length in self.STEP_LENGTHS:
-                candidate = full if length == 1.0 else self.merit(np.concatenate([x[:n_psi] + length * step, p]))
+                candidate = full if length == 1.0 else self.merit(np.concatenate([headings + length * step, p]))
                 if candidate[0] < start[0]:
                     alpha, trial = length, candidate
                     break
-            x = np.concatenate([x[:n_psi] + alpha * step, trial[1:]])
+            x = trial[1:].copy()
             lam_x, lam_g = lam_x + alpha * (qp_lam_x - lam_x), lam_g + alpha * (qp_lam_g - lam_g)
             f = trial[0]
             self._stats["iter_count"] += 1
