@@ -254,7 +254,11 @@ class ParameterLayout:
         return self._cut(4)
 
     @property
-    def threat_scale(self) -> slice:  # the threat term's divisor
+    def threat_scale(self) -> slice:  # the threat term's divisor: the predicted MSE, m^2
+        return self._cut(5)
+
+    @property
+    def covariance_unit(self) -> slice:  # the lifted covariance's unit (m^2): the predicted MSE again
         return self._cut(5)
 
     @property
@@ -274,7 +278,8 @@ class StageLayout:
     The state ``s_j`` (after the first j planned headings): platform positions p_{k+j}
     (2N, ``[x_1, y_1, ...]``), the last headings (N), and the ten unique entries
     (``COVARIANCE_ENTRIES``) of the predicted covariance ``P_{k+j+1|k+j}`` (``s_0``
-    holds ``P_{k+1|k}``).  The control ``u_j``: the headings of step k+j+1 (N), the
+    holds ``P_{k+1|k}``), in units of ``ParameterLayout.covariance_unit`` (the predicted
+    MSE, so that they are about 1 whatever the spread).  The control ``u_j``: the headings of step k+j+1 (N), the
     clearance slacks of the positions they reach (N), then the keep-out slacks of those
     positions (N per hard threat, threat-major).  Slices are into the whole vector.
     """
@@ -409,8 +414,13 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
     x = ca.SX.sym("w", layout.size)
     (p0, psi_prev, x_post, P_post, scale, threat_scale), params = symbolic_parameters(ca, N)
 
+    unit = threat_scale  # ParameterLayout.covariance_unit
+
     def at(part, j):
         return x[getattr(layout, part)(j)]
+
+    def covariance(j):  # P of state j, m^2
+        return unvech(at("covariance", j)) * unit
 
     stages, reached, g, lbg, ubg, ng = [], [], [], [], [], []
     rows = {"gap": [], "initial": [], "turn": [], "clearance": [], "keep_out": []}
@@ -421,16 +431,16 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
         pos, psi = at("positions", j), at("headings", j)
         px = pos[0::2] + step_m * ca.cos(psi)  # eq. 13
         py = pos[1::2] + step_m * ca.sin(psi)
-        P_next = cost.next_covariance(ops, unvech(at("covariance", j)), (target[0], target[2]), px, py)
-        gap = ca.vertcat(interleave(px, py), psi, vech(P_next))
+        P_next = cost.next_covariance(ops, covariance(j), (target[0], target[2]), px, py)
+        gap = ca.vertcat(interleave(px, py), psi, vech(P_next) / unit)
         row = sum(len(v) for v in lbg)
         rows["gap"].append(np.arange(row, row + layout.n_state))
         g.append(x[layout.state(j + 1)] - gap)
         lbg.append(np.zeros(layout.n_state)), ubg.append(np.zeros(layout.n_state))
         path, lo, hi = [], [], []
         if j == 0:  # s_0 from the parameters: p_k, the last headings, P_{k+1|k} (eq. 8b)
-            path.append(x[layout.state(0)] - ca.vertcat(p0, psi_prev, vech(predict_covariance(ops, P_post, cost.F,
-                                                                                                 cost.Q))))
+            P_1 = predict_covariance(ops, P_post, cost.F, cost.Q)
+            path.append(x[layout.state(0)] - ca.vertcat(p0, psi_prev, vech(P_1) / unit))
             lo.append(np.zeros(layout.n_state)), hi.append(np.zeros(layout.n_state))
             rows["initial"].append(np.arange(row + layout.n_state, row + 2 * layout.n_state))
         start = sum(len(v) for v in lbg) + sum(len(v) for v in lo)
@@ -453,7 +463,7 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
         lbg += lo
         ubg += hi
         ng.append(sum(len(v) for v in lo))
-        P_state = unvech(at("covariance", j + 1))  # P_{k+j+2|k+j+1}: the stage value of step j+1
+        P_state = covariance(j + 1)  # P_{k+j+2|k+j+1}: the stage value of step j+1
         if objective == "mse":
             stages.append(position_mse(ops, P_state))
         else:
@@ -490,13 +500,13 @@ def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: flo
     layout = StageLayout(H, N, K)
     step_m = scenario.speed_mps * scenario.dt_s
     psi_all = ca.SX.sym("headings", H * N)
-    (p0, psi_prev, x_post, P_post, _, _), params = symbolic_parameters(ca, N)
+    (p0, psi_prev, x_post, P_post, _, unit), params = symbolic_parameters(ca, N)
     P = predict_covariance(ops, P_post, cost.F, cost.Q)
     pos, last, target, parts = p0, psi_prev, x_post, []
     for j in range(H):
         target = ca.mtimes(cost.F, target)
         psi = psi_all[j * N:(j + 1) * N]
-        parts.append(ca.vertcat(pos, last, vech(P)))
+        parts.append(ca.vertcat(pos, last, vech(P) / unit))
         px, py = pos[0::2] + step_m * ca.cos(psi), pos[1::2] + step_m * ca.sin(psi)
         d2 = (px - target[0]) ** 2 + (py - target[2]) ** 2
         slacks = [ca.fmax(0, 1.0 - d2 / d_min_m**2)]
@@ -507,7 +517,7 @@ def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: flo
         parts.append(ca.vertcat(psi, *slacks))
         P = cost.next_covariance(ops, P, (target[0], target[2]), px, py)
         pos, last = interleave(px, py), psi
-    parts.append(ca.vertcat(pos, last, vech(P)))
+    parts.append(ca.vertcat(pos, last, vech(P) / unit))
     return ca.Function("lift", [psi_all, params], [ca.vertcat(*parts)])
 
 

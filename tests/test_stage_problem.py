@@ -1,0 +1,116 @@
+"""The stage-structured (multiple-shooting) horizon problem of ``planners.horizon``: at any
+plan whose states follow its headings, its objective and constraints are the
+single-shooting ones; its Hessian is block diagonal by stage; its layouts name every entry;
+and the nlp options that choose it are checked."""
+
+import numpy as np
+import pytest
+
+from models import CostModel, InputError, load_scenario
+from planners import make_planner
+from planners.horizon import (CONSTRAINT_MARGIN, ParameterLayout, StageLayout, lift_function, parameter_vector,
+                              stage_problem)
+from planners.nlp import NLPOptions, _Problem
+from planners.testing import sample_requests
+
+
+def _single(scenario, options):
+    """The single-shooting problem's symbols, without building a solver."""
+    problem = object.__new__(_Problem)
+    problem.H, problem.N = options.horizon, scenario.n_platforms
+    problem.K = len(scenario.threats) if options.hard_threats else 0
+    d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)
+    phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
+    x, p, f, g, _ = problem._single_shooting(scenario, CostModel(scenario), options, d_min, CONSTRAINT_MARGIN, phi)
+    return problem, x, p, f, g, d_min, phi
+
+
+@pytest.mark.parametrize("scenario_name", ["cluttered", "paper-a"])  # N = 1 (5 threats), N = 3 (1 threat)
+@pytest.mark.parametrize("horizon", [1, 5])
+@pytest.mark.parametrize("objective, stage, hard", [("mse", "sum", False), ("logdet", "terminal", True),
+                                                     ("mse", "terminal", True), ("logdet", "sum", False)])
+def test_structured_problem_equals_single_shooting(scenario_name, horizon, objective, stage, hard):
+    import casadi as ca
+
+    scenario = load_scenario(scenario_name)
+    options = NLPOptions(horizon=horizon, objective=objective, stage=stage, hard_threats=hard)
+    single, xs, ps, fs, gs, d_min, phi = _single(scenario, options)
+    cost = CostModel(scenario)
+    sp = stage_problem(cost, scenario, horizon, objective, stage, hard, d_min, CONSTRAINT_MARGIN, phi,
+                       options.slack_weight)
+    single_fg = ca.Function("s", [xs, ps], [fs, gs])
+    multiple_fg = ca.Function("m", [sp.x, sp.p], [sp.f, sp.g])
+    lift = lift_function(cost, scenario, horizon, hard, d_min, CONSTRAINT_MARGIN)
+    complete = ca.Function("c", [single.psi, ps], [single._complete_sym(single.psi, ps)])
+    rng = np.random.default_rng(horizon)
+    for request in sample_requests(scenario, count=3):
+        params = parameter_vector(request, horizon, objective, stage)
+        turns = rng.uniform(-phi, phi, (horizon, scenario.n_platforms))  # within the turn limit
+        psi = request.headings_rad + np.cumsum(turns, axis=0)
+        x_single = np.asarray(complete(psi.ravel(), params)).ravel()
+        x_multiple = np.asarray(lift(psi.ravel(), params)).ravel()
+        f1, g1 = (np.asarray(v).ravel() for v in single_fg(x_single, params))
+        f2, g2 = (np.asarray(v).ravel() for v in multiple_fg(x_multiple, params))
+        assert f2[0] == pytest.approx(f1[0], rel=1e-10, abs=1e-12)
+        # the path rows are the single-shooting rows, in its order: turns, clearances, keep-outs
+        path = np.concatenate([sp.rows["turn"], sp.rows["clearance"], sp.rows["keep_out"]])
+        np.testing.assert_allclose(g2[path], g1, rtol=1e-10, atol=1e-12)
+        # the gaps and the initial rows are met: the states follow the headings
+        scale = np.maximum(1.0, np.abs(x_multiple[:sp.layout.n_state]).max())
+        assert np.abs(g2[np.concatenate([sp.rows["gap"], sp.rows["initial"]])]).max() <= 1e-10 * scale
+        # and the slacks are the least the constraints need: both feasible
+        assert np.all(g1 >= single.lbg - 1e-12) and np.all(g1 <= single.ubg + 1e-12)
+        assert np.all(g2 >= sp.lbg - 1e-10 * scale) and np.all(g2 <= sp.ubg + 1e-10 * scale)
+        np.testing.assert_array_equal(x_multiple[sp.layout.index("headings")], psi.ravel())
+
+
+def test_hessian_is_block_diagonal_by_stage():
+    import casadi as ca
+
+    scenario = load_scenario("paper-a")
+    sp = stage_problem(CostModel(scenario), scenario, 4, "mse", "sum", True, scenario.d_min_m, 0.0, 0.5, 100.0)
+    lam = ca.SX.sym("lam", sp.g.shape[0])
+    hessian = ca.hessian(sp.f + ca.dot(lam, sp.g), sp.x)[0].sparsity()
+    layout, stage = sp.layout, np.empty(sp.layout.size, dtype=int)
+    for j in range(layout.horizon + 1):
+        stage[layout.state(j)] = j
+        if j < layout.horizon:
+            stage[layout.control(j)] = j
+    rows, cols = hessian.get_triplet()
+    assert len(rows) and all(stage[r] == stage[c] for r, c in zip(rows, cols))
+    slacks = np.concatenate([layout.index("clearance_slacks"), layout.index("threat_slacks")])
+    assert not set(rows) & set(slacks.tolist())  # the slacks enter linearly
+
+
+def test_layouts_name_every_entry():
+    layout = StageLayout(horizon=3, n_platforms=2, n_threat_slacks=1)
+    named = np.concatenate([layout.index(part) for part in ("positions", "last_headings", "covariance", "headings",
+                                                            "clearance_slacks", "threat_slacks")])
+    assert sorted(named.tolist()) == list(range(layout.size))
+    p = ParameterLayout(2)
+    request = sample_requests(load_scenario("paper-a").replace(name="two"), count=1)[0]
+    values = parameter_vector(request, 3)
+    assert values.size == ParameterLayout(request.scenario.n_platforms).size
+    assert p.size == 2 * 2 + 2 + 4 + 16 + 2
+    np.testing.assert_array_equal(values[ParameterLayout(3).target_mean], request.posterior.x)
+
+
+@pytest.mark.parametrize("bad", [{"transcription": "triple"}, {"solver": "snopt"}, {"qp_solver": "gurobi"},
+                                 {"solver": "fatrop"}, {"solver": "sqp", "qp_solver": "hpipm"}])
+def test_bad_solver_options_are_one_line(bad):
+    with pytest.raises(InputError, match="planner nlp") as info:
+        make_planner("nlp", **bad)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_solver_option_on_the_command_line_is_status_2(tmp_path, capsys):
+    from compare.cli import main
+
+    suite = tmp_path / "bad.toml"
+    suite.write_text('name = "bad"\nscenarios = ["paper-a"]\nseeds = "0:1"\nsteps = 2\n\n[[planners]]\n'
+                     'name = "nlp"\noptions = { transcription = "multiple", qp_solver = "nope" }\n')
+    out = tmp_path / "out"
+    assert main(["run", str(suite), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "qp_solver" in err and "\n" not in err
+    assert not out.exists() or not any(out.iterdir())
