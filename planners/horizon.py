@@ -543,3 +543,36 @@ def shift_stage_multipliers(problem: StageProblem, lam_x: np.ndarray, lam_g: np.
         if index.size:
             lam_g = shift_stage_values(lam_g, index, index.size // layout.horizon)
     return lam_x, lam_g
+
+
+def costate_function(problem: StageProblem):
+    """A CasADi Function ``(x, p, lam_g) -> lam_g`` with the multipliers of the rows that
+    define the states (the initial rows for s_0, gap j-1 for s_j) replaced by the ones the
+    other rows' multipliers imply at ``x``: the Lagrangian's stationarity in the states
+    (which have no bounds), ``grad_{s_j} f + J_{gap_j}^T lam_{gap_j} + J_{path_j}^T lam_{path_j}
+    + lam_{defining row of s_j} = 0``, solved backwards from s_H (the adjoint recursion).
+    At a point whose states follow its headings, these are the multipliers of the
+    single-shooting problem's KKT point: the warm start of a stage-structured solve."""
+    import casadi as ca
+
+    layout, x, g = problem.layout, problem.x, problem.g
+    H = layout.horizon
+    lam = ca.SX.sym("lam_g", g.shape[0])
+    grad = ca.gradient(problem.f, x)
+    rows = problem.rows
+    gap = rows["gap"].reshape(H, layout.n_state) if H else np.zeros((0, layout.n_state), dtype=int)
+    path = [np.concatenate([rows[part].reshape(H, -1)[j] for part in ("turn", "clearance", "keep_out")
+                            if rows[part].size]) for j in range(H)]
+    out = [lam[i] for i in range(g.shape[0])]
+    following = None  # the costate of s_{j+1}: the multipliers of gap j
+    for j in range(H, -1, -1):
+        s = x[layout.state(j)]
+        term = grad[layout.state(j)]
+        if j < H:
+            term = term + ca.jtimes(g[gap[j].tolist()], s, following, True)
+            term = term + ca.jtimes(g[path[j].tolist()], s, lam[path[j].tolist()], True)
+        costate = -term
+        for i, r in enumerate(gap[j - 1] if j > 0 else rows["initial"]):
+            out[r] = costate[i]
+        following = costate
+    return ca.Function("costates", [x, problem.p, lam], [ca.vertcat(*out)])

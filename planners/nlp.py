@@ -18,7 +18,8 @@ from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest, option
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
                       SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, lift_function, parameter_vector, rollout,
-                      shift_blocks, shift_plan, shift_stage_multipliers, stage_problem, symbolic_parameters)
+                      costate_function, shift_blocks, shift_plan, shift_stage_multipliers, stage_problem,
+                      symbolic_parameters)
 from .rti import RealTimeIteration
 
 # Solver return statuses -> the toolkit's vocabulary (anything else is a failure).
@@ -230,38 +231,19 @@ class _Problem:
         self.heading_index = layout.index("headings")
         self.slack_index = np.sort(np.concatenate([layout.index("clearance_slacks"), layout.index("threat_slacks")]))
         self.psi = ca.SX.sym("psi", self.H * self.N)
-        # the costate system at (x, p): grad f and the Jacobian of g (see ``costates``)
-        jac = ca.jacobian(sp.g, sp.x)
-        self._jac_sparsity = jac.sparsity()
-        self._derivatives = ca.Function("derivatives", [sp.x, sp.p], [ca.gradient(sp.f, sp.x),
-                                                                      ca.vertcat(*jac.nonzeros())])
-        index = np.arange(layout.size)
-        self._state_columns = np.concatenate([index[layout.state(j)] for j in range(self.H + 1)])
-        self._state_rows = np.sort(np.concatenate([sp.rows["gap"], sp.rows["initial"]]))
+        costates = costate_function(sp)
+        n_x, n_p = costates.nnz_in(0), costates.nnz_in(1)
+        stacked = ca.SX.sym("stacked", n_x + n_p + costates.nnz_in(2))
+        self._costates = InPlace(ca.Function("costates_stacked", [stacked], [costates(
+            stacked[:n_x], stacked[n_x:n_x + n_p], stacked[n_x + n_p:])]))
         lift = lift_function(cost, scenario, self.H, options.hard_threats, d_min, margin)
         self._complete_sym = lambda h, p: lift(h, p)
         return sp.x, sp.p, sp.f, sp.g, sp.tracking
 
     def costates(self, x: np.ndarray, params: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
-        """``lam_g`` with the multipliers of the gap and initial rows replaced by the ones the
-        path rows' multipliers imply at ``x`` (multiple shooting): the solution of the
-        Lagrangian's stationarity in the states, ``grad_s f + J_s^T lam = 0`` (the states
-        have no bounds).  The gap and initial rows' Jacobian in the states is square and
-        unit block-triangular, so this is one sparse solve; at a point whose states follow
-        its headings it makes the multipliers those of the single-shooting problem's KKT
-        point, the right warm start for the stage-structured solve."""
-        import scipy.sparse
-        import scipy.sparse.linalg
-
-        grad, nz = (np.asarray(v).ravel() for v in self._derivatives(x, params))
-        rows, cols = self._jac_sparsity.get_triplet()
-        J = scipy.sparse.csc_array((nz, (rows, cols)), shape=(self.n_g, self.n_x))
-        S, R = self._state_columns, self._state_rows
-        path = np.setdiff1d(np.arange(self.n_g), R)
-        rhs = -(grad[S] + J[path][:, S].T @ lam_g[path])
-        out = lam_g.copy()
-        out[R] = scipy.sparse.linalg.spsolve(J[R][:, S].T.tocsc(), rhs)
-        return out
+        """``lam_g`` with the gaps' and initial rows' multipliers those the other rows'
+        imply at ``x`` (``horizon.costate_function``; multiple shooting only)."""
+        return self._costates(np.concatenate([x, params, lam_g]))
 
     def complete_function(self):
         """``(psi, p) -> x`` as a CasADi Function (built on first use)."""

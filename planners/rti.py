@@ -43,7 +43,9 @@ class RealTimeIteration:
     STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125)  # tried in this order; if none lowers the merit, no step
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
-                  "hpipm": {"hpipm": {"mode": "robust", "iter_max": 100}}, "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
+                  # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
+                  # its interior point at the iteration cap), far beyond any step of a plan
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 100}}, "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
                  qp_solver: str = "qpoases", structure: dict | None = None):
@@ -69,7 +71,11 @@ class RealTimeIteration:
         h_sp = ca.Sparsity.triplet(n_x, n_x, rows.tolist(), cols.tolist())
         where = ca.DM(h_sp, np.arange(h_sp.nnz(), dtype=float))  # nonzero number of each entry
         dense = np.array(ca.densify(where))
-        self.blocks = [(np.ix_(b, b), dense[np.ix_(b, b)].astype(int)) for b in blocks]
+        # the blocks' nonzero numbers, grouped by size: each group reflected in one batched call
+        by_size = {}
+        for b in blocks:
+            by_size.setdefault(len(b), []).append(dense[np.ix_(b, b)].astype(int))
+        self.blocks = [np.stack(group) for group in by_size.values()]
         self.flat_nz = dense[flat, flat].astype(int)
         self.h_sp = h_sp
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
@@ -135,18 +141,26 @@ class RealTimeIteration:
 
     def _convexified(self, nz: np.ndarray) -> np.ndarray:
         """The Hessian's nonzeros with each diagonal block's eigenvalues reflected and
-        floored (a block already above the floor is kept), the rest floored."""
+        floored (``|lambda|``, at least ``EIGEN_FLOOR``), the rest floored.  A block whose
+        eigenvalues are all above the floor is unchanged by this (up to rounding), so one
+        Cholesky test of all the blocks skips the eigen-decompositions when it passes."""
         out = nz.copy()
-        for ix, where in self.blocks:
-            h = nz[where]
+        for where in self.blocks:
+            h = nz[where]  # (blocks, n, n)
             try:  # every eigenvalue above the floor: reflecting changes nothing
-                np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(len(h)))
+                np.linalg.cholesky(h - self.EIGEN_FLOOR * np.eye(h.shape[-1]))
+                continue
             except np.linalg.LinAlgError:
+                pass
+            if len(h) == 1:
                 # SciPy's LAPACK: NumPy's eigh runs on OpenBLAS threads, which stall whenever
                 # the other cores are busy
-                w, V = scipy.linalg.eigh(h, driver="evd", check_finite=False)
-                w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
-                out[where] = (V * w) @ V.T
+                w, V = scipy.linalg.eigh(h[0], driver="evd", check_finite=False)
+                w, V = w[None], V[None]
+            else:  # many small blocks: NumPy's batched routine, one call
+                w, V = np.linalg.eigh(h)
+            w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
+            out[where] = (V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
         out[self.flat_nz] = np.maximum(out[self.flat_nz], self.EIGEN_FLOOR)  # the slacks: the floor
         return out
 
