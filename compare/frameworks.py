@@ -35,10 +35,13 @@ def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
     converged with each backend and each installed conic solver that fits the model."""
     import cvxpy as cp
 
-    out = [("nlp ipopt", "nlp", {}, True)]
+    out = [("nlp ipopt", "nlp", {"transcription": "single"}, True)]
     if jit:
-        out.append(("nlp ipopt jit", "nlp", {"jit": True}, True))
-    out.append(("nlp sqp (rti)", "nlp", {"solver": "sqp"}, False))
+        out.append(("nlp ipopt jit", "nlp", {"transcription": "single", "jit": True}, True))
+    out += structured_backends()
+    out.append(("nlp sqp (rti)", "nlp", {"transcription": "single", "solver": "sqp"}, False))
+    out.append(("nlp sqp (rti) multiple hpipm", "nlp", {"transcription": "multiple", "solver": "sqp",
+                                                        "qp_solver": "hpipm"}, False))
     # conic solvers CVXPY can hand the subproblems (second-order cones; PSD cones for sdp)
     conic = [s for s in ("CLARABEL", "SCS", "ECOS", "MOSEK") if s in cp.installed_solvers()]
     for model in ("qp", "sdp"):
@@ -52,6 +55,13 @@ def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
                 out.append((f"convex {model} {its} cvxpy+{solver.lower()}", "convex",
                             {"model": model, "iterations": iterations, "backend": "cvxpy", "solver": solver}, converged))
     return out
+
+
+def structured_backends() -> list[tuple[str, str, dict, bool]]:
+    """The nlp planner's solvers of the stage-structured (multiple-shooting) problem run to
+    convergence: IPOPT (MUMPS on the banded KKT system) and FATROP (Riccati on the stages)."""
+    return [("nlp ipopt multiple", "nlp", {"transcription": "multiple"}, True),
+            ("nlp fatrop multiple", "nlp", {"transcription": "multiple", "solver": "fatrop"}, True)]
 
 
 def exact_cost(request, positions) -> float:
@@ -121,13 +131,15 @@ def _row(label, n, horizon, result, requests, best) -> dict:
             "fallbacks": sum(p.status == FALLBACK for p in plans), "steps": len(plans), "load": os.getloadavg()[0]}
 
 
-def bench_frameworks(counts=(1, 3), horizons=(1, 5, 10, 20), steps: int = 30, jit: bool = False,
-                     out: str | Path | None = None, only=None, budget_s: float = 10.0) -> list[dict]:
+def bench_frameworks(counts=(1, 3, 10), horizons=(1, 5, 10, 20, 40), steps: int = 30, jit: bool = False,
+                     out: str | Path | None = None, only=None, budget_s: float = 2.0) -> list[dict]:
     """Benchmark every backend (``backends``; ``only``: labels containing one of these
     words) on paper-a variants with ``counts`` platforms, the requests of a greedy
     closed-loop run of ``steps`` steps (fewer for a backend past ``budget_s`` of planning
     on one configuration); print a Markdown table, write it and a CSV to ``out``
-    (``frameworks.md``, ``frameworks.csv``); returns the rows."""
+    (``frameworks.md``, ``frameworks.csv``), the growth exponents (``growth_exponents``)
+    under the table and the cost-versus-work figure beside it (``frameworks.png``,
+    ``plot_work_curve``); returns the rows."""
     if steps < 1 or min(horizons) < 1 or min(counts) < 1:
         raise InputError("bench frameworks: --steps, --horizons and --platforms must be at least 1")
     chosen = [b for b in backends(jit) if not only or any(word in b[0] for word in only)]
@@ -144,8 +156,12 @@ def bench_frameworks(counts=(1, 3), horizons=(1, 5, 10, 20), steps: int = 30, ji
             for label, *_ in chosen:
                 rows.append(_row(label, n, horizon, results[label], requests, best))
                 print(_markdown([rows[-1]], header=len(rows) == 1), flush=True)
+    growth = growth_exponents(rows)
+    print(_growth_markdown(growth), flush=True)
     if out is not None:
         write_tables(rows, Path(out))
+        write_growth(growth, Path(out))
+        plot_work_curve(rows, Path(out) / "frameworks.png")
     return rows
 
 
@@ -181,3 +197,91 @@ def write_tables(rows, folder: Path) -> None:
         writer = csv.DictWriter(f, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows({k: r[k] for k in COLUMNS} for r in rows)
+
+
+# ------------------------------------------------------------------ the cost-versus-work curve
+
+
+def _slope(x0: float, y0: float, x1: float, y1: float) -> float:
+    """The log-log slope between two points (NaN where either time is missing)."""
+    if not (y0 > 0 and y1 > 0):
+        return float("nan")
+    return float(np.log(y1 / y0) / np.log(x1 / x0))
+
+
+def _ends(values, wanted) -> tuple | None:
+    """``wanted`` if both are among ``values``, else the two largest values, else None."""
+    values = sorted(set(values))
+    if set(wanted) <= set(values):
+        return tuple(wanted)
+    return tuple(values[-2:]) if len(values) >= 2 else None
+
+
+def growth_exponents(rows, h_ends=(10, 40), n_ends=(3, 10)) -> list[dict]:
+    """Per backend, how its median step grows with the work: the log-log slope of the
+    median against H from ``h_ends[0]`` to ``h_ends[1]`` at each N (the step grows as
+    H^slope), and against N from ``n_ends[0]`` to ``n_ends[1]`` at each H.  Where the grid
+    lacks an end, its two largest values stand in (the row says which)."""
+    median = {(r["backend"], r["N"], r["H"]): r["median_ms"] for r in rows}
+    out = []
+    for backend in dict.fromkeys(r["backend"] for r in rows):
+        mine = [r for r in rows if r["backend"] == backend]
+        for n in sorted({r["N"] for r in mine}):
+            ends = _ends([r["H"] for r in mine if r["N"] == n], h_ends)
+            if ends:
+                out.append({"backend": backend, "in": "H", "at": f"N = {n}", "from": ends[0], "to": ends[1],
+                            "exponent": _slope(ends[0], median.get((backend, n, ends[0]), np.nan), ends[1],
+                                               median.get((backend, n, ends[1]), np.nan))})
+        for h in sorted({r["H"] for r in mine}):
+            ends = _ends([r["N"] for r in mine if r["H"] == h], n_ends)
+            if ends:
+                out.append({"backend": backend, "in": "N", "at": f"H = {h}", "from": ends[0], "to": ends[1],
+                            "exponent": _slope(ends[0], median.get((backend, ends[0], h), np.nan), ends[1],
+                                               median.get((backend, ends[1], h), np.nan))})
+    return out
+
+
+def _growth_markdown(growth) -> str:
+    lines = ["| backend | growth in | at | from | to | exponent |", "|" + " --- |" * 6]
+    lines += [f"| {g['backend']} | {g['in']} | {g['at']} | {g['from']} | {g['to']} | {g['exponent']:.2f} |"
+              for g in growth]
+    return "\n".join(lines)
+
+
+def write_growth(growth, folder: Path) -> None:
+    """The growth exponents appended under the table in ``folder/frameworks.md``."""
+    with open(folder / "frameworks.md", "a") as f:
+        f.write("\nGrowth of the median step: it grows as (work)^exponent between the two values.\n\n")
+        f.write(_growth_markdown(growth) + "\n")
+
+
+def plot_work_curve(rows, path: Path) -> None:
+    """The cost-versus-work figure: median plan time against H on log-log axes, one line
+    per backend and N (a colour a backend, a line style an N)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    backends_seen = list(dict.fromkeys(r["backend"] for r in rows))
+    counts = sorted({r["N"] for r in rows})
+    styles = ["-", "--", ":", "-."]
+    colours = plt.get_cmap("tab20")
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for b, backend in enumerate(backends_seen):
+        for i, n in enumerate(counts):
+            line = sorted((r["H"], r["median_ms"]) for r in rows if r["backend"] == backend and r["N"] == n)
+            if line:
+                h, ms = zip(*line)
+                ax.plot(h, ms, styles[i % len(styles)], marker="o", markersize=3, color=colours(b % 20),
+                        label=f"{backend}, N = {n}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon H (steps)")
+    ax.set_ylabel("median plan time (ms)")
+    ax.set_title("Cost versus work: one planning step on replayed closed-loop requests")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -13,19 +13,22 @@ from compare.frameworks import COLUMNS, bench_frameworks
 def test_rows_table_and_csv_agree(tmp_path, capsys):
     rows = bench_frameworks(counts=(3,), horizons=(2,), steps=6, out=tmp_path, only=["ipopt", "qp 1 it"])
     labels = [r["backend"] for r in rows]
-    assert labels == ["nlp ipopt", "convex qp 1 it clarabel", "convex qp 1 it cvxpy+clarabel",
+    assert labels == ["nlp ipopt", "nlp ipopt multiple", "convex qp 1 it clarabel", "convex qp 1 it cvxpy+clarabel",
                       "convex qp 1 it cvxpy+scs"]
     with open(tmp_path / "frameworks.csv") as f:
         written = list(csv.DictReader(f))
     assert [r["backend"] for r in written] == labels and list(written[0]) == list(COLUMNS)
-    table = (tmp_path / "frameworks.md").read_text().splitlines()
+    table = (tmp_path / "frameworks.md").read_text().split("\n\n")[0].splitlines()
     assert len(table) == 2 + len(rows) and all(label in line for label, line in zip(labels, table[2:]))
+    assert (tmp_path / "frameworks.png").stat().st_size > 0
     for r in rows:
         assert r["steps"] == 6 and r["fallbacks"] == 0
         assert abs(r["ours"] + r["casadi"] + r["modelling"] + r["solver"] - 1.0) < 1e-9
         assert r["max_violation"] <= 1e-6  # constraints inside the problem: plans keep them
-    ipopt, clarabel, cvxpy = rows[:3]
+    ipopt, multiple, clarabel, cvxpy = rows[:4]
     assert ipopt["gap_median"] >= 0.0  # the best converged objective is at most IPOPT's own
+    # the two transcriptions of one problem, both converged: the same optimum
+    assert abs(multiple["gap_median"] - ipopt["gap_median"]) <= 1e-5
     # the two Clarabel backends make the same plans: the same objectives, to the bit
     assert (clarabel["gap_median"], clarabel["gap_p95"]) == (cvxpy["gap_median"], cvxpy["gap_p95"])
 
@@ -41,3 +44,18 @@ def test_bad_input_is_one_line_status_2(argv, words, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and words in err, err
     assert not out.exists()
+
+
+def test_growth_exponents_are_the_log_log_slopes():
+    """Times made to grow as H^2 N^3 (an independent power law) give exponents 2 and 3;
+    a grid without H = 40 falls back on its two largest horizons."""
+    from compare.frameworks import growth_exponents
+
+    rows = [{"backend": "b", "N": n, "H": h, "median_ms": 0.5 * h**2 * n**3} for n in (1, 3, 10) for h in (5, 10, 40)]
+    rows += [{"backend": "c", "N": 3, "H": h, "median_ms": 7.0 * h} for h in (5, 20)]
+    growth = {(g["backend"], g["in"], g["at"]): g for g in growth_exponents(rows)}
+    assert growth[("b", "H", "N = 3")]["exponent"] == pytest.approx(2.0)
+    assert growth[("b", "N", "H = 40")]["exponent"] == pytest.approx(3.0)
+    assert (growth[("b", "N", "H = 5")]["from"], growth[("b", "N", "H = 5")]["to"]) == (3, 10)
+    c = growth[("c", "H", "N = 3")]
+    assert (c["from"], c["to"]) == (5, 20) and c["exponent"] == pytest.approx(1.0)
