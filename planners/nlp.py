@@ -296,6 +296,9 @@ class _Problem:
             # a KKT system of some 100 rows: MUMPS's scaling and ordering analyses cost more than
             # they save (the iterates and objectives are the same without them)
             "mumps_permuting_scaling": 0, "mumps_scaling": 0, "mumps_pivot_order": 0,
+            # multiple shooting: its multipliers are consistent (the costates) and the bound
+            # multipliers pushed 1e-9 in keep a warm solve at 3-4 iterations, against 5-6 at 1e-5
+            **({"warm_start_mult_bound_push": 1e-9} if self.stage is not None else {}),
         }}
 
 
