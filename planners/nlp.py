@@ -255,8 +255,16 @@ class _Problem:
         return self._complete
 
     def complete(self, psi: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """The variables that follow the headings ``psi`` (H, N) (``complete_function``)."""
-        return np.asarray(self.complete_function()(np.ravel(psi), params)).ravel()
+        """The variables that follow the headings ``psi`` (H, N) (``complete_function``),
+        evaluated in place on a buffer of this problem's (one thread's)."""
+        import casadi as ca
+
+        if getattr(self, "_complete_in_place", None) is None:
+            f = self.complete_function()
+            stacked = ca.SX.sym("stacked", f.nnz_in(0) + f.nnz_in(1))
+            self._complete_in_place = InPlace(ca.Function("complete_stacked", [stacked], [
+                f(stacked[:f.nnz_in(0)], stacked[f.nnz_in(0):])]))
+        return self._complete_in_place(np.concatenate([np.ravel(psi), params]))
 
     def _curvature_blocks(self) -> list:
         """The variables the Lagrangian is curved in, as the index sets of its diagonal
@@ -281,7 +289,7 @@ class _Problem:
             nx, nu = self.stage.layout.stage_sizes()
             return {**common, "structure_detection": "manual", "N": self.H, "nx": nx, "nu": nu, "ng": self.stage.ng,
                     "fatrop": {"print_level": 0, "max_iter": options.max_iter or 100, "tol": 1e-6,
-                               "mu_init": 1e-4, "warm_start_init_point": True}}
+                               "mu_init": 1e-4}}
         cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
         return {**common, "calc_lam_p": False, "ipopt": {
             **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,

@@ -12,6 +12,7 @@ from planners.horizon import (CONSTRAINT_MARGIN, ParameterLayout, StageLayout, l
                               stage_problem)
 from planners.nlp import NLPOptions, _Problem
 from planners.testing import sample_requests
+from compare.testing import check_planner, check_threads
 
 
 def _single(scenario, options):
@@ -114,3 +115,15 @@ def test_bad_solver_option_on_the_command_line_is_status_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "qp_solver" in err and "\n" not in err
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize("options", [{"transcription": "multiple"}, {"transcription": "multiple", "solver": "fatrop"},
+                                     {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"},
+                                     {"solver": "sqp", "qp_solver": "daqp"}],
+                         ids=["ipopt-multiple", "fatrop", "sqp-hpipm", "sqp-daqp"])
+def test_contract_for_each_new_solver_option(options):
+    def factory():
+        return make_planner("nlp", horizon=3, **options)
+
+    check_planner(factory, scenarios=("paper-a",), count=4)
+    check_threads(factory, steps=10)
