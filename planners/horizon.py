@@ -336,7 +336,8 @@ class StageLayout:
     def index(self, part: str) -> np.ndarray:
         """The indices of one named part (``"headings"``, ``"clearance_slacks"``,
         ``"threat_slacks"``) over the horizon, step by step; states' parts over j = 0..H."""
-        stages = range(self.horizon + 1) if part in ("positions", "last_headings", "covariance") else range(self.horizon)
+        in_state = part in ("positions", "last_headings", "covariance")
+        stages = range(self.horizon + 1) if in_state else range(self.horizon)
         return np.concatenate([np.arange(self.size)[getattr(self, part)(j)] for j in stages])
 
     def stage_sizes(self) -> tuple[list, list]:

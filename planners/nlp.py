@@ -50,7 +50,7 @@ class NLPOptions(HorizonOptions):
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     transcription: str = option("single", '"single" (headings only, the covariance rolled out in one expression) or '
-                                '"multiple" (stage states lifted, dynamics as equalities; planners.horizon.stage_problem)')
+                                '"multiple" (stage states lifted, dynamics as equalities; horizon.stage_problem)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
                          'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
                          'convexified, one QP by qp_solver)')
@@ -318,17 +318,20 @@ class NLPPlanner(HorizonPlanner):
 
     The problem is built once per (scenario, options) and re-solved each step,
     warm-started from the previous plan and multipliers shifted by one step:
-    by IPOPT to convergence (``solver="ipopt"``), or by ``max_iter`` real-time SQP
+    by IPOPT (``solver="ipopt"``) or FATROP (``"fatrop"``) to convergence, or by ``max_iter`` real-time SQP
     iterations (``solver="sqp"``, one by default; its clearance circle sits
     ``RTI_CLEARANCE_MARGIN`` further out, as it meets the constraint to first order
-    only).  ``jit=True`` compiles the problem's functions to C first.  When the solver
+    only; its QP solver is ``qp_solver``).  ``transcription`` chooses the problem: the
+    headings alone (``"single"``) or ``horizon.stage_problem``'s states lifted stage by
+    stage (``"multiple"``).  ``jit=True`` compiles the problem's functions to C first.  When the solver
     fails the planner flies the shifted previous plan, or the greedy heading if
     there is none, and says ``fallback``.  ``horizon=1`` is the exact one-step
     optimum that the greedy step approximates.
     """
 
     name = "nlp"
-    description = "receding-horizon NLP (CasADi; IPOPT or real-time SQP) with turn-rate and clearance constraints"
+    description = ("receding-horizon NLP (CasADi; IPOPT, FATROP or real-time SQP; single or multiple shooting) "
+                   "with turn-rate and clearance constraints")
     Options = NLPOptions
     cache = ProblemCache(lambda scenario, options: _Problem(scenario, CostModel(scenario), options))
 

@@ -46,7 +46,8 @@ class RealTimeIteration:
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
                   # its interior point at the iteration cap), far beyond any step of a plan
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 100}}, "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 100}},
+                  "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
                  qp_solver: str = "qpoases", structure: dict | None = None):
