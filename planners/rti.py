@@ -73,7 +73,7 @@ class RealTimeIteration:
         h_sp = ca.Sparsity.triplet(n_x, n_x, rows.tolist(), cols.tolist())
         where = ca.DM(h_sp, np.arange(h_sp.nnz(), dtype=float))  # nonzero number of each entry
         dense = np.array(ca.densify(where))
-        # the blocks' nonzero numbers, grouped by size: each group reflected in one batched call
+        # the blocks' nonzero numbers, grouped by size: each group tested in one batched call
         by_size = {}
         for b in blocks:
             by_size.setdefault(len(b), []).append(dense[np.ix_(b, b)].astype(int))
@@ -154,13 +154,10 @@ class RealTimeIteration:
                 continue
             except np.linalg.LinAlgError:
                 pass
-            if len(h) == 1:
-                # SciPy's LAPACK: NumPy's eigh runs on OpenBLAS threads, which stall whenever
-                # the other cores are busy
-                w, V = scipy.linalg.eigh(h[0], driver="evd", check_finite=False)
-                w, V = w[None], V[None]
-            else:  # many small blocks: NumPy's batched routine, one call
-                w, V = np.linalg.eigh(h)
+            # SciPy's LAPACK, a block at a time: NumPy's eigh (batched or not) runs on OpenBLAS
+            # threads, which stall whenever the other cores are busy (0.8 s for ten 50 x 50 blocks)
+            pairs = [scipy.linalg.eigh(block, driver="evd", check_finite=False) for block in h]
+            w, V = np.stack([pair[0] for pair in pairs]), np.stack([pair[1] for pair in pairs])
             w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
             out[where] = (V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
         out[self.flat_nz] = np.maximum(out[self.flat_nz], self.EIGEN_FLOOR)  # the slacks: the floor
