@@ -127,3 +127,15 @@ def test_contract_for_each_new_solver_option(options):
 
     check_planner(factory, scenarios=("paper-a",), count=4)
     check_threads(factory, steps=10)
+
+
+def test_an_unavailable_plugin_is_one_line_naming_it(monkeypatch):
+    import casadi
+
+    monkeypatch.setattr(casadi, "has_nlpsol", lambda name: name != "fatrop")
+    monkeypatch.setattr(casadi, "has_conic", lambda name: name != "hpipm")
+    for options, name in [({"transcription": "multiple", "solver": "fatrop"}, "'fatrop'"),
+                          ({"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"}, "'hpipm'")]:
+        with pytest.raises(InputError, match="planner nlp") as info:
+            make_planner("nlp", **options)
+        assert name in str(info.value) and "plugin" in str(info.value) and "\n" not in str(info.value)
