@@ -91,11 +91,11 @@ class Layout:
     def __init__(self, scenario, options):
         H, N = options.horizon, scenario.n_platforms
         self.H, self.N = H, N
-        self.K = len(scenario.threats) if options.hard_threats else 0
+        self.K = len(scenario.threats) if options.keep_out(scenario) else 0
         self.n = n = H * N
         self.model = options.model
         self.stages = list(range(H)) if getattr(options, "stage", "sum") == "sum" else [H - 1]
-        self.soft_threats = bool(scenario.threats) and not options.hard_threats
+        self.soft_threats = bool(scenario.threats) and not options.keep_out(scenario)
         self.quadratic = options.model == "qp" or self.soft_threats  # a P in the objective
         sizes = {"d": n, "slack": n, "threat_slack": n * self.K, "u": n,
                  "T": 3 * len(self.stages) if options.model == "sdp" else 0}

@@ -149,7 +149,7 @@ class ConvexPlanner(HorizonPlanner):
         self._radius = o.trust_region_rad
         self._phi = s.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
         self._d_min = s.d_min_m * (1.0 + CONSTRAINT_MARGIN)
-        threats = s.threats if o.hard_threats else ()
+        threats = s.threats if o.keep_out(s) else ()
         self._threats = [(t.center_m, np.sqrt(t.kappa_m2) * (1.0 + CONSTRAINT_MARGIN)) for t in threats]
 
     @property

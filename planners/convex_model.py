@@ -44,7 +44,7 @@ class Linearisation:
         stages = cost.horizon_stages(ops, P_post, x_post, steps, options.objective)
         tracking = ca.sum1(ca.vertcat(*stages)) if options.stage == "sum" else stages[-1]
         threat = ca.SX(0)
-        if scenario.threats and not options.hard_threats:
+        if scenario.threats and not options.keep_out(scenario):
             threat = cost.plan_threat_excess(ops, steps) / threat_scale
         J = tracking / scale + threat
         self.cost = _Stacked("convex_cost", psi, params, [J, positions])

@@ -15,6 +15,7 @@ import numpy as np
 
 from models import InputError
 from models.bearings import wrap_angle
+from models.scenario import keep_out_threats
 from models.options import option
 
 from .base import FALLBACK, Plan, Planner, PlanRequest
@@ -37,15 +38,23 @@ class HorizonOptions:
     extend these and call ``check`` with their own conditions."""
 
     horizon: int = option(5, "headings planned ahead, H")
-    hard_threats: bool = option(False, "threats as keep-out circles of radius sqrt(kappa) instead of eq. 26")
+    hard_threats: bool | None = option(None, "keep-out circles of radius sqrt(kappa) (true) or eq. 26 (false) "
+                                       "instead of the scenario's threat_model (left out)")
     slack_weight: float = option(100.0, "exact (L1) penalty on the clearance slack, in scaled objective units")
+
+    def keep_out(self, scenario) -> bool:
+        """Whether this planner keeps the scenario's threats out as constraints (the
+        scenario's ``threat_model``, unless ``hard_threats`` overrides it)."""
+        return keep_out_threats(scenario, self.hard_threats)
 
     def check(self, planner: str, own: list) -> None:
         """``InputError`` naming ``planner`` for the first failed ``(ok, message)``."""
         shared = [
             (isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1,
              f"horizon must be an integer >= 1, got {self.horizon!r}"),
-            (isinstance(self.hard_threats, bool), f"hard_threats must be true or false, got {self.hard_threats!r}"),
+            (self.hard_threats is None or isinstance(self.hard_threats, bool),
+             f"hard_threats must be true or false (or left out for the scenario's threat_model), "
+             f"got {self.hard_threats!r}"),
             (self.slack_weight > 0, f"slack_weight must be positive, got {self.slack_weight!r}"),
         ]
         for ok, message in shared + own:

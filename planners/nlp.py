@@ -120,7 +120,7 @@ class _NlpProblem:
         single_threaded_casadi_blas()
 
         H, N = options.horizon, scenario.n_platforms
-        K = len(scenario.threats) if options.hard_threats else 0
+        K = len(scenario.threats) if options.keep_out(scenario) else 0
         step_m = scenario.speed_mps * scenario.dt_s
         self.H, self.N, self.K = H, N, K
         self.transcription = options.transcription
@@ -186,7 +186,7 @@ class _NlpProblem:
         stages = cost.horizon_stages(ops, P_post, x_post, steps, options.objective)
         tracking = ca.sum1(ca.vertcat(*stages)) if options.stage == "sum" else stages[-1]
         objective = tracking / scale
-        if scenario.threats and not options.hard_threats:
+        if scenario.threats and not options.keep_out(scenario):
             objective += cost.plan_threat_excess(ops, steps) / threat_scale
         objective += options.slack_weight * (ca.sum1(slack) + ca.sum1(threat_slack))
 
@@ -224,7 +224,7 @@ class _NlpProblem:
         """``horizon.stage_problem``: states lifted stage by stage, the dynamics as equalities."""
         import casadi as ca
 
-        sp = stage_problem(cost, scenario, self.H, options.objective, options.stage, options.hard_threats, d_min,
+        sp = stage_problem(cost, scenario, self.H, options.objective, options.stage, options.keep_out(scenario), d_min,
                            margin, phi, options.slack_weight)
         self.stage = sp
         self.lbg, self.ubg, self.lbx, self.ubx = sp.lbg, sp.ubg, sp.lbx, sp.ubx
@@ -237,7 +237,7 @@ class _NlpProblem:
         stacked = ca.SX.sym("stacked", n_x + n_p + costates.nnz_in(2))
         self._costates = InPlace(ca.Function("costates_stacked", [stacked], [costates(
             stacked[:n_x], stacked[n_x:n_x + n_p], stacked[n_x + n_p:])]))
-        lift = lift_function(cost, scenario, self.H, options.hard_threats, d_min, margin)
+        lift = lift_function(cost, scenario, self.H, options.keep_out(scenario), d_min, margin)
         self._complete_sym = lambda h, p: lift(h, p)
         return sp.x, sp.p, sp.f, sp.g, sp.tracking
 

@@ -108,7 +108,7 @@ class RealTimeIteration:
         and the merit after the full step and at the warm start out."""
         import casadi as ca
 
-        n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
+        n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
         h_sp = self.h_sp
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
         if self.qp_solver == "hpipm":
@@ -164,7 +164,7 @@ class RealTimeIteration:
         return out
 
     def __call__(self, stacked: np.ndarray):
-        n_x, n_g, n_psi, n_p = self.n_x, self.n_g, self.n_psi, self.n_p
+        n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
         problem, hi = self.problem, self.heading_index
         x, p = stacked[:n_x].copy(), stacked[n_x:n_x + n_p]
         lam_x, lam_g = stacked[n_x + n_p:2 * n_x + n_p], stacked[2 * n_x + n_p:]

@@ -10,14 +10,14 @@ from models import CostModel, InputError, load_scenario
 from planners import make_planner
 from planners.horizon import (CONSTRAINT_MARGIN, ParameterLayout, StageLayout, lift_function, parameter_vector,
                               stage_problem)
-from planners.nlp import NLPOptions, _Problem
+from planners.nlp import NLPOptions, _NlpProblem
 from planners.testing import sample_requests
 from compare.testing import check_planner, check_threads
 
 
 def _single(scenario, options):
     """The single-shooting problem's symbols, without building a solver."""
-    problem = object.__new__(_Problem)
+    problem = object.__new__(_NlpProblem)
     problem.H, problem.N = options.horizon, scenario.n_platforms
     problem.K = len(scenario.threats) if options.hard_threats else 0
     d_min = scenario.d_min_m * (1.0 + CONSTRAINT_MARGIN)

@@ -16,7 +16,6 @@ from models.motion import propagate, sample_process_noise, truth_transitions
 from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, keep_out_threats, scenario_from_dict
 from planners import make_planner
 from planners.greedy import KEEP_OUT_NOT_HONOURED
-from planners.horizon import HorizonOptions
 
 SHIPPED = Path(__file__).parents[1] / "models" / "scenarios"
 PAPER_A_TEXT = (SHIPPED / "paper-a.toml").read_text()
@@ -210,11 +209,6 @@ def test_each_estimator_starts_at_the_drawn_mean(drawn_c, estimator):
 
 # ---------------------------------------------------------------- the horizon planners' override
 
-# hard_threats left out means the scenario's once nlp and convex call keep_out_threats
-WIRED = next(f for f in dataclasses.fields(HorizonOptions) if f.name == "hard_threats").default is None
-
-
-@pytest.mark.skipif(not WIRED, reason="nlp and convex read hard_threats as a bool until they call keep_out_threats")
 @pytest.mark.parametrize("name", ["nlp", "convex"])
 def test_horizon_planners_take_the_scenarios_threat_model(name):
     """Under a keep-out scenario nlp and convex fly what ``hard_threats = true`` flies;
