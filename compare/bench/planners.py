@@ -1,9 +1,12 @@
-"""Benchmarks of one planning step on replayed closed-loop requests (never timed tests)."""
+"""Benchmarks of one planning step on replayed closed-loop requests (never timed tests):
+one engine (``bench``) and the per-planner benchmarks as its ``Preset``s."""
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,84 +17,96 @@ from ..simulate import simulate
 from ..testing import bench_scenario, replayed_requests
 
 
-def time_plan(planner, requests, repeat: int = 20) -> np.ndarray:
-    """Per-request time of ``planner.plan`` (s): the mean of ``repeat`` calls each."""
-    times = np.empty(len(requests))
+def time_plan(planner, requests, repeat: int = 20) -> tuple[np.ndarray, list]:
+    """Per-request time of ``planner.plan`` (s), the mean of ``repeat`` calls each, and
+    each request's last plan (a planner that keeps no state between steps)."""
+    times, plans = np.empty(len(requests)), []
     for i, request in enumerate(requests):
         start = time.perf_counter()
         for _ in range(repeat):
-            planner.plan(request)
+            plan = planner.plan(request)
         times[i] = (time.perf_counter() - start) / repeat
-    return times
+        plans.append(plan)
+    return times, plans
 
 
-def bench_planner(name: str, counts=(1, 3, 10), steps: int = 100, **options) -> list[dict]:
-    """Print and return median/p95/max plan-step times for each platform count."""
-    print(f"{name}: one planning step on {steps} replayed requests of paper-a variants")
-    print("   N   median (us)   p95 (us)   max (us)")
-    results = []
-    for n in counts:
-        scenario = bench_scenario(n)
-        requests = replayed_requests(name, scenario, steps, **options)
-        planner = make_planner(name, **options)
-        planner.reset(scenario)
-        t = time_plan(planner, requests) * 1e6
-        row = {"N": n, "median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)),
-               "max_us": float(t.max())}
-        results.append(row)
-        print(f"{n:4d}   {row['median_us']:11.1f}   {row['p95_us']:8.1f}   {row['max_us']:8.1f}")
-    return results
-
-
-def time_sequence(planner, requests):
-    """Time (s) and status of ``planner.plan`` on each request in order, once: the
-    way a receding-horizon planner meets them, warm-started from its previous plan."""
-    times, statuses = np.empty(len(requests)), []
-    for i, request in enumerate(requests):
-        start = time.perf_counter()
-        statuses.append(planner.plan(request).status)
-        times[i] = time.perf_counter() - start
-    return times, statuses
-
-
-def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"), steps: int = 100,
-              **options) -> list[dict]:
-    """Print and return NLP solve times (median, p95, max) per solver, N and H, on
-    the requests of a greedy closed-loop run of paper-a variants, with the build time
-    and the machine's 1-minute load average after each row (timings on a loaded
-    machine are not comparable).  ``options`` go to every planner (e.g. ``jit=True``)."""
-    print(f"nlp: one solve per step on {steps} replayed requests of paper-a variants (in order, warm-started)"
-          + "".join(f", {k}={v}" for k, v in options.items()))
-    print("solver     N    H   median (ms)   p95 (ms)   max (ms)   build (s)   fallbacks   load")
-    results = []
-    for n in counts:
-        scenario = bench_scenario(n)
-        requests = replayed_requests("greedy", scenario, steps)
-        for solver in solvers:
-            for horizon in horizons:
-                start = time.perf_counter()
-                planner = make_planner("nlp", horizon=horizon, solver=solver, **options)
-                planner.reset(scenario)
-                build = time.perf_counter() - start
-                t, statuses = time_sequence(planner, requests)
-                t = t * 1e3
-                row = {"solver": solver, "N": n, "H": horizon, "median_ms": float(np.median(t)),
-                       "p95_ms": float(np.percentile(t, 95)), "max_ms": float(t.max()), "build_s": build,
-                       "fallbacks": statuses.count("fallback"), "load": os.getloadavg()[0]}
-                results.append(row)
-                print(f"{solver:8s} {n:3d} {horizon:4d}   {row['median_ms']:11.2f}   {row['p95_ms']:8.2f}"
-                      f"   {row['max_ms']:8.2f}   {build:9.2f}   {row['fallbacks']:9d}   {row['load']:4.2f}")
-    return results
-
-
-def _sequence_plans(planner, requests):
-    """``planner.plan`` on each request in order, once: (wall times in s, plans)."""
+def time_sequence(planner, requests) -> tuple[np.ndarray, list]:
+    """Time (s) and plan of ``planner.plan`` on each request in order, once: the way a
+    receding-horizon planner meets them, warm-started from its previous plan."""
     times, plans = np.empty(len(requests)), []
     for i, request in enumerate(requests):
         start = time.perf_counter()
         plans.append(planner.plan(request))
         times[i] = time.perf_counter() - start
     return times, plans
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One planner benchmark for ``bench``: the planner, the grid of its options (a row
+    per entry and platform count), whose closed-loop run gives the requests (``None``:
+    the planner's own), how they are met (``in_order``: once each, in order, warm-started;
+    else each repeated, for a planner without state) and the columns of its own it adds
+    (``extra(planner, plans, times_ms) -> dict``)."""
+
+    planner: str
+    grid: tuple = ({},)
+    requests_from: str | None = None
+    in_order: bool = False
+    extra: Callable | None = None
+
+
+def bench(preset: Preset, counts, steps: int = 100, requests_by_n: dict | None = None) -> list[dict]:
+    """Print and return one row per platform count and grid entry of ``preset`` (on
+    ``requests_by_n[N]`` where given, else replayed here): median,
+    p95, max and first plan time (ms), the build time (s), fallbacks and inaccurate
+    plans, the machine's 1-minute load average after the row (timings on a loaded
+    machine are not comparable), and the preset's own columns."""
+    print(f"{preset.planner}: one planning step on {steps} replayed requests of paper-a variants"
+          + (" (in order, warm-started)" if preset.in_order else ""))
+    rows = []
+    for n in counts:
+        scenario = bench_scenario(n)
+        shared = (requests_by_n or {}).get(n)
+        if shared is None and preset.requests_from:  # one closed-loop run for the whole grid
+            shared = replayed_requests(preset.requests_from, scenario, steps)
+        for options in preset.grid:
+            requests = shared if shared is not None else replayed_requests(preset.planner, scenario, steps, **options)
+            start = time.perf_counter()
+            planner = make_planner(preset.planner, **options)
+            planner.reset(scenario)
+            build_s = time.perf_counter() - start
+            t, plans = (time_sequence if preset.in_order else time_plan)(planner, requests)
+            t = t * 1e3
+            statuses = [p.status for p in plans]
+            row = {"N": n, **options, "median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
+                   "max_ms": float(t.max()), "first_ms": float(t[0]), "build_s": build_s,
+                   "fallbacks": statuses.count("fallback"), "inaccurate": statuses.count("inaccurate"),
+                   **(preset.extra(planner, plans, t) if preset.extra else {}), "load": os.getloadavg()[0]}
+            print(_row_text(row, header=not rows), flush=True)
+            rows.append(row)
+    return rows
+
+
+def _row_text(row: dict, header: bool) -> str:
+    """One row of ``bench``'s printed table (with the column names above the first)."""
+    cells = [f"{v:.3f}" if isinstance(v, float) else str(v) for v in row.values()]
+    widths = [max(len(k), len(c)) for k, c in zip(row, cells)]
+    line = "  ".join(c.rjust(w) for c, w in zip(cells, widths))
+    return ("  ".join(k.rjust(w) for k, w in zip(row, widths)) + "\n" + line) if header else line
+
+
+def bench_planner(name: str, counts=(1, 3, 10), steps: int = 100, **options) -> list[dict]:
+    """Any planner on the requests of its own closed-loop run, each request repeated."""
+    return bench(Preset(name, (options,)), counts, steps)
+
+
+def bench_nlp(counts=(1, 3), horizons=(1, 2, 5, 10, 20), solvers=("ipopt", "sqp"), steps: int = 100,
+              **options) -> list[dict]:
+    """The NLP planner per solver and horizon on the requests of a greedy closed-loop run,
+    in order; ``options`` go to every planner (e.g. ``jit=True``)."""
+    grid = tuple({"solver": solver, "horizon": horizon, **options} for solver in solvers for horizon in horizons)
+    return bench(Preset("nlp", grid, requests_from="greedy", in_order=True), counts, steps)
 
 
 def _closed_loop_mse(name: str, options: dict, scenario, seeds, at_steps) -> dict:
@@ -123,46 +138,31 @@ def bench_convex(counts=(1, 3), horizons=(1, 5, 10), models=("qp", "sdp"), itera
     import casadi  # noqa: F401  (imported before any build is timed)
     import cvxpy  # noqa: F401
 
-    print(f"convex: one plan per step on {steps} replayed requests of paper-a variants (in order, warm-started)")
     print("times in ms: total median / p95 / max, then the medians of its parts; build and compile once, in s")
-    print("model  it   N    H   median     p95     max   linearise   model.   solver   first   build  compile"
-          "   fallback  inaccurate  accepted")
     timing, requests_by_n = _convex_timing(counts, models, horizons, iterations, steps)
     comparison = _convex_against_nlp(timing, requests_by_n, horizons, mse_horizon)
     mse = _convex_closed_loop(seeds, mse_steps, mse_horizon, mse_planners)
     return {"timing": timing, "comparison": comparison, "mse": mse}
 
 
+def _convex_parts(planner, plans, times_ms) -> dict:
+    """``bench_convex``'s own columns: the medians of a step's parts (ms), the one-off
+    build and compile times (s), and the accepted share of its iterations."""
+    parts = {f"{k[:-2]}_ms": 1e3 * float(np.median([p.diagnostics.get(k, 0.0) for p in plans]))
+             for k in ("linearise_s", "modelling_s", "solver_s")}
+    accepted = np.mean([p.diagnostics.get("accepted", 0) / max(p.iterations, 1) for p in plans])
+    return {**parts, **planner.setup_times, "accepted_fraction": float(accepted)}
+
+
 def _convex_timing(counts, models, horizons, iterations, steps: int) -> tuple:
     """``bench_convex``'s timing table: (its rows, the replayed requests by N)."""
-    timing, requests_by_n = [], {}
-    for n in counts:
-        scenario = bench_scenario(n)
-        requests = requests_by_n[n] = replayed_requests("greedy", scenario, steps)
-        for model in models:
-            for horizon in horizons:
-                for its in iterations:
-                    planner = make_planner("convex", horizon=horizon, model=model, iterations=its)
-                    planner.reset(scenario)
-                    t, plans = _sequence_plans(planner, requests)
-                    t_ms = t * 1e3
-                    part = {k: 1e3 * float(np.median([p.diagnostics.get(k, 0.0) for p in plans]))
-                            for k in ("linearise_s", "modelling_s", "solver_s")}
-                    statuses = [p.status for p in plans]
-                    accepted = np.mean([p.diagnostics.get("accepted", 0) / max(p.iterations, 1) for p in plans])
-                    row = {"model": model, "iterations": its, "N": n, "H": horizon,
-                           "median_ms": float(np.median(t_ms)), "p95_ms": float(np.percentile(t_ms, 95)),
-                           "max_ms": float(t_ms.max()), "first_ms": float(t_ms[0]),
-                           "linearise_ms": part["linearise_s"], "modelling_ms": part["modelling_s"],
-                           "solver_ms": part["solver_s"], **planner.setup_times,
-                           "fallbacks": statuses.count("fallback"), "inaccurate": statuses.count("inaccurate"),
-                           "accepted_fraction": float(accepted)}
-                    timing.append(row)
-                    print(f"{model:5s} {its:3d} {n:3d} {horizon:4d}   {row['median_ms']:6.2f}  {row['p95_ms']:6.2f}"
-                          f"  {row['max_ms']:6.2f}   {row['linearise_ms']:9.2f}  {row['modelling_ms']:6.2f}"
-                          f"   {row['solver_ms']:6.2f}  {row['first_ms']:6.2f}  {row['build_s']:6.2f}"
-                          f"   {row['compile_s']:6.3f}   {row['fallbacks']:8d}  {row['inaccurate']:10d}"
-                          f"  {row['accepted_fraction']:8.2f}")
+    grid = tuple({"model": model, "horizon": horizon, "iterations": its}
+                 for model in models for horizon in horizons for its in iterations)
+    requests_by_n = {n: replayed_requests("greedy", bench_scenario(n), steps) for n in counts}
+    timing = bench(Preset("convex", grid, requests_from="greedy", in_order=True, extra=_convex_parts), counts, steps,
+                   requests_by_n)
+    for row in timing:
+        row["H"] = row.pop("horizon")
     return timing, requests_by_n
 
 
@@ -173,8 +173,8 @@ def _convex_against_nlp(timing: list, requests_by_n: dict, horizons, mse_horizon
         print(f"\nsame requests, N = 3, H = {mse_horizon}: convex (one iteration) against nlp (IPOPT)")
         nlp = make_planner("nlp", horizon=mse_horizon)
         nlp.reset(bench_scenario(3))
-        t_nlp, statuses = time_sequence(nlp, requests_by_n[3])
-        t_nlp = t_nlp * 1e3
+        t_nlp, plans = time_sequence(nlp, requests_by_n[3])
+        t_nlp, statuses = t_nlp * 1e3, [p.status for p in plans]
         comparison.append({"planner": "nlp ipopt", "median_ms": float(np.median(t_nlp)),
                            "p95_ms": float(np.percentile(t_nlp, 95)), "max_ms": float(t_nlp.max()),
                            "fallbacks": statuses.count("fallback")})
