@@ -308,21 +308,27 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _check_last(args, steps) -> None:
+    if args.last and steps is not None:
+        raise InputError("--last: give --steps or --last, not both")
+
+
 def cmd_table(args) -> int:
     from .report import family_tables
     from .report.reading import read_results
     from .report.render import FORMATS
-    from .report.tables import build_tables, csv_table, estimator_tables
+    from .report.tables import build_tables, csv_table, estimator_tables, steps_notes
 
     results = read_results(args.dir)
     steps = _parse_list(args.steps, "--steps", int)
     families = family_tables.families_of(results.suite)
     if args.families and not families:
         raise InputError(f"--families: the suite of {args.dir} has no [[families]]")
-    if args.last and steps is not None:
-        raise InputError("--last: give --steps or --last, not both")
+    _check_last(args, steps)
     if args.format == "csv":  # one tidy table, every estimator in it
         text = csv_table(results, steps, args.metric, last=args.last)  # checks the metric and the steps
+        for scenario, note in steps_notes(results.runs, steps).items():
+            print(f"aoa-compare: table: {scenario}: {note}", file=sys.stderr)
     else:
         build = estimator_tables if args.by_estimator else build_tables
         text = FORMATS[args.format](build(results, steps, args.metric, last=args.last), args.metric)
@@ -340,7 +346,9 @@ def cmd_plot(args) -> int:
     results = read_results(args.dir)
     results.trust_planners = args.trust_planners
     steps = _parse_list(args.steps, "--steps", int)
-    written = suite_figures(results, args.dir, steps=steps, pdf=args.pdf, trajectories=not args.no_trajectories)
+    _check_last(args, steps)
+    written = suite_figures(results, args.dir, steps=steps, pdf=args.pdf, trajectories=not args.no_trajectories,
+                            last=args.last)
     print(f"wrote {len(written)} figures to {Path(args.dir) / 'figures'}")
     return 0
 
@@ -348,8 +356,10 @@ def cmd_plot(args) -> int:
 def cmd_report(args) -> int:
     from .report.page import write_report
 
-    path, results = write_report(args.dir, out=args.out, steps=_parse_list(args.steps, "--steps", int),
-                                 trajectories=not args.no_trajectories, trust_planners=args.trust_planners)
+    steps = _parse_list(args.steps, "--steps", int)
+    _check_last(args, steps)
+    path, results = write_report(args.dir, out=args.out, steps=steps, trajectories=not args.no_trajectories,
+                                 trust_planners=args.trust_planners, last=args.last)
     note = "" if results.finished_runs >= results.expected_runs else " (incomplete)"
     print(f"wrote {path}: {results.finished_runs} of {results.expected_runs} runs finished{note}")
     return 0
@@ -378,6 +388,9 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+STEPS_HELP = ("steps, comma-separated (default: those of 50,100,200 below each scenario's final step, then "
+              "that step); a step a scenario does not have is left out for it, and said")
+LAST_HELP = "each scenario at its own final step only"
 TRUST_HELP = ("import the store's planners that are neither built in nor installed plugins (module:Class) "
               "to draw their trajectories; without it they are skipped: a store must not make this command run code")
 
@@ -442,12 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
     table = sub.add_parser("table", help="MSE-versus-horizon tables of a results folder")
     table.add_argument("dir", help="a folder written by aoa-compare run")
-    table.add_argument("--steps", default=None, help="steps to tabulate (default 50,100,200 where they exist)")
+    table.add_argument("--steps", default=None, help=STEPS_HELP)
     table.add_argument("--metric", default="mse", choices=["mse", "rmse", "median", "diff", "filter", "nees",
                                                            "divergence"], help="the number in each cell")
     table.add_argument("--format", default="md", choices=["md", "csv", "latex", "html"],
                        help="md, latex or html: a section of tables per scenario; csv: one tidy table")
-    table.add_argument("--last", action="store_true", help="each scenario at its own final step")
+    table.add_argument("--last", action="store_true", help=LAST_HELP)
     table.add_argument("--by-estimator", action="store_true",
                        help="a column per estimator, a row per planner (the suite's estimators side by side)")
     table.add_argument("--families", action="store_true",
@@ -455,7 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
     table.set_defaults(func=cmd_table)
     plot = sub.add_parser("plot", help="figures of a results folder (into DIR/figures)")
     plot.add_argument("dir", help="a folder written by aoa-compare run")
-    plot.add_argument("--steps", default=None, help="steps of the MSE-versus-horizon figure (default 50,100,200)")
+    plot.add_argument("--steps", default=None, help=STEPS_HELP)
+    plot.add_argument("--last", action="store_true", help=LAST_HELP)
     plot.add_argument("--pdf", action="store_true", help="write PDF as well as PNG")
     plot.add_argument("--no-trajectories", action="store_true",
                       help="skip the trajectory figures (they re-run the suite's first seed of each planner)")
@@ -463,7 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     plot.set_defaults(func=cmd_plot)
     report = sub.add_parser("report", help="one self-contained HTML page of a results folder (DIR/report.html)")
     report.add_argument("dir", help="a folder written by aoa-compare run (finished or not)")
-    report.add_argument("--steps", default=None, help="steps of the tables (default 50,100,200 where they exist)")
+    report.add_argument("--steps", default=None, help=STEPS_HELP)
+    report.add_argument("--last", action="store_true", help=LAST_HELP)
     report.add_argument("--out", default=None, help="where to write the page (default DIR/report.html)")
     report.add_argument("--no-trajectories", action="store_true",
                         help="skip the trajectory figures (they re-run the first seed of each planner)")

@@ -129,13 +129,23 @@ def format_csv(metrics: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
+def family_steps(results, steps: list[int] | None, last: bool = False) -> list[int]:
+    """The steps the family tables show (``tables.scenario_steps`` of the families'
+    geometries; asked steps beyond them are left out)."""
+    runs = results.runs
+    members = runs["scenario"].isin([label for labels in families_of(results.suite).values() for label in labels])
+    if not members.any():
+        return []
+    longest = int(runs["step"][members].max())
+    if steps is not None:
+        steps = [k for k in steps if k <= longest] or [longest]
+    return choose_steps(runs[members], steps, last)
+
+
 def family_table_text(results, steps: list[int] | None, last: bool, fmt: str) -> str:
     """The family tables of ``aoa-compare table``: at ``steps`` (or the families' last
     step with ``last``), as tidy CSV, or rendered as ``fmt`` (md, latex, html)."""
-    runs = results.runs
-    families = families_of(results.suite)
-    members = runs["scenario"].isin([label for labels in families.values() for label in labels])
-    fm = family_metrics(results, [int(runs["step"][members].max())] if last else choose_steps(runs, steps))
+    fm = family_metrics(results, family_steps(results, steps, last))
     if fmt == "csv":
         return format_csv(fm)
     from .render import FORMATS

@@ -35,7 +35,7 @@ from .metrics import plan_time_summary
 from .reading import read_results
 from ..results import check_output, write_output
 from .render import format_html
-from .tables import EXPOSED_MARK, Grid, Section, build_tables, choose_steps, series_label
+from .tables import EXPOSED_MARK, Grid, Section, build_tables, scenario_steps, series_label
 
 REPORT_NAME = "report.html"
 
@@ -168,10 +168,11 @@ NOTE = ("<p class=\"note\">Diverged: runs whose position error is above the dive
         f"inside a threat's keep-out radius \u221a\u03ba at some step up to k ({EXPOSED_MARK} on a cell).</p>")
 
 
-def _scenario_sections(results, steps: list, trajectories: bool) -> list:
+def _scenario_sections(results, steps: list | None, last: bool, trajectories: bool) -> list:
     """(anchor, title, HTML) of each scenario and estimator, in the suite's order."""
     suite = results.suite
-    mse, diff = build_tables(results, steps, "mse"), build_tables(results, steps, "diff")
+    mse, diff = build_tables(results, steps, "mse", last), build_tables(results, steps, "diff", last)
+    shown = scenario_steps(results.runs, steps, last)
     first = results.of_estimator(suite.estimators[0].label)
     sections = []
     for t, (m, d) in enumerate(zip(mse, diff)):
@@ -186,16 +187,16 @@ def _scenario_sections(results, steps: list, trajectories: bool) -> list:
                      format_html([d.without("details")], headings=False)]
             if m.estimator == suite.estimators[0].label and not first.runs.empty:
                 body += ["<h3>Figures</h3>", '<div class="figures">',
-                         *_scenario_figures(first, entry, steps, trajectories), "</div>"]
+                         *_scenario_figures(first, entry, shown.get(m.scenario, []), trajectories), "</div>"]
         sections.append((f"s{t}", m.heading, "\n".join(body)))
     return sections
 
 
-def _family_sections(results, steps: list, families: list) -> list:
+def _family_sections(results, steps: list | None, last: bool, families: list) -> list:
     """A section per family: at each step, its planners ranked by the ratio of their MSE
     to the baseline's on the same geometry (``family_tables.family_metrics``)."""
     suite = results.suite
-    fm = family_tables.family_metrics(results, steps)
+    fm = family_tables.family_metrics(results, family_tables.family_steps(results, steps, last))
     sections = {section.scenario: section for section in family_tables.family_sections(fm, suite)}
     out = []
     for i, family in enumerate(families):
@@ -264,13 +265,15 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 """
 
 
-def report_html(results, steps: list | None = None, trajectories: bool = True, made_s: float | None = None) -> str:
-    """The whole page of the store ``results`` (``reading.read_results``): tables at
-    ``steps`` (``tables.choose_steps``), the figures, the trajectories of the first seed
-    unless ``trajectories`` is false.  ``made_s``: the time the page says it was made (now)."""
+def report_html(results, steps: list | None = None, trajectories: bool = True, made_s: float | None = None,
+                last: bool = False) -> str:
+    """The whole page of the store ``results`` (``reading.read_results``): tables at each
+    scenario's steps (``tables.scenario_steps`` of ``steps`` and ``last``), the figures,
+    the trajectories of the first seed unless ``trajectories`` is false.  ``made_s``: the
+    time the page says it was made (now)."""
     made_s = dt.datetime.now(dt.timezone.utc).timestamp() if made_s is None else made_s
-    steps = choose_steps(results.runs, steps)
-    sections = _scenario_sections(results, steps, trajectories)
+    scenario_steps(results.runs, steps, last)  # the steps checked before any work
+    sections = _scenario_sections(results, steps, last, trajectories)
     families = list(family_tables.families_of(results.suite))
     parts = [_header_html(results, made_s), "<nav><h2>Scenarios</h2><ul>"]
     parts += [f'<li><a href="#{anchor}">{_e(title)}</a></li>' for anchor, title, _ in sections]
@@ -278,7 +281,7 @@ def report_html(results, steps: list | None = None, trajectories: bool = True, m
     parts.append("</ul></nav>")
     parts += [f'<section id="{anchor}">{body}</section>' for anchor, _, body in sections]
     if families:
-        parts += _family_sections(results, steps, families)
+        parts += _family_sections(results, steps, last, families)
     first = results.of_estimator(results.suite.estimators[0].label)
     if not first.runs.empty:
         parts.append('<section id="plan-time"><h2>Plan time of the suite</h2><div class="figures">'
@@ -309,7 +312,7 @@ def _check_out(root: Path, path: Path, flag: str = "--out") -> None:
 
 
 def write_report(root, out=None, steps: list | None = None, trajectories: bool = True,
-                 trust_planners: bool = False) -> tuple:
+                 trust_planners: bool = False, last: bool = False) -> tuple:
     """Write the report of the store at ``root`` to ``out`` (default ``root/report.html``)
     atomically; every check is made before anything is written (a failed write is a
     ``results.WriteError``).  ``trust_planners``: a planner of the store that is neither
@@ -322,5 +325,5 @@ def write_report(root, out=None, steps: list | None = None, trajectories: bool =
     if out is None:  # checked once the folder is known to be a store
         _check_out(Path(root), path, "report")
     results.trust_planners = trust_planners
-    write_output(path, report_html(results, steps, trajectories))
+    write_output(path, report_html(results, steps, trajectories, last=last))
     return path, results

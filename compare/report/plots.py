@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .metrics import plan_time_summary, t_half_width  # noqa: E402
-from .tables import choose_steps, series_label  # noqa: E402
+from .tables import scenario_steps, series_label, steps_notes  # noqa: E402
 
 
 KM_PER_M = 1e-3
@@ -410,11 +410,12 @@ def figure_entries(suite) -> list:
     return out
 
 
-def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: bool = True) -> list:
+def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: bool = True, last: bool = False) -> list:
     """Every figure of a results folder (``reading.Results``) into ``out/figures`` (names by
     ``figure_stem``): ``trajectory__<scenario>__<planner>[__H<h>]`` (the suite's first seed
     of each planner, at its largest horizon), ``mse__<scenario>``,
-    ``mse_vs_horizon__<scenario>`` (when a planner takes a horizon) and ``plan_time``;
+    ``mse_vs_horizon__<scenario>`` (when a planner takes a horizon; at the scenario's
+    steps, ``tables.scenario_steps`` of ``steps`` and ``last``) and ``plan_time``;
     under the suite's first estimator."""
     import sys
     from pathlib import Path
@@ -425,7 +426,9 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
     results = results.of_estimator(suite.estimators[0].label)
     if results.runs.empty:
         raise InputError(f"{out}: no finished runs under the estimator {suite.estimators[0].label}")
-    steps = choose_steps(results.runs, steps)  # checked before anything is written
+    shown = scenario_steps(results.runs, steps, last)  # checked before anything is written
+    for scen, note in steps_notes(results.runs, steps).items():
+        print(f"aoa-compare: plot: {scen}: {note}", file=sys.stderr)
     folder = Path(out) / "figures"
     _check_figure_paths(folder, suite, pdf)
     folder.mkdir(exist_ok=True)
@@ -439,7 +442,7 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
                 written += _save(fig, folder, figure_stem("trajectory", scen, label, h), pdf)
         written += _save(mse_evolution_figure(metrics, scen, suite), folder, figure_stem("mse", scen), pdf)
         if suite.horizon_planners:
-            written += _save(mse_vs_horizon_figure(metrics, scen, suite, steps), folder,
+            written += _save(mse_vs_horizon_figure(metrics, scen, suite, shown.get(scen, [])), folder,
                              figure_stem("mse_vs_horizon", scen), pdf)
     written += _save(plan_time_figure(plan_time_summary(results.runs), suite), folder, "plan_time", pdf)
     return written

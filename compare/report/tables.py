@@ -1,7 +1,7 @@
 """Tables of a store: Markdown, LaTeX (booktabs), HTML, or one tidy CSV.
 
 Per scenario (and per estimator where a suite has several) a section of up to three
-tables at the chosen steps k:
+tables at the scenario's steps k (``scenario_steps``: by default up to its own final step):
 
 - the **horizon table**: a row per (k, horizon H), a column per planner that takes a
   horizon, each cell the metric with its 95% interval (``·`` where the suite does not
@@ -108,17 +108,40 @@ class Section:
 # ---------------------------------------------------------------- the numbers
 
 
-def choose_steps(runs: pd.DataFrame, steps: list[int] | None) -> list[int]:
-    """``steps`` checked against the runs (every scenario has them), or by default those
-    of ``DEFAULT_STEPS`` that every scenario reaches, else the shortest scenario's last."""
-    last = int(runs.groupby("scenario")["step"].max().min())
+def scenario_steps(runs: pd.DataFrame, steps: list[int] | None = None, last: bool = False) -> dict:
+    """Scenario -> the steps it is shown at.  By default those of ``DEFAULT_STEPS`` below
+    the scenario's own final step, then that final step; with ``last`` its final step
+    only; with ``steps``, those of them the scenario has (``steps_notes`` says which are
+    left out).  A step no scenario has is one line, an ``InputError``."""
+    final = runs.groupby("scenario")["step"].max().astype(int)
+    if steps is not None:
+        longest = int(final.max())
+        for k in steps:
+            if k < 0 or k > longest:
+                raise InputError(f"--steps: step {k} is outside the runs (steps 0..{longest})")
+        return {s: [k for k in steps if k <= K] for s, K in final.items()}
+    if last:
+        return {s: [K] for s, K in final.items()}
+    return {s: [k for k in DEFAULT_STEPS if k < K] + [K] for s, K in final.items()}
+
+
+def steps_notes(runs: pd.DataFrame, steps: list[int] | None) -> dict:
+    """Scenario -> a note on the asked ``steps`` it does not have (no entry where none are left out)."""
     if steps is None:
-        chosen = [k for k in DEFAULT_STEPS if k <= last]
-        return chosen or [last]
-    for k in steps:
-        if k < 0 or k > last:
-            raise InputError(f"--steps: step {k} is outside the runs (steps 0..{last})")
-    return list(steps)
+        return {}
+    final = runs.groupby("scenario")["step"].max().astype(int)
+    notes = {}
+    for s, K in final.items():
+        missing = [k for k in steps if k > K]
+        if missing:
+            notes[s] = (f"step{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} left out: "
+                        f"beyond the scenario's last step ({K})")
+    return notes
+
+
+def choose_steps(runs: pd.DataFrame, steps: list[int] | None, last: bool = False) -> list[int]:
+    """Every step shown of some scenario (``scenario_steps``), in order."""
+    return sorted({k for ks in scenario_steps(runs, steps, last).values() for k in ks})
 
 
 def _check_metric(metric: str) -> None:
@@ -127,8 +150,7 @@ def _check_metric(metric: str) -> None:
 
 
 def table_metrics(results, steps: list[int] | None = None, last: bool = False) -> pd.DataFrame:
-    """The store's metrics at the chosen steps (``choose_steps``; with ``last`` each
-    scenario's own final step), with ``rmse_lo``/``rmse_hi``, ``closest_threat_m`` (the
+    """The store's metrics at each scenario's steps (``scenario_steps``), with ``rmse_lo``/``rmse_hi``, ``closest_threat_m`` (the
     least ``min_threat_distance_m`` over the seeds and steps 0..k), ``fallback_plans``
     (the plans of steps 0..k, over the seeds, whose planner fell back or failed) and
     the plan times (``plan_time_median_s``, ``plan_time_p95_s`` over
@@ -141,8 +163,8 @@ def table_metrics(results, steps: list[int] | None = None, last: bool = False) -
     fallbacks = (by_step["fallback_rate"].fillna(0.0) * by_step["n"]).round()  # plans at each step
     m["fallback_plans"] = fallbacks.groupby([by_step[c] for c in group], dropna=False, sort=False).cumsum()
     runs = results.runs
-    final = runs.groupby("scenario")["step"].max()
-    chosen = m["step"] == m["scenario"].map(final) if last else m["step"].isin(choose_steps(runs, steps))
+    shown = scenario_steps(runs, steps, last)
+    chosen = pd.Series([k in shown.get(s, ()) for s, k in zip(m["scenario"], m["step"])], index=m.index, dtype=bool)
     times = plan_time_summary(runs)[group + ["plan_time_median_s", "plan_time_p95_s"]]
     m = m[chosen].drop(columns=["plan_time_median_s", "plan_time_p95_s"])
     return m.merge(times, on=group, how="left")
@@ -176,10 +198,11 @@ def series_label(planner: str, horizon) -> str:
 
 def build_tables(results, steps: list[int] | None = None, metric: str = "mse", last: bool = False) -> list:
     """A ``Section`` per scenario (per estimator where the suite has several) of the store
-    ``results`` (``reading.Results``) at ``steps`` (``choose_steps``), or with ``last``
-    at each scenario's own final step."""
+    ``results`` (``reading.Results``) at each scenario's steps (``scenario_steps``: by
+    default up to its own final step; the asked steps it does not have are said in a note)."""
     _check_metric(metric)
     m = table_metrics(results, steps, last)
+    left_out = steps_notes(results.runs, steps)
     suite = results.suite
     estimators = [e.label for e in suite.estimators]
     sections = []
@@ -191,6 +214,8 @@ def build_tables(results, steps: list[int] | None = None, metric: str = "mse", l
             heading = entry.label if len(estimators) == 1 else f"{entry.label}, estimator {est}"
             section = _section(suite, heading, ms, metric, bool(entry.scenario.threats))
             section.scenario, section.estimator = entry.label, est
+            if entry.label in left_out and section.grids:
+                section.grids[0].notes.append(left_out[entry.label])
             sections.append(section)
     return sections
 
@@ -282,7 +307,8 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
                 if any(v is not None for v in values):
                     rows.append(([str(k), series_label(planner, h)], [v or NO_RUNS for v in values]))
         title = f"{entry.label}: {label}{f' ({unit})' if unit else ''} by estimator"
-        grid = Grid(title, ["k", "planner"], estimators, rows, len(suite.seeds), kind="estimators")
+        notes = [steps_notes(results.runs, steps)[entry.label]] if entry.label in steps_notes(results.runs, steps) else []
+        grid = Grid(title, ["k", "planner"], estimators, rows, len(suite.seeds), notes, kind="estimators")
         sections.append(Section(entry.label, [grid], entry.label))
     return sections
 

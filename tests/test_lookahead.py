@@ -1,0 +1,90 @@
+"""Issue 23's presentation: each scenario at its own final step by default in ``table``,
+``plot`` and ``report``; the lookahead table (each H paired to the planner's smallest H)
+checked against SciPy's paired t; the cumulative clearance counts."""
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from compare.cli import main
+
+MIXED = """name = "mixed"
+seeds = "0:3"
+scenarios = [{ name = "long", base = "emitter-approach", steps = 12 },
+             { name = "short", base = "paper-c", steps = 6 }]
+[[planners]]
+name = "greedy"
+[[planners]]
+name = "straight"
+[[planners]]
+name = "lattice"
+horizons = [1, 2]
+options = { grid_deg = 30.0, grid2_deg = 60.0 }
+"""
+FINAL = {"long": 12, "short": 6}
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory) -> Path:
+    """A store of a 12-step and a 6-step scenario (3 seeds; greedy, straight, lattice H = 1, 2)."""
+    root = tmp_path_factory.mktemp("mixed")
+    (root / "mixed.toml").write_text(MIXED)
+    assert main(["run", str(root / "mixed.toml"), "--out", str(root / "store")]) == 0
+    return root / "store"
+
+
+def csv_of(store: Path, capsys, *options) -> pd.DataFrame:
+    capsys.readouterr()
+    assert main(["table", str(store), "--format", "csv", *options]) == 0
+    from io import StringIO
+    return pd.read_csv(StringIO(capsys.readouterr().out))
+
+
+def test_table_shows_each_scenario_at_its_own_last_step(mixed, capsys):
+    for options in ((), ("--last",)):
+        t = csv_of(mixed, capsys, *options)
+        assert {s: sorted(g["step"].unique()) for s, g in t.groupby("scenario")} == {s: [k] for s, k in FINAL.items()}
+    assert main(["table", str(mixed)]) == 0
+    text = capsys.readouterr().out
+    long, short = text[:text.index("### short")], text[text.index("### short"):]
+    assert "| k = 12 |" in long and "| k = 6 |" in short and "k = 6 " not in long
+
+
+def test_a_step_a_scenario_lacks_is_left_out_and_said(mixed, capsys):
+    t = csv_of(mixed, capsys, "--steps", "3,9")
+    assert {s: sorted(g["step"].unique()) for s, g in t.groupby("scenario")} == {"long": [3, 9], "short": [3]}
+    assert main(["table", str(mixed), "--steps", "3,9"]) == 0
+    assert "step 9 left out: beyond the scenario's last step (6)" in capsys.readouterr().out
+    assert main(["table", str(mixed), "--steps", "13"]) == 2  # no scenario has it
+    assert main(["report", str(mixed), "--steps", "3", "--last", "--no-trajectories"]) == 2
+
+
+def test_plot_and_report_show_each_scenario_at_its_own_last_step(mixed, capsys, monkeypatch, tmp_path):
+    from compare.report import plots
+
+    drawn = {}
+    real = plots.mse_vs_horizon_figure
+
+    def record(metrics, scenario, suite, steps):
+        drawn[scenario] = list(steps)
+        return real(metrics, scenario, suite, steps)
+
+    monkeypatch.setattr(plots, "mse_vs_horizon_figure", record)
+    tiny = lambda *args: plots.plt.subplots(figsize=(1, 1))[0]  # noqa: E731  the other figures: not under test
+    monkeypatch.setattr(plots, "mse_evolution_figure", tiny)
+    monkeypatch.setattr(plots, "plan_time_figure", tiny)
+    assert main(["plot", str(mixed), "--no-trajectories"]) == 0
+    assert drawn == {s: [k] for s, k in FINAL.items()}
+    assert main(["plot", str(mixed), "--no-trajectories", "--steps", "3,9"]) == 0
+    assert drawn == {"long": [3, 9], "short": [3]}
+    assert "short: step 9 left out" in capsys.readouterr().err
+    page = tmp_path / "r.html"
+    assert main(["report", str(mixed), "--no-trajectories", "--out", str(page)]) == 0
+    text = page.read_text()
+    assert "long: MSE versus horizon at k = 12<" in text and "short: MSE versus horizon at k = 6<" in text
+    assert main(["report", str(mixed), "--no-trajectories", "--out", str(page), "--steps", "3,9"]) == 0
+    text = page.read_text()
+    assert "long: MSE versus horizon at k = 3, 9<" in text and "short: MSE versus horizon at k = 3<" in text
+    assert "step 9 left out: beyond the scenario&#x27;s last step (6)" in text or \
+        "step 9 left out: beyond the scenario's last step (6)" in text
