@@ -88,3 +88,61 @@ def test_plot_and_report_show_each_scenario_at_its_own_last_step(mixed, capsys, 
     assert "long: MSE versus horizon at k = 3, 9<" in text and "short: MSE versus horizon at k = 3<" in text
     assert "step 9 left out: beyond the scenario&#x27;s last step (6)" in text or \
         "step 9 left out: beyond the scenario's last step (6)" in text
+
+
+def test_the_lookahead_intervals_are_scipys_paired_t(mixed, capsys):
+    """Each lookahead row of the tidy CSV (lattice H = 2 against H = 1, every step) equals
+    ``scipy.stats.ttest_rel`` on runs.csv, and the Markdown marks exactly the rows whose
+    interval excludes 0."""
+    from scipy import stats
+
+    steps = list(range(13))
+    t = csv_of(mixed, capsys, "--steps", ",".join(map(str, steps)))
+    la = t.dropna(subset=["lookahead_diff"])
+    runs = pd.read_csv(mixed / "runs.csv")
+    lattice = runs[runs["planner"] == "lattice"]
+    expected = 0
+    for (scenario, step), g in lattice.groupby(["scenario", "step"]):
+        h1 = g[g["horizon"] == 1].set_index("seed")["sq_err"]
+        h2 = g[g["horizon"] == 2].set_index("seed")["sq_err"].reindex(h1.index)
+        row = la[(la["scenario"] == scenario) & (la["step"] == step)]
+        assert len(row) == 1 and row["horizon"].item() == 2 and row["base_horizon"].item() == 1
+        assert row["lookahead_n"].item() == len(h1) == 3
+        assert row["lookahead_diff"].item() == pytest.approx((h2 - h1).mean(), rel=1e-12, abs=1e-9)
+        assert row["lookahead_change"].item() == pytest.approx((h2 - h1).mean() / h1.mean(), rel=1e-12, abs=1e-12)
+        if (h2 - h1).std() > 0:
+            ci = stats.ttest_rel(h2, h1).confidence_interval(0.95)
+            assert (row["lookahead_lo"].item(), row["lookahead_hi"].item()) == pytest.approx(
+                (ci.low, ci.high), rel=1e-9, abs=1e-9)
+        expected += 1
+    assert len(la) == expected == sum(FINAL[s] + 1 for s in FINAL)
+    assert main(["table", str(mixed), "--steps", ",".join(map(str, steps))]) == 0
+    text = capsys.readouterr().out
+    for r in la.itertuples():
+        section = text[text.index(f"### {r.scenario}: lookahead"):]
+        line = next(x for x in section.splitlines() if x.startswith(f"| {r.step} | lattice | 2 | 1 | "))
+        assert line.split(" | ")[4].endswith("*") == (r.lookahead_lo > 0 or r.lookahead_hi < 0)
+
+
+def test_a_clear_gain_is_marked():
+    """A planner whose H = 5 is better than its H = 1 on every seed: the interval (SciPy's
+    paired t) excludes 0 and the rendered cell carries the mark and its note."""
+    import numpy as np
+    from scipy import stats
+
+    from compare.report.metrics import lookahead_difference
+    from compare.report.render import format_markdown
+    from compare.report.tables import SIGNIFICANT_NOTE, Cell, Grid, Section
+
+    rng = np.random.default_rng(1)
+    h1 = 100 + rng.random(6) * 10
+    h5 = h1 - 20 - rng.random(6)
+    runs = pd.DataFrame({"scenario": "s", "planner": "p", "estimator": "ekf", "step": 4,
+                         "seed": list(range(6)) * 2, "horizon": [1.0] * 6 + [5.0] * 6, "sq_err": [*h1, *h5]})
+    r = lookahead_difference(runs).iloc[0]
+    ci = stats.ttest_rel(h5, h1).confidence_interval(0.95)
+    assert (r["lookahead_lo"], r["lookahead_hi"]) == pytest.approx((ci.low, ci.high), rel=1e-9)
+    assert r["horizon"] == 5 and r["base_horizon"] == 1 and r["lookahead_n"] == 6 and r["lookahead_hi"] < 0
+    cell = Cell(r["lookahead_diff"], r["lookahead_lo"], r["lookahead_hi"], 6, excludes_zero=True)
+    text = format_markdown([Section("s", [Grid("t", ["k"], ["d"], [(["4"], [cell])], 6, kind="lookahead")])])
+    assert "]* |" in text and f"* {SIGNIFICANT_NOTE}" in text

@@ -172,7 +172,7 @@ def test_table_latex_is_booktabs_and_the_baseline_differs_from_itself_by_zero(ti
     tex = capsys.readouterr().out
     for word in (r"\toprule", r"\midrule", r"\bottomrule", r"\caption{paper-a: MSE - baseline"):
         assert word in tex
-    assert tex.count(r"\begin{tabular}") == 6  # horizon, reference and details tables of two scenarios
+    assert tex.count(r"\begin{tabular}") == 8  # horizon, lookahead, reference and details tables of two scenarios
     assert "greedy & 0 [0, 0]" in tex
 
 

@@ -150,13 +150,52 @@ def paired_difference(runs: pd.DataFrame, baseline: str, base_runs: pd.DataFrame
     on = ["scenario", "estimator", "seed", "step"] + (["horizon"] if by_horizon else [])
     base = base.drop(columns=[] if by_horizon else ["horizon"]).rename(columns={"sq_err": "_base"})
     paired = runs[CELL + ["seed", "sq_err"]].merge(base, on=on, how="inner")
-    paired["_d"] = paired["sq_err"] - paired["_base"]
-    out = _groupby(paired, CELL).agg(_n=("_d", "size"), diff=("_d", "mean"), _sd=("_d", "std")).reset_index()
+    out = _paired_mean(paired, CELL)
+    return out.rename(columns={"_n": "diff_n"})[CELL + ["diff", "diff_lo", "diff_hi", "diff_n"]]
+
+
+def _paired_mean(paired: pd.DataFrame, keys: list) -> pd.DataFrame:
+    """Per ``keys`` of ``paired`` (rows of one seed each, ``sq_err`` beside ``_base``): the
+    mean of ``sq_err - _base`` (``diff``), its 95% paired t interval (``diff_lo``,
+    ``diff_hi``), the pairs ``_n`` and the mean of ``_base`` (``_base_mse``)."""
+    paired = paired.assign(_d=paired["sq_err"] - paired["_base"])
+    out = _groupby(paired, keys).agg(_n=("_d", "size"), diff=("_d", "mean"), _sd=("_d", "std"),
+                                     _base_mse=("_base", "mean")).reset_index()
     half = t_half_width(out["_sd"], out["_n"])
     # identical runs (the baseline itself, or a planner that flies the same path) differ by exactly 0
     half = np.where(out["_sd"] == 0, 0.0, half)
     out["diff_lo"], out["diff_hi"] = out["diff"] - half, out["diff"] + half
-    return out.rename(columns={"_n": "diff_n"})[CELL + ["diff", "diff_lo", "diff_hi", "diff_n"]]
+    return out
+
+
+LOOKAHEAD_COLUMNS = CELL + ["base_horizon", "lookahead_diff", "lookahead_lo", "lookahead_hi", "lookahead_n",
+                            "lookahead_change"]
+
+
+def lookahead_difference(runs: pd.DataFrame) -> pd.DataFrame:
+    """Does looking ahead help: per cell of a planner run at several horizons, and each
+    horizon H above its smallest (``base_horizon``, H = 1 where it runs), the mean over
+    seeds of ``sq_err(H) - sq_err(base_horizon)`` of the same planner, scenario,
+    estimator, step and seed (``lookahead_diff``), its 95% paired t interval
+    (``lookahead_lo``, ``lookahead_hi``), the pairs ``lookahead_n`` and the relative
+    change ``lookahead_diff / MSE(base_horizon)`` over those pairs (``lookahead_change``)."""
+    r = runs.dropna(subset=["horizon"])
+    keys = ["scenario", "planner", "estimator"]
+    if r.empty:
+        return pd.DataFrame(columns=LOOKAHEAD_COLUMNS)
+    smallest = _groupby(r, keys)["horizon"].min().rename("base_horizon").reset_index()
+    r = r.merge(smallest, on=keys)
+    base = r.loc[r["horizon"] == r["base_horizon"], keys + ["seed", "step", "sq_err"]].rename(
+        columns={"sq_err": "_base"})
+    paired = r.loc[r["horizon"] > r["base_horizon"], CELL + ["base_horizon", "seed", "sq_err"]].merge(
+        base, on=keys + ["seed", "step"], how="inner")
+    if paired.empty:
+        return pd.DataFrame(columns=LOOKAHEAD_COLUMNS)
+    out = _paired_mean(paired, CELL + ["base_horizon"])
+    out["lookahead_change"] = out["diff"] / out["_base_mse"]
+    out = out.rename(columns={"diff": "lookahead_diff", "diff_lo": "lookahead_lo", "diff_hi": "lookahead_hi",
+                              "_n": "lookahead_n"})
+    return out[LOOKAHEAD_COLUMNS]
 
 
 def plan_time_summary(runs: pd.DataFrame) -> pd.DataFrame:

@@ -6,8 +6,8 @@ other file.  At the top it says what produced it (suite.json: the suite, its
 seeds, steps, baseline, estimators and the package versions; the resolved suite
 itself in a ``<details>`` block), when, and how many of the suite's runs are
 finished.  Then, per scenario (and estimator): the tables of ``compare.report.tables``
-(the MSE by horizon and of the planners without one, the details: bound ratio,
-divergence, clearance, fallbacks, threat exposure, plan times), the paired
+(the MSE by horizon, the lookahead differences, the MSE of the planners without a
+horizon, the details: bound ratio, divergence, clearance, fallbacks, threat exposure, plan times), the paired
 differences to the baseline, and the figures of ``compare.report.plots``; per family its
 planners ranked over the geometries; the failed runs.
 
@@ -184,7 +184,7 @@ def _scenario_sections(results, steps: list | None, last: bool, trajectories: bo
         else:
             body += [format_html([m], headings=False), NOTE,
                      f"<h3>Paired difference to the baseline ({_e(suite.baseline)})</h3>",
-                     format_html([d.without("details")], headings=False)]
+                     format_html([d.without("details", "lookahead")], headings=False)]
             if m.estimator == suite.estimators[0].label and not first.runs.empty:
                 body += ["<h3>Figures</h3>", '<div class="figures">',
                          *_scenario_figures(first, entry, shown.get(m.scenario, []), trajectories), "</div>"]

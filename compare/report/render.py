@@ -8,7 +8,7 @@ from __future__ import annotations
 import html
 import math
 
-from .tables import EXPOSED_MARK, EXPOSED_NOTE, NOT_RUN, Cell, Grid
+from .tables import EXPOSED_MARK, EXPOSED_NOTE, NOT_RUN, SIGNIFICANT_MARK, SIGNIFICANT_NOTE, Cell, Grid
 
 # ---------------------------------------------------------------- numbers as text
 
@@ -45,14 +45,15 @@ def value_text(v, seeds: int, latex: bool = False, mark: str = EXPOSED_MARK) -> 
         text += f" [{number_text(v.lo, latex, CELL_DIGITS)}, {number_text(v.hi, latex, CELL_DIGITS)}]"
     if v.n < seeds:
         text += f" (n={v.n})"
-    return text + (mark if v.exposed else "")
+    return text + (SIGNIFICANT_MARK if v.excludes_zero else "") + (mark if v.exposed else "")
 
 
 def _notes(g: Grid) -> list:
     """The notes under a table: what its mark means (where a cell is marked), then its own."""
     where = {"horizon": " (see the details table)", "reference": " (see the details table)",
              "family": " on some geometry"}.get(g.kind, "")
-    return ([f"{EXPOSED_MARK} {EXPOSED_NOTE}{where}"] if g.marked else []) + list(g.notes)
+    return ([f"{EXPOSED_MARK} {EXPOSED_NOTE}{where}"] if g.marked else []) + (
+        [f"{SIGNIFICANT_MARK} {SIGNIFICANT_NOTE}"] if g.significant else []) + list(g.notes)
 
 
 # ---------------------------------------------------------------- formats
@@ -109,7 +110,8 @@ def format_latex(sections: list, metric: str = "mse") -> str:
                     out.append(r"\midrule")
                 shown = [("" if labels[0] == previous and g.keys[0] == "k" else labels[0])] + labels[1:]
                 previous = labels[0]
-                texts = [value_text(v, g.seeds, latex=True, mark=r"$^\dagger$") for v in values]
+                texts = [_tex(v) if isinstance(v, str) else value_text(v, g.seeds, latex=True, mark=r"$^\dagger$")
+                         for v in values]
                 out.append(" & ".join([_tex(t) for t in shown] + texts) + r" \\")
             out += [r"\bottomrule", r"\end{tabular}"]
             out += [rf"\par\smallskip{{\footnotesize {_tex(note)}}}" for note in _notes(g)]

@@ -1,11 +1,14 @@
 """Tables of a store: Markdown, LaTeX (booktabs), HTML, or one tidy CSV.
 
-Per scenario (and per estimator where a suite has several) a section of up to three
+Per scenario (and per estimator where a suite has several) a section of up to four
 tables at the scenario's steps k (``scenario_steps``: by default up to its own final step):
 
 - the **horizon table**: a row per (k, horizon H), a column per planner that takes a
   horizon, each cell the metric with its 95% interval (``·`` where the suite does not
   run that planner at that horizon, "no runs" where none of its runs finished);
+- the **lookahead table** (``_lookahead``): per step, planner and horizon above that
+  planner's smallest, the paired difference of the MSE to the smallest horizon, its
+  95% interval (marked * where it excludes 0), the pairs and the relative change;
 - the **reference table**: a row per planner without a horizon (greedy first), a
   column per step;
 - the **details table**: a row per planner (and horizon) and step: the ratio of the
@@ -33,7 +36,7 @@ import pandas as pd
 
 from models import InputError
 
-from .metrics import plan_time_summary
+from .metrics import lookahead_difference, plan_time_summary
 
 DEFAULT_STEPS = (50, 100, 200)
 # metric -> (value column, interval columns or None, label, unit); the seeds behind a value are
@@ -49,6 +52,8 @@ METRICS = {
 }
 EXPOSED_MARK = "\u2020"  # dagger
 EXPOSED_NOTE = "flew inside a threat's keep-out radius sqrt(kappa) in at least one run by step k"
+SIGNIFICANT_MARK = "*"
+SIGNIFICANT_NOTE = "the 95% paired interval excludes 0"
 NOT_RUN = "\u00b7"  # the suite does not run this planner at this horizon
 NO_RUNS = "no runs"  # the suite runs it, but none of its runs finished
 
@@ -63,6 +68,7 @@ class Cell:
     hi: float = math.nan
     n: int = 0
     exposed: bool = False
+    excludes_zero: bool = False  # a difference whose interval excludes 0 (marked ``SIGNIFICANT_MARK``)
 
 
 @dataclass
@@ -90,6 +96,10 @@ class Grid:
     def marked(self) -> bool:
         return any(isinstance(v, Cell) and v.exposed for _, values in self.rows for v in values)
 
+    @property
+    def significant(self) -> bool:
+        return any(isinstance(v, Cell) and v.excludes_zero for _, values in self.rows for v in values)
+
 
 @dataclass
 class Section:
@@ -100,9 +110,9 @@ class Section:
     scenario: str = ""
     estimator: str | None = None
 
-    def without(self, kind: str) -> "Section":
-        """The same section without its tables of ``kind``."""
-        return Section(self.heading, [g for g in self.grids if g.kind != kind], self.scenario, self.estimator)
+    def without(self, *kinds: str) -> "Section":
+        """The same section without its tables of ``kinds``."""
+        return Section(self.heading, [g for g in self.grids if g.kind not in kinds], self.scenario, self.estimator)
 
 
 # ---------------------------------------------------------------- the numbers
@@ -171,6 +181,15 @@ def table_metrics(results, steps: list[int] | None = None, last: bool = False) -
 
 
 
+def lookahead_metrics(results, steps: list[int] | None = None, last: bool = False) -> pd.DataFrame:
+    """``metrics.lookahead_difference`` of the store's runs at each scenario's steps
+    (``scenario_steps``)."""
+    runs = results.runs
+    shown = scenario_steps(runs, steps, last)
+    chosen = [k in shown.get(s, ()) for s, k in zip(runs["scenario"], runs["step"])]
+    return lookahead_difference(runs[pd.Series(chosen, index=runs.index, dtype=bool)])
+
+
 def _select(m: pd.DataFrame, planner: str, horizon, step: int):
     """The one metrics row of (planner, horizon, step) in ``m``, or None."""
     s = m[(m["planner"] == planner) & (m["step"] == step)
@@ -202,6 +221,7 @@ def build_tables(results, steps: list[int] | None = None, metric: str = "mse", l
     default up to its own final step; the asked steps it does not have are said in a note)."""
     _check_metric(metric)
     m = table_metrics(results, steps, last)
+    la = lookahead_metrics(results, steps, last)
     left_out = steps_notes(results.runs, steps)
     suite = results.suite
     estimators = [e.label for e in suite.estimators]
@@ -213,6 +233,9 @@ def build_tables(results, steps: list[int] | None = None, metric: str = "mse", l
             ms = m[(m["scenario"] == entry.label) & (m["estimator"] == est)]
             heading = entry.label if len(estimators) == 1 else f"{entry.label}, estimator {est}"
             section = _section(suite, heading, ms, metric, bool(entry.scenario.threats))
+            lookahead = _lookahead(suite, heading, ms, la[(la["scenario"] == entry.label) & (la["estimator"] == est)])
+            if lookahead is not None:  # after the horizon table
+                section.grids.insert(1, lookahead)
             section.scenario, section.estimator = entry.label, est
             if entry.label in left_out and section.grids:
                 section.grids[0].notes.append(left_out[entry.label])
@@ -241,6 +264,34 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
                           [f"k = {k}" for k in steps], rows, seeds, kind="reference"))
     grids.append(_details(suite, heading, ms, steps, threats))
     return Section(heading, grids)
+
+
+LOOKAHEAD_KEYS = ["k", "planner", "H"]
+LOOKAHEAD_COLUMNS = ["against H", "MSE(H) - MSE(against H) [95% paired CI] (m^2)", "pairs", "change"]
+
+
+def _lookahead(suite, heading: str, ms: pd.DataFrame, la: pd.DataFrame) -> Grid | None:
+    """Does looking ahead help: per step, horizon planner and horizon above its smallest,
+    the paired difference to that smallest horizon (``metrics.lookahead_difference``),
+    marked where its interval excludes 0, with the pairs and the relative change.
+    None where no planner runs at two horizons."""
+    if la.empty:
+        return None
+    rows = []
+    for k in sorted(int(k) for k in la["step"].unique()):
+        for p in suite.horizon_planners:
+            for r in la[(la["step"] == k) & (la["planner"] == p.label)].sort_values("horizon").itertuples():
+                row = _select(ms, p.label, r.horizon, k)
+                exposed = row is not None and bool(row["exposed_steps"] > 0)
+                cell = Cell(float(r.lookahead_diff), float(r.lookahead_lo), float(r.lookahead_hi),
+                            int(r.lookahead_n), exposed, bool(r.lookahead_lo > 0 or r.lookahead_hi < 0))
+                rows.append(([str(k), p.label, str(int(r.horizon))],
+                             [str(int(r.base_horizon)), cell, str(int(r.lookahead_n)),
+                              f"{100 * r.lookahead_change:+.3g}%"]))
+    notes = ["each horizon against the same planner's smallest, seed by seed; change: the difference over "
+             "the smallest horizon's MSE"]
+    return Grid(f"{heading}: lookahead, MSE against the planner's smallest horizon", LOOKAHEAD_KEYS,
+                LOOKAHEAD_COLUMNS, rows, len(suite.seeds), notes, kind="lookahead")
 
 
 DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "fallbacks", "plan ms", "p95 ms"]
@@ -321,15 +372,18 @@ CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_ra
 
 def csv_table(results, steps: list[int] | None = None, metric: str = "mse", last: bool = False) -> str:
     """One tidy CSV of every scenario (a family's geometries included), estimator, step,
-    planner and horizon at the chosen steps: the metric with its interval and
-    ``CSV_COLUMNS``, numbers in full precision."""
+    planner and horizon at the chosen steps: the metric with its interval,
+    ``CSV_COLUMNS`` and the lookahead difference (``metrics.LOOKAHEAD_COLUMNS``, empty but
+    for a horizon above the planner's smallest), numbers in full precision."""
     _check_metric(metric)
     value, interval, _, _ = METRICS[metric]
     m = table_metrics(results, steps, last)
     keys = ["scenario", "estimator", "step", "planner", "horizon"]
     columns = keys + [value] + (list(interval) if interval else []) + [c for c in CSV_COLUMNS if c != value]
-    m = m[columns].copy()
-    m["horizon"] = m["horizon"].astype("Int64")
+    la = lookahead_metrics(results, steps, last)
+    m = m[columns].merge(la, on=keys, how="left")  # the lookahead columns: NaN but above a smallest horizon
+    for column in ("horizon", "base_horizon", "lookahead_n"):
+        m[column] = m[column].astype("Int64")
     buf = io.StringIO()
     m.to_csv(buf, index=False, lineterminator="\n", float_format=lambda v: repr(float(v)))
     return buf.getvalue()
