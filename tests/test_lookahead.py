@@ -2,6 +2,7 @@
 ``plot`` and ``report``; the lookahead table (each H paired to the planner's smallest H)
 checked against SciPy's paired t; the cumulative clearance counts."""
 
+import io
 from pathlib import Path
 
 import pandas as pd
@@ -37,8 +38,7 @@ def mixed(tmp_path_factory) -> Path:
 def csv_of(store: Path, capsys, *options) -> pd.DataFrame:
     capsys.readouterr()
     assert main(["table", str(store), "--format", "csv", *options]) == 0
-    from io import StringIO
-    return pd.read_csv(StringIO(capsys.readouterr().out))
+    return pd.read_csv(io.StringIO(capsys.readouterr().out))
 
 
 def test_table_shows_each_scenario_at_its_own_last_step(mixed, capsys):
@@ -146,3 +146,40 @@ def test_a_clear_gain_is_marked():
     cell = Cell(r["lookahead_diff"], r["lookahead_lo"], r["lookahead_hi"], 6, excludes_zero=True)
     text = format_markdown([Section("s", [Grid("t", ["k"], ["d"], [(["4"], [cell])], 6, kind="lookahead")])])
     assert "]* |" in text and f"* {SIGNIFICANT_NOTE}" in text
+
+
+def test_inside_d_min_counts_a_breach_at_any_step_up_to_k(mixed, capsys):
+    """Runs breaching d_min at one step and then leaving (made so in runs.csv's rows): the
+    details count them at every later step, with the steps inside and the closest
+    approach to the true target, as computed directly from the rows."""
+    from compare.report.reading import read_results
+    from compare.report.render import format_markdown
+    from compare.report.tables import build_tables, csv_table
+
+    results = read_results(mixed)
+    runs = results.runs.copy()
+    d_min = {e.label: e.scenario.d_min_m for e in results.suite.scenarios}
+    greedy = (runs["planner"] == "greedy") & (runs["scenario"] == "long")
+    # seed 0 inside at step 3 (half of d_min), seed 2 at steps 3 and 5 (1 m), each out again after
+    runs.loc[greedy & (runs["seed"] == 0) & (runs["step"] == 3), "min_clearance_m"] = 0.5 * d_min["long"]
+    runs.loc[greedy & (runs["seed"] == 2) & runs["step"].isin([3, 5]), "min_clearance_m"] = 1.0
+    results.runs = runs
+    steps = [2, 3, 4, 5, 12]
+    t = pd.read_csv(io.StringIO(csv_table(results, steps)))
+    for (scenario, planner, horizon), g in runs.groupby(["scenario", "planner", "horizon"], dropna=False):
+        for k in steps:
+            if k > FINAL[scenario]:
+                continue
+            upto = g[g["step"] <= k]
+            inside = (upto["min_clearance_m"] < d_min[scenario]).groupby(upto["seed"]).sum()
+            row = t[(t["scenario"] == scenario) & (t["planner"] == planner) & (t["step"] == k)
+                    & (t["horizon"].isna() if pd.isna(horizon) else t["horizon"] == horizon)]
+            assert len(row) == 1
+            assert row["breach_rate_true"].item() == pytest.approx((inside > 0).mean())
+            assert row["breach_steps"].item() == pytest.approx(inside.mean())
+            assert row["closest_target_m"].item() == upto["min_clearance_m"].min()
+    greedy = t[(t["scenario"] == "long") & (t["planner"] == "greedy")].set_index("step")
+    assert greedy.loc[2, "breach_rate_true"] == 0 and greedy.loc[12, "breach_rate_true"] == pytest.approx(2 / 3)
+    assert greedy.loc[12, "violation_rate_true"] == 0 and greedy.loc[5, "breach_steps"] == pytest.approx(1.0)
+    text = format_markdown(build_tables(results, [12]))
+    assert any(line.startswith("| 12 | greedy |") and "| 2/3 | 1 | 1 |" in line for line in text.splitlines())

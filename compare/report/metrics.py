@@ -27,7 +27,7 @@ METRIC_COLUMNS = [  # of step_metrics, hence of metrics.csv
     "scenario", "planner", "horizon", "estimator", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
     "diff", "diff_lo", "diff_hi", "diff_n", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
     "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
-    "violation_rate_est", "violated", "intervened", "fallback_rate",
+    "breach_rate_true", "breach_steps", "min_clearance_true_m", "violation_rate_est", "violated", "intervened", "fallback_rate",
     "plan_time_median_s", "plan_time_p95_s", "plan_time_max_s",
     "threats_inside", "exposed_steps", "exposure_rate", "min_threat_distance_m", "threat_penalty"]
 
@@ -69,7 +69,10 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     ``bound``, ``mse_over_crlb``, ``mse_over_bound``, ``divergence_rate`` (share of seeds
     with a position error above ``divergence_m``), ``violation_rate_true`` and
     ``violation_rate_est`` (share of seeds with a platform inside d_min of the true
-    target / of ``x_{k|k-1}``), ``violated`` and ``intervened`` (platforms per run),
+    target / of ``x_{k|k-1}``) at step k, ``breach_rate_true`` (share of seeds with a platform
+    inside d_min of the true target at some step 0..k), ``breach_steps`` (mean over seeds
+    of the steps 0..k at which a platform was inside it), ``min_clearance_true_m`` (least
+    over seeds of the least platform-target distance at k), ``violated`` and ``intervened`` (platforms per run),
     ``fallback_rate`` (share of plans with status fallback or failed), and the plan
     time ``plan_time_median_s``, ``plan_time_p95_s``, ``plan_time_max_s``.
 
@@ -90,7 +93,8 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
         n=("sq_err", "size"), mse=("sq_err", "mean"), _sd=("sq_err", "std"), median=("sq_err", "median"),
         mse_filter=("mse_filter", "mean"), nees=("nees", "mean"), crlb=("crlb", "mean"),
         bound=("bound", "mean"), divergence_rate=("_div", "mean"), violation_rate_true=("_vt", "mean"),
-        violation_rate_est=("_ve", "mean"), violated=("_vio", "mean"), intervened=("_int", "mean"),
+        breach_rate_true=("_vt_ever", "mean"), breach_steps=("_vt_steps", "mean"),
+        min_clearance_true_m=("min_clearance_m", "min"), violation_rate_est=("_ve", "mean"), violated=("_vio", "mean"), intervened=("_int", "mean"),
         fallback_rate=("_fb", "mean"), plan_time_median_s=("plan_time_s", "median"),
         plan_time_max_s=("plan_time_s", "max"), threats_inside=("_in", "mean"), exposed_steps=("_exposed", "mean"),
         exposure_rate=("_ever", "mean"), min_threat_distance_m=("min_threat_distance_m", "min"),
@@ -112,12 +116,15 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
 
 def _with_run_flags(runs: pd.DataFrame, d_min_m: dict, divergence_m: float) -> pd.DataFrame:
     """A copy of ``runs`` with a unique index (the cumulative sums align on it) and, per
-    row, the flags ``step_metrics`` averages: diverged, inside d_min (true, estimated),
+    row, the flags ``step_metrics`` averages: diverged, inside d_min (true, estimated; the
+    true one also as the steps so far with a breach),
     a bad plan, interventions, breaches and the threat exposure so far."""
     df = runs.reset_index(drop=True)
     d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
     df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
     df["_vt"] = (df["min_clearance_m"] < d_min).astype(float)
+    df["_vt_steps"] = _cumulative_over_steps(df, "_vt")
+    df["_vt_ever"] = (df["_vt_steps"] > 0).astype(float)
     df["_ve"] = (df["min_clearance_est_m"] < d_min).astype(float)
     planned = df["status"].notna()
     df["_fb"] = df["status"].isin(BAD_STATUSES).astype(float).where(planned)

@@ -163,7 +163,9 @@ def _scenario_figures(results, entry, steps: list, trajectories: bool) -> list:
 
 
 NOTE = ("<p class=\"note\">Diverged: runs whose position error is above the divergence threshold at step k; "
-        "inside d_min: runs with a platform closer than d_min to the true target at step k; fallbacks: plans "
+        "inside d_min: runs with a platform closer than d_min to the true target at some step up to k (steps "
+        "inside d_min: the mean over runs of those steps; closest to target: the least platform-target distance "
+        "over the runs and steps up to k); fallbacks: plans "
         "of steps 0..k, over every run, whose planner fell back or failed; exposed runs: runs with a platform "
         f"inside a threat's keep-out radius \u221a\u03ba at some step up to k ({EXPOSED_MARK} on a cell).</p>")
 

@@ -12,8 +12,9 @@ tables at the scenario's steps k (``scenario_steps``: by default up to its own f
 - the **reference table**: a row per planner without a horizon (greedy first), a
   column per step;
 - the **details table**: a row per planner (and horizon) and step: the ratio of the
-  MSE to the geometry bound, the runs that diverged and that were inside d_min of
-  the target at k, the plans up to k whose planner fell back or failed, the threat
+  MSE to the geometry bound, the runs that diverged at k, the runs with a platform
+  inside d_min of the true target at some step 0..k, the mean steps 0..k with one
+  inside, the closest approach to the true target up to k, the plans up to k whose planner fell back or failed, the threat
   exposure (runs with a platform inside a threat's keep-out radius sqrt(kappa) at
   some step up to k, the mean platform-steps inside, the closest approach to a
   threat), and the median and p95 plan time over every step and seed.
@@ -170,6 +171,7 @@ def table_metrics(results, steps: list[int] | None = None, last: bool = False) -
     group = ["scenario", "planner", "horizon", "estimator"]
     by_step = m.sort_values("step", kind="stable")
     m["closest_threat_m"] = by_step.groupby(group, dropna=False, sort=False)["min_threat_distance_m"].cummin()
+    m["closest_target_m"] = by_step.groupby(group, dropna=False, sort=False)["min_clearance_true_m"].cummin()
     fallbacks = (by_step["fallback_rate"].fillna(0.0) * by_step["n"]).round()  # plans at each step
     m["fallback_plans"] = fallbacks.groupby([by_step[c] for c in group], dropna=False, sort=False).cumsum()
     runs = results.runs
@@ -294,13 +296,14 @@ def _lookahead(suite, heading: str, ms: pd.DataFrame, la: pd.DataFrame) -> Grid 
                 LOOKAHEAD_COLUMNS, rows, len(suite.seeds), notes, kind="lookahead")
 
 
-DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "fallbacks", "plan ms", "p95 ms"]
+DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "steps inside d_min", "closest to target (m)",
+                  "fallbacks", "plan ms", "p95 ms"]
 EXPOSURE_DETAIL_COLUMNS = ["exposed runs", "steps inside", "closest threat (m)"]
 
 
 def _details(suite, heading: str, ms: pd.DataFrame, steps: list, threats: bool) -> Grid:
     """Per planner (and horizon) and step: the ratio to the geometry bound, runs diverged
-    and inside d_min at k, exposure up to k (with threats), and the plan times."""
+    at k, clearance to the true target up to k (runs inside d_min, steps, closest), exposure up to k (with threats), and the plan times."""
     rows = []
     series = _series(suite)
     for k in steps:
@@ -308,7 +311,7 @@ def _details(suite, heading: str, ms: pd.DataFrame, steps: list, threats: bool) 
             row = _select(ms, planner, h, k)
             if row is not None:
                 rows.append(([str(k), series_label(planner, h)], _detail_values(row, threats)))
-    columns = DETAIL_COLUMNS[:4] + (EXPOSURE_DETAIL_COLUMNS if threats else []) + DETAIL_COLUMNS[4:]
+    columns = DETAIL_COLUMNS[:6] + (EXPOSURE_DETAIL_COLUMNS if threats else []) + DETAIL_COLUMNS[6:]
     notes = [] if threats else ["the scenario has no threats: no exposure to report"]
     if threats and ms["exposed_steps"].isna().all():
         notes.append("exposure -: the store was written before exposure was recorded (run the suite "
@@ -330,8 +333,8 @@ def _count(rate: float, n: int) -> str:
 
 def _detail_values(row, threats: bool) -> list:
     n = int(row["n"])
-    values = [float(row["mse_over_bound"]), _count(row["divergence_rate"], n), _count(row["violation_rate_true"], n),
-              str(int(row["fallback_plans"]))]
+    values = [float(row["mse_over_bound"]), _count(row["divergence_rate"], n), _count(row["breach_rate_true"], n),
+              float(row["breach_steps"]), float(row["closest_target_m"]), str(int(row["fallback_plans"]))]
     if threats:
         values += [_count(row["exposure_rate"], n), float(row["exposed_steps"]), float(row["closest_threat_m"])]
     return values + [float(row["plan_time_median_s"]) * 1e3, float(row["plan_time_p95_s"]) * 1e3]
@@ -365,7 +368,8 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
 
 
 # the columns of the CSV format: the key, the metric's value and interval, then these
-CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_rate_true", "fallback_plans",
+CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_rate_true", "breach_rate_true",
+               "breach_steps", "closest_target_m", "fallback_plans",
                "exposed_steps", "exposure_rate", "closest_threat_m", "threat_penalty", "plan_time_median_s",
                "plan_time_p95_s"]
 
