@@ -183,3 +183,18 @@ def test_inside_d_min_counts_a_breach_at_any_step_up_to_k(mixed, capsys):
     assert greedy.loc[12, "violation_rate_true"] == 0 and greedy.loc[5, "breach_steps"] == pytest.approx(1.0)
     text = format_markdown(build_tables(results, [12]))
     assert any(line.startswith("| 12 | greedy |") and "| 2/3 | 1 | 1 |" in line for line in text.splitlines())
+
+
+def test_the_plan_time_is_beside_each_mse(mixed):
+    """The horizon table's plan ms is the median of runs.csv's plan times of that planner
+    and horizon over every step and seed."""
+    runs = pd.read_csv(mixed / "runs.csv")
+    from compare.report.reading import read_results
+    from compare.report.tables import build_tables
+
+    horizon = build_tables(read_results(mixed))[0].grids[0]
+    assert horizon.kind == "horizon" and horizon.columns == ["lattice", "lattice plan ms"]
+    for labels, (cell, ms) in horizon.rows:
+        times = runs[(runs["scenario"] == "long") & (runs["planner"] == "lattice")
+                     & (runs["horizon"] == int(labels[1]))]["plan_time_s"].dropna()
+        assert ms == pytest.approx(times.median() * 1e3, rel=1e-12)

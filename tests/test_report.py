@@ -133,8 +133,7 @@ def test_figures_without_trajectories(report_store, finished, tmp_path, capsys):
     with_trajectories = len(Page(finished[1]).attrs("img"))
     without = len(Page(report_of(store, capsys, "--no-trajectories")).attrs("img"))
     assert with_trajectories - without == len(planners)  # one trajectory a planner, at its largest horizon
-    assert without == 3  # MSE over k and MSE versus horizon of the one scenario, the suite's plan time
-
+    assert without == 4  # MSE over k, MSE versus horizon, accuracy against compute of the one scenario; plan time
 
 def test_the_report_reads_the_run_files_as_runs_csv_holds_them(report_store):
     _, out = report_store
@@ -157,7 +156,7 @@ def test_an_unfinished_store_says_so(report_store, tmp_path, capsys):
     assert f"Incomplete: {finished} of {len(specs)} runs finished" in text
     assert shown(metric_of(out, "nlp", "1", 4, "mse")) in text
     assert f'data-sort="{metric_of(out, "nlp", "2", 4, "mse")!r}"' not in text
-    assert '<tr><th scope="row">4</th><th scope="row">2</th><td class="num">no runs</td></tr>' in text
+    assert '<tr><th scope="row">4</th><th scope="row">2</th><td class="num">no runs</td><td class="num">-</td></tr>' in text
 
 
 def test_a_failed_run_is_listed(report_store, tmp_path, capsys):

@@ -128,7 +128,7 @@ def test_table_markdown_has_a_row_per_horizon_and_no_empty_cell(tiny, capsys):
     assert main(["table", str(out)]) == 0  # default steps: those of 50, 100, 200 that exist, else the last
     tables = md_tables(capsys.readouterr().out)
     horizon = tables["paper-a: MSE [95% CI] (m²) by horizon"]
-    assert horizon[0] == ["k", "H", "lookahead-toy"]
+    assert horizon[0] == ["k", "H", "lookahead-toy", "lookahead-toy plan ms"]
     assert [row[:2] for row in horizon[1:]] == [["12", "1"], ["12", "3"]]
     m = pd.read_csv(out / "metrics.csv")
     greedy = m[(m["scenario"] == "paper-a") & (m["planner"] == "greedy") & (m["step"] == 12)].iloc[0]
@@ -158,12 +158,12 @@ def test_a_paired_difference_counts_the_seeds_paired(tiny):
     assert set(part.metrics.loc[part.metrics["planner"] == "lookahead-toy", "diff_n"]) == {2}
     assert set(whole.metrics["diff_n"]) == {3}
     diff = build_tables(part, [12], "diff")[0].grids[0]  # paper-a by horizon
-    assert [(cell.n, cell.value) for _, cells in diff.rows for cell in cells] == [
+    assert [(cell.n, cell.value) for _, cells in diff.rows for cell in cells[::2]] == [  # a cell, its plan ms
         (2, pytest.approx(float(part.metrics.query(f"scenario == 'paper-a' and horizon == {h} and step == 12 "
                                                     "and planner == 'lookahead-toy'")["diff"].iloc[0])))
         for h in (1, 3)]
     mse = build_tables(part, [12], "mse")[0].grids[0]
-    assert {cell.n for _, cells in mse.rows for cell in cells} == {3}
+    assert {cell.n for _, cells in mse.rows for cell in cells[::2]} == {3}
 
 
 def test_table_latex_is_booktabs_and_the_baseline_differs_from_itself_by_zero(tiny, capsys):

@@ -8,7 +8,8 @@ itself in a ``<details>`` block), when, and how many of the suite's runs are
 finished.  Then, per scenario (and estimator): the tables of ``compare.report.tables``
 (the MSE by horizon, the lookahead differences, the MSE of the planners without a
 horizon, the details: bound ratio, divergence, clearance, fallbacks, threat exposure, plan times), the paired
-differences to the baseline, and the figures of ``compare.report.plots``; per family its
+differences to the baseline, and the figures of ``compare.report.plots`` (with the accuracy
+against compute of each scenario); per family its
 planners ranked over the geometries; the failed runs.
 
 The runs are read from the run files (``reading.read_results(live=True)``), each
@@ -153,6 +154,8 @@ def _scenario_figures(results, entry, steps: list, trajectories: bool) -> list:
     if suite.horizon_planners:
         out.append(_figure_html(plots.mse_vs_horizon_figure(metrics, scen, suite, steps),
                                 f"{scen}: MSE versus horizon at k = {', '.join(map(str, steps))}"))
+    out.append(_figure_html(plots.accuracy_compute_figure(metrics, plan_time_summary(results.runs), scen, suite),
+                            f"{scen}: MSE at the final step against median plan time"))
     if trajectories:
         for label, h, fig, reproduced in plots.first_seed_trajectories(results, entry, _warn):
             caption = f"{scen}: trajectory of {series_label(label, h)}, seed {suite.seeds[0]}"

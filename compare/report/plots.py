@@ -289,6 +289,42 @@ def mse_vs_horizon_figure(metrics, scenario: str, suite, steps: list):
     return fig
 
 
+def accuracy_compute_figure(metrics, times, scenario: str, suite):
+    """Accuracy against compute on one scenario: the MSE at its final step (95% interval)
+    against the median plan time per step over every step and seed (``times``:
+    ``metrics.plan_time_summary``), log-log, a marker per planner and horizon (a
+    colour per planner, its horizon written beside it); hollow where the planner flew
+    inside a threat radius."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    m = metrics[metrics["scenario"] == scenario]
+    final = m[m["step"] == m["step"].max()]
+    t = times[times["scenario"] == scenario]
+    for p in suite.planners:
+        colour, labelled = _colour(suite, p.label), False
+        for h in (p.horizons if p.takes_horizon else [None]):
+            s, ts = _series(final, p.label, h), _series(t.assign(step=0), p.label, h)
+            if s.empty or ts.empty:
+                continue
+            ms = float(ts["plan_time_median_s"].iloc[0]) * 1e3
+            mse, lo, hi = (float(s[c].iloc[0]) for c in ("mse", "mse_lo", "mse_hi"))
+            exposed = _exposed(s)
+            ax.errorbar([ms], [mse], yerr=[[mse - max(lo, mse * BAND_FLOOR)], [hi - mse]], color=colour, marker="o",
+                        ms=5, capsize=3, lw=1, mfc="white" if exposed else colour,
+                        label=None if labelled else p.label + (EXPOSED_LABEL if exposed else ""))
+            labelled = True
+            if h is not None:
+                ax.annotate(f"H={h}", (ms, mse), textcoords="offset points", xytext=(4, 3), fontsize=7, color=colour)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("median plan time per step (ms)")
+    ax.set_ylabel(r"position MSE at the final step (m$^2$)")
+    k = int(final["step"].max()) if not final.empty else 0
+    ax.set_title(f"{plain_text(scenario)}: accuracy against compute, k = {k} (95% CI)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
+
+
 def plan_time_figure(times, suite):
     """Median plan time per step against H (bars to p95 and max), over every scenario;
     planners without a horizon as horizontal lines."""

@@ -4,7 +4,7 @@ Per scenario (and per estimator where a suite has several) a section of up to fo
 tables at the scenario's steps k (``scenario_steps``: by default up to its own final step):
 
 - the **horizon table**: a row per (k, horizon H), a column per planner that takes a
-  horizon, each cell the metric with its 95% interval (``·`` where the suite does not
+  horizon and one of its median plan time (ms) beside it, each cell the metric with its 95% interval (``·`` where the suite does not
   run that planner at that horizon, "no runs" where none of its runs finished);
 - the **lookahead table** (``_lookahead``): per step, planner and horizon above that
   planner's smallest, the paired difference of the MSE to the smallest horizon, its
@@ -254,10 +254,11 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
     takes = suite.horizon_planners
     if takes:
         horizons = sorted({h for p in takes for h in p.horizons})
-        rows = [([str(k), str(h)], [(_metric_cell(_select(ms, p.label, h, k), metric) or NO_RUNS) if h in p.horizons
-                                    else None for p in takes]) for k in steps for h in horizons]
-        grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], [p.label for p in takes], rows, seeds,
-                          kind="horizon"))
+        rows = [([str(k), str(h)], [v for p in takes for v in _horizon_values(ms, p, h, k, metric)])
+                for k in steps for h in horizons]
+        columns = [c for p in takes for c in (p.label, f"{p.label} plan ms")]
+        grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], columns, rows, seeds,
+                          ["plan ms: the median plan time per step over every step and seed"], kind="horizon"))
     refs = suite.reference_planners
     if refs:
         rows = [([p.label], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
@@ -294,6 +295,17 @@ def _lookahead(suite, heading: str, ms: pd.DataFrame, la: pd.DataFrame) -> Grid 
              "the smallest horizon's MSE"]
     return Grid(f"{heading}: lookahead, MSE against the planner's smallest horizon", LOOKAHEAD_KEYS,
                 LOOKAHEAD_COLUMNS, rows, len(suite.seeds), notes, kind="lookahead")
+
+
+def _horizon_values(ms: pd.DataFrame, planner, h: int, k: int, metric: str) -> list:
+    """A horizon table's two values of ``planner`` at (k, H): the metric's cell and the
+    median plan time in ms (None, None where the suite does not run it at H)."""
+    if h not in planner.horizons:
+        return [None, None]
+    row = _select(ms, planner.label, h, k)
+    if row is None:
+        return [NO_RUNS, "-"]
+    return [_metric_cell(row, metric), float(row["plan_time_median_s"]) * 1e3]
 
 
 DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "steps inside d_min", "closest to target (m)",
