@@ -198,3 +198,31 @@ def test_the_plan_time_is_beside_each_mse(mixed):
         times = runs[(runs["scenario"] == "long") & (runs["planner"] == "lattice")
                      & (runs["horizon"] == int(labels[1]))]["plan_time_s"].dropna()
         assert ms == pytest.approx(times.median() * 1e3, rel=1e-12)
+
+
+KEEP_OUT = """name = "ko"
+seeds = "0:2"
+steps = 3
+scenarios = ["emitter-approach"]
+[[planners]]
+name = "greedy"
+[[planners]]
+name = "lattice"
+label = "lattice-ko"
+horizons = [1]
+options = { grid_deg = 30.0, hard_threats = true }
+[[planners]]
+name = "lattice"
+horizons = [1]
+options = { grid_deg = 30.0 }
+"""
+
+
+def test_a_hard_threats_override_is_said_in_the_label(tmp_path, capsys):
+    (tmp_path / "ko.toml").write_text(KEEP_OUT)
+    assert main(["run", str(tmp_path / "ko.toml"), "--out", str(tmp_path / "store")]) == 0
+    capsys.readouterr()
+    assert main(["table", str(tmp_path / "store")]) == 0
+    text = capsys.readouterr().out
+    assert "| lattice-ko (keep-out) |" in text and "| 3 | lattice-ko (keep-out) H=1 |" in text
+    assert "| lattice |" in text and "lattice (" not in text  # the scenario's own threat model: no mark

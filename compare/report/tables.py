@@ -209,6 +209,17 @@ def _metric_cell(row, metric: str) -> Cell | None:
     return Cell(float(row[value]), float(lo), float(hi), 0 if pd.isna(n) else int(n), exposed)
 
 
+THREAT_OVERRIDES = {True: "keep-out", False: "penalty"}  # a planner entry's hard_threats, as its label says it
+
+
+def planner_text(entry) -> str:
+    """A suite planner entry's label as the tables show it: with ``(keep-out)`` or
+    ``(penalty)`` where its options set ``hard_threats``, overriding the scenario's
+    threat model, so that two MSEs of two different problems are not read as one."""
+    override = entry.options.get("hard_threats")
+    return entry.label if override is None else f"{entry.label} ({THREAT_OVERRIDES[bool(override)]})"
+
+
 def series_label(planner: str, horizon) -> str:
     """A planner's label at a horizon, as tables, legends and captions show it."""
     return planner if horizon is None else f"{planner} H={horizon}"
@@ -256,12 +267,12 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
         horizons = sorted({h for p in takes for h in p.horizons})
         rows = [([str(k), str(h)], [v for p in takes for v in _horizon_values(ms, p, h, k, metric)])
                 for k in steps for h in horizons]
-        columns = [c for p in takes for c in (p.label, f"{p.label} plan ms")]
+        columns = [c for p in takes for c in (planner_text(p), f"{planner_text(p)} plan ms")]
         grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], columns, rows, seeds,
                           ["plan ms: the median plan time per step over every step and seed"], kind="horizon"))
     refs = suite.reference_planners
     if refs:
-        rows = [([p.label], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
+        rows = [([planner_text(p)], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
                 for p in refs]
         grids.append(Grid(f"{heading}: {what}, planners without a horizon", ["planner"],
                           [f"k = {k}" for k in steps], rows, seeds, kind="reference"))
@@ -288,7 +299,7 @@ def _lookahead(suite, heading: str, ms: pd.DataFrame, la: pd.DataFrame) -> Grid 
                 exposed = row is not None and bool(row["exposed_steps"] > 0)
                 cell = Cell(float(r.lookahead_diff), float(r.lookahead_lo), float(r.lookahead_hi),
                             int(r.lookahead_n), exposed, bool(r.lookahead_lo > 0 or r.lookahead_hi < 0))
-                rows.append(([str(k), p.label, str(int(r.horizon))],
+                rows.append(([str(k), planner_text(p), str(int(r.horizon))],
                              [str(int(r.base_horizon)), cell, str(int(r.lookahead_n)),
                               f"{100 * r.lookahead_change:+.3g}%"]))
     notes = ["each horizon against the same planner's smallest, seed by seed; change: the difference over "
@@ -318,11 +329,12 @@ def _details(suite, heading: str, ms: pd.DataFrame, steps: list, threats: bool) 
     at k, clearance to the true target up to k (runs inside d_min, steps, closest), exposure up to k (with threats), and the plan times."""
     rows = []
     series = _series(suite)
+    shown = {p.label: planner_text(p) for p in suite.planners}
     for k in steps:
         for planner, h in series:
             row = _select(ms, planner, h, k)
             if row is not None:
-                rows.append(([str(k), series_label(planner, h)], _detail_values(row, threats)))
+                rows.append(([str(k), series_label(shown[planner], h)], _detail_values(row, threats)))
     columns = DETAIL_COLUMNS[:6] + (EXPOSURE_DETAIL_COLUMNS if threats else []) + DETAIL_COLUMNS[6:]
     notes = [] if threats else ["the scenario has no threats: no exposure to report"]
     if threats and ms["exposed_steps"].isna().all():
@@ -359,6 +371,7 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
     m = table_metrics(results, steps, last)
     suite = results.suite
     series = _series(suite)
+    shown = {p.label: planner_text(p) for p in suite.planners}
     estimators = [e.label for e in suite.estimators]
     _, _, label, unit = METRICS[metric]
     sections = []
@@ -371,7 +384,7 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
             for planner, h in series:
                 values = [_metric_cell(_select(ms[ms["estimator"] == e], planner, h, k), metric) for e in estimators]
                 if any(v is not None for v in values):
-                    rows.append(([str(k), series_label(planner, h)], [v or NO_RUNS for v in values]))
+                    rows.append(([str(k), series_label(shown[planner], h)], [v or NO_RUNS for v in values]))
         title = f"{entry.label}: {label}{f' ({unit})' if unit else ''} by estimator"
         notes = [steps_notes(results.runs, steps)[entry.label]] if entry.label in steps_notes(results.runs, steps) else []
         grid = Grid(title, ["k", "planner"], estimators, rows, len(suite.seeds), notes, kind="estimators")
