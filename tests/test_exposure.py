@@ -193,7 +193,7 @@ def test_the_tables_mark_the_planners_that_flew_inside_a_keep_out_radius(tmp_pat
     for planner in ("orbit", "straight"):  # k = 10, then k = 20
         assert EXPOSED_MARK not in rows[planner][0] and rows[planner][1].endswith(EXPOSED_MARK + " |")
     details = [line.split(" | ") for line in text.splitlines() if line.startswith("| 20 | ")]
-    exposed_runs = {cells[1]: cells[6] for cells in details}  # after the fallbacks column
+    exposed_runs = {cells[1]: cells[8] for cells in details}  # after the clearance and fallbacks columns
     assert exposed_runs == {"greedy": "0/2", "orbit": "2/2", "straight": "2/2"}
     assert main(["table", str(out), "--steps", "20", "--format", "html"]) == 0
     assert capsys.readouterr().out.count('<sup class="exposed"') == 2
