@@ -27,7 +27,7 @@ METRIC_COLUMNS = [  # of step_metrics, hence of metrics.csv
     "scenario", "planner", "horizon", "estimator", "step", "n", "mse", "mse_lo", "mse_hi", "median", "rmse",
     "diff", "diff_lo", "diff_hi", "diff_n", "mse_filter", "nees", "nees_lo", "nees_hi", "crlb", "bound",
     "mse_over_crlb", "mse_over_bound", "divergence_rate", "violation_rate_true",
-    "violation_rate_est", "violated", "intervened", "fallback_rate",
+    "breach_rate_true", "breach_steps", "min_clearance_true_m", "violation_rate_est", "violated", "intervened", "fallback_rate",
     "plan_time_median_s", "plan_time_p95_s", "plan_time_max_s",
     "threats_inside", "exposed_steps", "exposure_rate", "min_threat_distance_m", "threat_penalty"]
 
@@ -69,7 +69,10 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
     ``bound``, ``mse_over_crlb``, ``mse_over_bound``, ``divergence_rate`` (share of seeds
     with a position error above ``divergence_m``), ``violation_rate_true`` and
     ``violation_rate_est`` (share of seeds with a platform inside d_min of the true
-    target / of ``x_{k|k-1}``), ``violated`` and ``intervened`` (platforms per run),
+    target / of ``x_{k|k-1}``) at step k, ``breach_rate_true`` (share of seeds with a platform
+    inside d_min of the true target at some step 0..k), ``breach_steps`` (mean over seeds
+    of the steps 0..k at which a platform was inside it), ``min_clearance_true_m`` (least
+    over seeds of the least platform-target distance at k), ``violated`` and ``intervened`` (platforms per run),
     ``fallback_rate`` (share of plans with status fallback or failed), and the plan
     time ``plan_time_median_s``, ``plan_time_p95_s``, ``plan_time_max_s``.
 
@@ -90,7 +93,8 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
         n=("sq_err", "size"), mse=("sq_err", "mean"), _sd=("sq_err", "std"), median=("sq_err", "median"),
         mse_filter=("mse_filter", "mean"), nees=("nees", "mean"), crlb=("crlb", "mean"),
         bound=("bound", "mean"), divergence_rate=("_div", "mean"), violation_rate_true=("_vt", "mean"),
-        violation_rate_est=("_ve", "mean"), violated=("_vio", "mean"), intervened=("_int", "mean"),
+        breach_rate_true=("_vt_ever", "mean"), breach_steps=("_vt_steps", "mean"),
+        min_clearance_true_m=("min_clearance_m", "min"), violation_rate_est=("_ve", "mean"), violated=("_vio", "mean"), intervened=("_int", "mean"),
         fallback_rate=("_fb", "mean"), plan_time_median_s=("plan_time_s", "median"),
         plan_time_max_s=("plan_time_s", "max"), threats_inside=("_in", "mean"), exposed_steps=("_exposed", "mean"),
         exposure_rate=("_ever", "mean"), min_threat_distance_m=("min_threat_distance_m", "min"),
@@ -112,12 +116,15 @@ def step_metrics(runs: pd.DataFrame, d_min_m: dict, baseline: str, divergence_m:
 
 def _with_run_flags(runs: pd.DataFrame, d_min_m: dict, divergence_m: float) -> pd.DataFrame:
     """A copy of ``runs`` with a unique index (the cumulative sums align on it) and, per
-    row, the flags ``step_metrics`` averages: diverged, inside d_min (true, estimated),
+    row, the flags ``step_metrics`` averages: diverged, inside d_min (true, estimated; the
+    true one also as the steps so far with a breach),
     a bad plan, interventions, breaches and the threat exposure so far."""
     df = runs.reset_index(drop=True)
     d_min = df["scenario"].map(d_min_m).astype(float) * (1.0 - CLEARANCE_RTOL)
     df["_div"] = (df["sq_err"] > divergence_m**2).astype(float)
     df["_vt"] = (df["min_clearance_m"] < d_min).astype(float)
+    df["_vt_steps"] = _cumulative_over_steps(df, "_vt")
+    df["_vt_ever"] = (df["_vt_steps"] > 0).astype(float)
     df["_ve"] = (df["min_clearance_est_m"] < d_min).astype(float)
     planned = df["status"].notna()
     df["_fb"] = df["status"].isin(BAD_STATUSES).astype(float).where(planned)
@@ -150,13 +157,52 @@ def paired_difference(runs: pd.DataFrame, baseline: str, base_runs: pd.DataFrame
     on = ["scenario", "estimator", "seed", "step"] + (["horizon"] if by_horizon else [])
     base = base.drop(columns=[] if by_horizon else ["horizon"]).rename(columns={"sq_err": "_base"})
     paired = runs[CELL + ["seed", "sq_err"]].merge(base, on=on, how="inner")
-    paired["_d"] = paired["sq_err"] - paired["_base"]
-    out = _groupby(paired, CELL).agg(_n=("_d", "size"), diff=("_d", "mean"), _sd=("_d", "std")).reset_index()
+    out = _paired_mean(paired, CELL)
+    return out.rename(columns={"_n": "diff_n"})[CELL + ["diff", "diff_lo", "diff_hi", "diff_n"]]
+
+
+def _paired_mean(paired: pd.DataFrame, keys: list) -> pd.DataFrame:
+    """Per ``keys`` of ``paired`` (rows of one seed each, ``sq_err`` beside ``_base``): the
+    mean of ``sq_err - _base`` (``diff``), its 95% paired t interval (``diff_lo``,
+    ``diff_hi``), the pairs ``_n`` and the mean of ``_base`` (``_base_mse``)."""
+    paired = paired.assign(_d=paired["sq_err"] - paired["_base"])
+    out = _groupby(paired, keys).agg(_n=("_d", "size"), diff=("_d", "mean"), _sd=("_d", "std"),
+                                     _base_mse=("_base", "mean")).reset_index()
     half = t_half_width(out["_sd"], out["_n"])
     # identical runs (the baseline itself, or a planner that flies the same path) differ by exactly 0
     half = np.where(out["_sd"] == 0, 0.0, half)
     out["diff_lo"], out["diff_hi"] = out["diff"] - half, out["diff"] + half
-    return out.rename(columns={"_n": "diff_n"})[CELL + ["diff", "diff_lo", "diff_hi", "diff_n"]]
+    return out
+
+
+LOOKAHEAD_COLUMNS = CELL + ["base_horizon", "lookahead_diff", "lookahead_lo", "lookahead_hi", "lookahead_n",
+                            "lookahead_change"]
+
+
+def lookahead_difference(runs: pd.DataFrame) -> pd.DataFrame:
+    """Does looking ahead help: per cell of a planner run at several horizons, and each
+    horizon H above its smallest (``base_horizon``, H = 1 where it runs), the mean over
+    seeds of ``sq_err(H) - sq_err(base_horizon)`` of the same planner, scenario,
+    estimator, step and seed (``lookahead_diff``), its 95% paired t interval
+    (``lookahead_lo``, ``lookahead_hi``), the pairs ``lookahead_n`` and the relative
+    change ``lookahead_diff / MSE(base_horizon)`` over those pairs (``lookahead_change``)."""
+    r = runs.dropna(subset=["horizon"])
+    keys = ["scenario", "planner", "estimator"]
+    if r.empty:
+        return pd.DataFrame(columns=LOOKAHEAD_COLUMNS)
+    smallest = _groupby(r, keys)["horizon"].min().rename("base_horizon").reset_index()
+    r = r.merge(smallest, on=keys)
+    base = r.loc[r["horizon"] == r["base_horizon"], keys + ["seed", "step", "sq_err"]].rename(
+        columns={"sq_err": "_base"})
+    paired = r.loc[r["horizon"] > r["base_horizon"], CELL + ["base_horizon", "seed", "sq_err"]].merge(
+        base, on=keys + ["seed", "step"], how="inner")
+    if paired.empty:
+        return pd.DataFrame(columns=LOOKAHEAD_COLUMNS)
+    out = _paired_mean(paired, CELL + ["base_horizon"])
+    out["lookahead_change"] = out["diff"] / out["_base_mse"]
+    out = out.rename(columns={"diff": "lookahead_diff", "diff_lo": "lookahead_lo", "diff_hi": "lookahead_hi",
+                              "_n": "lookahead_n"})
+    return out[LOOKAHEAD_COLUMNS]
 
 
 def plan_time_summary(runs: pd.DataFrame) -> pd.DataFrame:

@@ -6,9 +6,10 @@ other file.  At the top it says what produced it (suite.json: the suite, its
 seeds, steps, baseline, estimators and the package versions; the resolved suite
 itself in a ``<details>`` block), when, and how many of the suite's runs are
 finished.  Then, per scenario (and estimator): the tables of ``compare.report.tables``
-(the MSE by horizon and of the planners without one, the details: bound ratio,
-divergence, clearance, fallbacks, threat exposure, plan times), the paired
-differences to the baseline, and the figures of ``compare.report.plots``; per family its
+(the MSE by horizon, the lookahead differences, the MSE of the planners without a
+horizon, the details: bound ratio, divergence, clearance, fallbacks, threat exposure, plan times), the paired
+differences to the baseline, and the figures of ``compare.report.plots`` (with the accuracy
+against compute of each scenario); per family its
 planners ranked over the geometries; the failed runs.
 
 The runs are read from the run files (``reading.read_results(live=True)``), each
@@ -35,7 +36,7 @@ from .metrics import plan_time_summary
 from .reading import read_results
 from ..results import check_output, write_output
 from .render import format_html
-from .tables import EXPOSED_MARK, Grid, Section, build_tables, choose_steps, series_label
+from .tables import EXPOSED_MARK, Grid, Section, build_tables, scenario_steps, series_label
 
 REPORT_NAME = "report.html"
 
@@ -153,6 +154,8 @@ def _scenario_figures(results, entry, steps: list, trajectories: bool) -> list:
     if suite.horizon_planners:
         out.append(_figure_html(plots.mse_vs_horizon_figure(metrics, scen, suite, steps),
                                 f"{scen}: MSE versus horizon at k = {', '.join(map(str, steps))}"))
+    out.append(_figure_html(plots.accuracy_compute_figure(metrics, plan_time_summary(results.runs), scen, suite),
+                            f"{scen}: MSE at the final step against median plan time"))
     if trajectories:
         for label, h, fig, reproduced in plots.first_seed_trajectories(results, entry, _warn):
             caption = f"{scen}: trajectory of {series_label(label, h)}, seed {suite.seeds[0]}"
@@ -163,15 +166,18 @@ def _scenario_figures(results, entry, steps: list, trajectories: bool) -> list:
 
 
 NOTE = ("<p class=\"note\">Diverged: runs whose position error is above the divergence threshold at step k; "
-        "inside d_min: runs with a platform closer than d_min to the true target at step k; fallbacks: plans "
+        "inside d_min: runs with a platform closer than d_min to the true target at some step up to k (steps "
+        "inside d_min: the mean over runs of those steps; closest to target: the least platform-target distance "
+        "over the runs and steps up to k); fallbacks: plans "
         "of steps 0..k, over every run, whose planner fell back or failed; exposed runs: runs with a platform "
         f"inside a threat's keep-out radius \u221a\u03ba at some step up to k ({EXPOSED_MARK} on a cell).</p>")
 
 
-def _scenario_sections(results, steps: list, trajectories: bool) -> list:
+def _scenario_sections(results, steps: list | None, last: bool, trajectories: bool) -> list:
     """(anchor, title, HTML) of each scenario and estimator, in the suite's order."""
     suite = results.suite
-    mse, diff = build_tables(results, steps, "mse"), build_tables(results, steps, "diff")
+    mse, diff = build_tables(results, steps, "mse", last), build_tables(results, steps, "diff", last)
+    shown = scenario_steps(results.runs, steps, last)
     first = results.of_estimator(suite.estimators[0].label)
     sections = []
     for t, (m, d) in enumerate(zip(mse, diff)):
@@ -183,19 +189,19 @@ def _scenario_sections(results, steps: list, trajectories: bool) -> list:
         else:
             body += [format_html([m], headings=False), NOTE,
                      f"<h3>Paired difference to the baseline ({_e(suite.baseline)})</h3>",
-                     format_html([d.without("details")], headings=False)]
+                     format_html([d.without("details", "lookahead")], headings=False)]
             if m.estimator == suite.estimators[0].label and not first.runs.empty:
                 body += ["<h3>Figures</h3>", '<div class="figures">',
-                         *_scenario_figures(first, entry, steps, trajectories), "</div>"]
+                         *_scenario_figures(first, entry, shown.get(m.scenario, []), trajectories), "</div>"]
         sections.append((f"s{t}", m.heading, "\n".join(body)))
     return sections
 
 
-def _family_sections(results, steps: list, families: list) -> list:
+def _family_sections(results, steps: list | None, last: bool, families: list) -> list:
     """A section per family: at each step, its planners ranked by the ratio of their MSE
     to the baseline's on the same geometry (``family_tables.family_metrics``)."""
     suite = results.suite
-    fm = family_tables.family_metrics(results, steps)
+    fm = family_tables.family_metrics(results, family_tables.family_steps(results, steps, last))
     sections = {section.scenario: section for section in family_tables.family_sections(fm, suite)}
     out = []
     for i, family in enumerate(families):
@@ -264,13 +270,15 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 """
 
 
-def report_html(results, steps: list | None = None, trajectories: bool = True, made_s: float | None = None) -> str:
-    """The whole page of the store ``results`` (``reading.read_results``): tables at
-    ``steps`` (``tables.choose_steps``), the figures, the trajectories of the first seed
-    unless ``trajectories`` is false.  ``made_s``: the time the page says it was made (now)."""
+def report_html(results, steps: list | None = None, trajectories: bool = True, made_s: float | None = None,
+                last: bool = False) -> str:
+    """The whole page of the store ``results`` (``reading.read_results``): tables at each
+    scenario's steps (``tables.scenario_steps`` of ``steps`` and ``last``), the figures,
+    the trajectories of the first seed unless ``trajectories`` is false.  ``made_s``: the
+    time the page says it was made (now)."""
     made_s = dt.datetime.now(dt.timezone.utc).timestamp() if made_s is None else made_s
-    steps = choose_steps(results.runs, steps)
-    sections = _scenario_sections(results, steps, trajectories)
+    scenario_steps(results.runs, steps, last)  # the steps checked before any work
+    sections = _scenario_sections(results, steps, last, trajectories)
     families = list(family_tables.families_of(results.suite))
     parts = [_header_html(results, made_s), "<nav><h2>Scenarios</h2><ul>"]
     parts += [f'<li><a href="#{anchor}">{_e(title)}</a></li>' for anchor, title, _ in sections]
@@ -278,7 +286,7 @@ def report_html(results, steps: list | None = None, trajectories: bool = True, m
     parts.append("</ul></nav>")
     parts += [f'<section id="{anchor}">{body}</section>' for anchor, _, body in sections]
     if families:
-        parts += _family_sections(results, steps, families)
+        parts += _family_sections(results, steps, last, families)
     first = results.of_estimator(results.suite.estimators[0].label)
     if not first.runs.empty:
         parts.append('<section id="plan-time"><h2>Plan time of the suite</h2><div class="figures">'
@@ -309,7 +317,7 @@ def _check_out(root: Path, path: Path, flag: str = "--out") -> None:
 
 
 def write_report(root, out=None, steps: list | None = None, trajectories: bool = True,
-                 trust_planners: bool = False) -> tuple:
+                 trust_planners: bool = False, last: bool = False) -> tuple:
     """Write the report of the store at ``root`` to ``out`` (default ``root/report.html``)
     atomically; every check is made before anything is written (a failed write is a
     ``results.WriteError``).  ``trust_planners``: a planner of the store that is neither
@@ -322,5 +330,5 @@ def write_report(root, out=None, steps: list | None = None, trajectories: bool =
     if out is None:  # checked once the folder is known to be a store
         _check_out(Path(root), path, "report")
     results.trust_planners = trust_planners
-    write_output(path, report_html(results, steps, trajectories))
+    write_output(path, report_html(results, steps, trajectories, last=last))
     return path, results

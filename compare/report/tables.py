@@ -1,16 +1,20 @@
 """Tables of a store: Markdown, LaTeX (booktabs), HTML, or one tidy CSV.
 
-Per scenario (and per estimator where a suite has several) a section of up to three
-tables at the chosen steps k:
+Per scenario (and per estimator where a suite has several) a section of up to four
+tables at the scenario's steps k (``scenario_steps``: by default up to its own final step):
 
 - the **horizon table**: a row per (k, horizon H), a column per planner that takes a
-  horizon, each cell the metric with its 95% interval (``·`` where the suite does not
+  horizon and one of its median plan time (ms) beside it, each cell the metric with its 95% interval (``·`` where the suite does not
   run that planner at that horizon, "no runs" where none of its runs finished);
+- the **lookahead table** (``_lookahead``): per step, planner and horizon above that
+  planner's smallest, the paired difference of the MSE to the smallest horizon, its
+  95% interval (marked * where it excludes 0), the pairs and the relative change;
 - the **reference table**: a row per planner without a horizon (greedy first), a
   column per step;
 - the **details table**: a row per planner (and horizon) and step: the ratio of the
-  MSE to the geometry bound, the runs that diverged and that were inside d_min of
-  the target at k, the plans up to k whose planner fell back or failed, the threat
+  MSE to the geometry bound, the runs that diverged at k, the runs with a platform
+  inside d_min of the true target at some step 0..k, the mean steps 0..k with one
+  inside, the closest approach to the true target up to k, the plans up to k whose planner fell back or failed, the threat
   exposure (runs with a platform inside a threat's keep-out radius sqrt(kappa) at
   some step up to k, the mean platform-steps inside, the closest approach to a
   threat), and the median and p95 plan time over every step and seed.
@@ -33,7 +37,7 @@ import pandas as pd
 
 from models import InputError
 
-from .metrics import plan_time_summary
+from .metrics import lookahead_difference, plan_time_summary
 
 DEFAULT_STEPS = (50, 100, 200)
 # metric -> (value column, interval columns or None, label, unit); the seeds behind a value are
@@ -49,6 +53,8 @@ METRICS = {
 }
 EXPOSED_MARK = "\u2020"  # dagger
 EXPOSED_NOTE = "flew inside a threat's keep-out radius sqrt(kappa) in at least one run by step k"
+SIGNIFICANT_MARK = "*"
+SIGNIFICANT_NOTE = "the 95% paired interval excludes 0"
 NOT_RUN = "\u00b7"  # the suite does not run this planner at this horizon
 NO_RUNS = "no runs"  # the suite runs it, but none of its runs finished
 
@@ -63,6 +69,7 @@ class Cell:
     hi: float = math.nan
     n: int = 0
     exposed: bool = False
+    excludes_zero: bool = False  # a difference whose interval excludes 0 (marked ``SIGNIFICANT_MARK``)
 
 
 @dataclass
@@ -90,6 +97,10 @@ class Grid:
     def marked(self) -> bool:
         return any(isinstance(v, Cell) and v.exposed for _, values in self.rows for v in values)
 
+    @property
+    def significant(self) -> bool:
+        return any(isinstance(v, Cell) and v.excludes_zero for _, values in self.rows for v in values)
+
 
 @dataclass
 class Section:
@@ -100,25 +111,48 @@ class Section:
     scenario: str = ""
     estimator: str | None = None
 
-    def without(self, kind: str) -> "Section":
-        """The same section without its tables of ``kind``."""
-        return Section(self.heading, [g for g in self.grids if g.kind != kind], self.scenario, self.estimator)
+    def without(self, *kinds: str) -> "Section":
+        """The same section without its tables of ``kinds``."""
+        return Section(self.heading, [g for g in self.grids if g.kind not in kinds], self.scenario, self.estimator)
 
 
 # ---------------------------------------------------------------- the numbers
 
 
-def choose_steps(runs: pd.DataFrame, steps: list[int] | None) -> list[int]:
-    """``steps`` checked against the runs (every scenario has them), or by default those
-    of ``DEFAULT_STEPS`` that every scenario reaches, else the shortest scenario's last."""
-    last = int(runs.groupby("scenario")["step"].max().min())
+def scenario_steps(runs: pd.DataFrame, steps: list[int] | None = None, last: bool = False) -> dict:
+    """Scenario -> the steps it is shown at.  By default those of ``DEFAULT_STEPS`` below
+    the scenario's own final step, then that final step; with ``last`` its final step
+    only; with ``steps``, those of them the scenario has (``steps_notes`` says which are
+    left out).  A step no scenario has is one line, an ``InputError``."""
+    final = runs.groupby("scenario")["step"].max().astype(int)
+    if steps is not None:
+        longest = int(final.max())
+        for k in steps:
+            if k < 0 or k > longest:
+                raise InputError(f"--steps: step {k} is outside the runs (steps 0..{longest})")
+        return {s: [k for k in steps if k <= K] for s, K in final.items()}
+    if last:
+        return {s: [K] for s, K in final.items()}
+    return {s: [k for k in DEFAULT_STEPS if k < K] + [K] for s, K in final.items()}
+
+
+def steps_notes(runs: pd.DataFrame, steps: list[int] | None) -> dict:
+    """Scenario -> a note on the asked ``steps`` it does not have (no entry where none are left out)."""
     if steps is None:
-        chosen = [k for k in DEFAULT_STEPS if k <= last]
-        return chosen or [last]
-    for k in steps:
-        if k < 0 or k > last:
-            raise InputError(f"--steps: step {k} is outside the runs (steps 0..{last})")
-    return list(steps)
+        return {}
+    final = runs.groupby("scenario")["step"].max().astype(int)
+    notes = {}
+    for s, K in final.items():
+        missing = [k for k in steps if k > K]
+        if missing:
+            notes[s] = (f"step{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} left out: "
+                        f"beyond the scenario's last step ({K})")
+    return notes
+
+
+def choose_steps(runs: pd.DataFrame, steps: list[int] | None, last: bool = False) -> list[int]:
+    """Every step shown of some scenario (``scenario_steps``), in order."""
+    return sorted({k for ks in scenario_steps(runs, steps, last).values() for k in ks})
 
 
 def _check_metric(metric: str) -> None:
@@ -127,8 +161,7 @@ def _check_metric(metric: str) -> None:
 
 
 def table_metrics(results, steps: list[int] | None = None, last: bool = False) -> pd.DataFrame:
-    """The store's metrics at the chosen steps (``choose_steps``; with ``last`` each
-    scenario's own final step), with ``rmse_lo``/``rmse_hi``, ``closest_threat_m`` (the
+    """The store's metrics at each scenario's steps (``scenario_steps``), with ``rmse_lo``/``rmse_hi``, ``closest_threat_m`` (the
     least ``min_threat_distance_m`` over the seeds and steps 0..k), ``fallback_plans``
     (the plans of steps 0..k, over the seeds, whose planner fell back or failed) and
     the plan times (``plan_time_median_s``, ``plan_time_p95_s`` over
@@ -138,15 +171,25 @@ def table_metrics(results, steps: list[int] | None = None, last: bool = False) -
     group = ["scenario", "planner", "horizon", "estimator"]
     by_step = m.sort_values("step", kind="stable")
     m["closest_threat_m"] = by_step.groupby(group, dropna=False, sort=False)["min_threat_distance_m"].cummin()
+    m["closest_target_m"] = by_step.groupby(group, dropna=False, sort=False)["min_clearance_true_m"].cummin()
     fallbacks = (by_step["fallback_rate"].fillna(0.0) * by_step["n"]).round()  # plans at each step
     m["fallback_plans"] = fallbacks.groupby([by_step[c] for c in group], dropna=False, sort=False).cumsum()
     runs = results.runs
-    final = runs.groupby("scenario")["step"].max()
-    chosen = m["step"] == m["scenario"].map(final) if last else m["step"].isin(choose_steps(runs, steps))
+    shown = scenario_steps(runs, steps, last)
+    chosen = pd.Series([k in shown.get(s, ()) for s, k in zip(m["scenario"], m["step"])], index=m.index, dtype=bool)
     times = plan_time_summary(runs)[group + ["plan_time_median_s", "plan_time_p95_s"]]
     m = m[chosen].drop(columns=["plan_time_median_s", "plan_time_p95_s"])
     return m.merge(times, on=group, how="left")
 
+
+
+def lookahead_metrics(results, steps: list[int] | None = None, last: bool = False) -> pd.DataFrame:
+    """``metrics.lookahead_difference`` of the store's runs at each scenario's steps
+    (``scenario_steps``)."""
+    runs = results.runs
+    shown = scenario_steps(runs, steps, last)
+    chosen = [k in shown.get(s, ()) for s, k in zip(runs["scenario"], runs["step"])]
+    return lookahead_difference(runs[pd.Series(chosen, index=runs.index, dtype=bool)])
 
 
 def _select(m: pd.DataFrame, planner: str, horizon, step: int):
@@ -166,6 +209,17 @@ def _metric_cell(row, metric: str) -> Cell | None:
     return Cell(float(row[value]), float(lo), float(hi), 0 if pd.isna(n) else int(n), exposed)
 
 
+THREAT_OVERRIDES = {True: "keep-out", False: "penalty"}  # a planner entry's hard_threats, as its label says it
+
+
+def planner_text(entry) -> str:
+    """A suite planner entry's label as the tables show it: with ``(keep-out)`` or
+    ``(penalty)`` where its options set ``hard_threats``, overriding the scenario's
+    threat model, so that two MSEs of two different problems are not read as one."""
+    override = entry.options.get("hard_threats")
+    return entry.label if override is None else f"{entry.label} ({THREAT_OVERRIDES[bool(override)]})"
+
+
 def series_label(planner: str, horizon) -> str:
     """A planner's label at a horizon, as tables, legends and captions show it."""
     return planner if horizon is None else f"{planner} H={horizon}"
@@ -176,10 +230,12 @@ def series_label(planner: str, horizon) -> str:
 
 def build_tables(results, steps: list[int] | None = None, metric: str = "mse", last: bool = False) -> list:
     """A ``Section`` per scenario (per estimator where the suite has several) of the store
-    ``results`` (``reading.Results``) at ``steps`` (``choose_steps``), or with ``last``
-    at each scenario's own final step."""
+    ``results`` (``reading.Results``) at each scenario's steps (``scenario_steps``: by
+    default up to its own final step; the asked steps it does not have are said in a note)."""
     _check_metric(metric)
     m = table_metrics(results, steps, last)
+    la = lookahead_metrics(results, steps, last)
+    left_out = steps_notes(results.runs, steps)
     suite = results.suite
     estimators = [e.label for e in suite.estimators]
     sections = []
@@ -190,7 +246,12 @@ def build_tables(results, steps: list[int] | None = None, metric: str = "mse", l
             ms = m[(m["scenario"] == entry.label) & (m["estimator"] == est)]
             heading = entry.label if len(estimators) == 1 else f"{entry.label}, estimator {est}"
             section = _section(suite, heading, ms, metric, bool(entry.scenario.threats))
+            lookahead = _lookahead(suite, heading, ms, la[(la["scenario"] == entry.label) & (la["estimator"] == est)])
+            if lookahead is not None:  # after the horizon table
+                section.grids.insert(1, lookahead)
             section.scenario, section.estimator = entry.label, est
+            if entry.label in left_out and section.grids:
+                section.grids[0].notes.append(left_out[entry.label])
             sections.append(section)
     return sections
 
@@ -204,13 +265,14 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
     takes = suite.horizon_planners
     if takes:
         horizons = sorted({h for p in takes for h in p.horizons})
-        rows = [([str(k), str(h)], [(_metric_cell(_select(ms, p.label, h, k), metric) or NO_RUNS) if h in p.horizons
-                                    else None for p in takes]) for k in steps for h in horizons]
-        grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], [p.label for p in takes], rows, seeds,
-                          kind="horizon"))
+        rows = [([str(k), str(h)], [v for p in takes for v in _horizon_values(ms, p, h, k, metric)])
+                for k in steps for h in horizons]
+        columns = [c for p in takes for c in (planner_text(p), f"{planner_text(p)} plan ms")]
+        grids.append(Grid(f"{heading}: {what} by horizon", ["k", "H"], columns, rows, seeds,
+                          ["plan ms: the median plan time per step over every step and seed"], kind="horizon"))
     refs = suite.reference_planners
     if refs:
-        rows = [([p.label], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
+        rows = [([planner_text(p)], [_metric_cell(_select(ms, p.label, None, k), metric) or NO_RUNS for k in steps])
                 for p in refs]
         grids.append(Grid(f"{heading}: {what}, planners without a horizon", ["planner"],
                           [f"k = {k}" for k in steps], rows, seeds, kind="reference"))
@@ -218,21 +280,62 @@ def _section(suite, heading: str, ms: pd.DataFrame, metric: str, threats: bool) 
     return Section(heading, grids)
 
 
-DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "fallbacks", "plan ms", "p95 ms"]
+LOOKAHEAD_KEYS = ["k", "planner", "H"]
+LOOKAHEAD_COLUMNS = ["against H", "MSE(H) - MSE(against H) [95% paired CI] (m^2)", "pairs", "change"]
+
+
+def _lookahead(suite, heading: str, ms: pd.DataFrame, la: pd.DataFrame) -> Grid | None:
+    """Does looking ahead help: per step, horizon planner and horizon above its smallest,
+    the paired difference to that smallest horizon (``metrics.lookahead_difference``),
+    marked where its interval excludes 0, with the pairs and the relative change.
+    None where no planner runs at two horizons."""
+    if la.empty:
+        return None
+    rows = []
+    for k in sorted(int(k) for k in la["step"].unique()):
+        for p in suite.horizon_planners:
+            for r in la[(la["step"] == k) & (la["planner"] == p.label)].sort_values("horizon").itertuples():
+                row = _select(ms, p.label, r.horizon, k)
+                exposed = row is not None and bool(row["exposed_steps"] > 0)
+                cell = Cell(float(r.lookahead_diff), float(r.lookahead_lo), float(r.lookahead_hi),
+                            int(r.lookahead_n), exposed, bool(r.lookahead_lo > 0 or r.lookahead_hi < 0))
+                rows.append(([str(k), planner_text(p), str(int(r.horizon))],
+                             [str(int(r.base_horizon)), cell, str(int(r.lookahead_n)),
+                              f"{100 * r.lookahead_change:+.3g}%"]))
+    notes = ["each horizon against the same planner's smallest, seed by seed; change: the difference over "
+             "the smallest horizon's MSE"]
+    return Grid(f"{heading}: lookahead, MSE against the planner's smallest horizon", LOOKAHEAD_KEYS,
+                LOOKAHEAD_COLUMNS, rows, len(suite.seeds), notes, kind="lookahead")
+
+
+def _horizon_values(ms: pd.DataFrame, planner, h: int, k: int, metric: str) -> list:
+    """A horizon table's two values of ``planner`` at (k, H): the metric's cell and the
+    median plan time in ms (None, None where the suite does not run it at H)."""
+    if h not in planner.horizons:
+        return [None, None]
+    row = _select(ms, planner.label, h, k)
+    if row is None:
+        return [NO_RUNS, "-"]
+    return [_metric_cell(row, metric), float(row["plan_time_median_s"]) * 1e3]
+
+
+DETAIL_COLUMNS = ["MSE/bound", "diverged", "inside d_min", "steps inside d_min", "closest to target (m)",
+                  "fallbacks", "plan ms", "p95 ms"]
 EXPOSURE_DETAIL_COLUMNS = ["exposed runs", "steps inside", "closest threat (m)"]
 
 
 def _details(suite, heading: str, ms: pd.DataFrame, steps: list, threats: bool) -> Grid:
     """Per planner (and horizon) and step: the ratio to the geometry bound, runs diverged
-    and inside d_min at k, exposure up to k (with threats), and the plan times."""
+    at k, clearance to the true target up to k (runs inside d_min, steps, closest), exposure up to k (with threats), and the plan times."""
     rows = []
     series = _series(suite)
+    shown = {p.label: planner_text(p) for p in suite.planners}
     for k in steps:
         for planner, h in series:
             row = _select(ms, planner, h, k)
             if row is not None:
-                rows.append(([str(k), series_label(planner, h)], _detail_values(row, threats)))
-    columns = DETAIL_COLUMNS[:4] + (EXPOSURE_DETAIL_COLUMNS if threats else []) + DETAIL_COLUMNS[4:]
+                rows.append(([str(k), series_label(shown[planner], h)], _detail_values(row, threats)))
+    columns = DETAIL_COLUMNS[:6] + (EXPOSURE_DETAIL_COLUMNS if threats else []) + DETAIL_COLUMNS[6:]
     notes = [] if threats else ["the scenario has no threats: no exposure to report"]
     if threats and ms["exposed_steps"].isna().all():
         notes.append("exposure -: the store was written before exposure was recorded (run the suite "
@@ -254,8 +357,8 @@ def _count(rate: float, n: int) -> str:
 
 def _detail_values(row, threats: bool) -> list:
     n = int(row["n"])
-    values = [float(row["mse_over_bound"]), _count(row["divergence_rate"], n), _count(row["violation_rate_true"], n),
-              str(int(row["fallback_plans"]))]
+    values = [float(row["mse_over_bound"]), _count(row["divergence_rate"], n), _count(row["breach_rate_true"], n),
+              float(row["breach_steps"]), float(row["closest_target_m"]), str(int(row["fallback_plans"]))]
     if threats:
         values += [_count(row["exposure_rate"], n), float(row["exposed_steps"]), float(row["closest_threat_m"])]
     return values + [float(row["plan_time_median_s"]) * 1e3, float(row["plan_time_p95_s"]) * 1e3]
@@ -268,6 +371,7 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
     m = table_metrics(results, steps, last)
     suite = results.suite
     series = _series(suite)
+    shown = {p.label: planner_text(p) for p in suite.planners}
     estimators = [e.label for e in suite.estimators]
     _, _, label, unit = METRICS[metric]
     sections = []
@@ -280,30 +384,35 @@ def estimator_tables(results, steps: list[int] | None = None, metric: str = "mse
             for planner, h in series:
                 values = [_metric_cell(_select(ms[ms["estimator"] == e], planner, h, k), metric) for e in estimators]
                 if any(v is not None for v in values):
-                    rows.append(([str(k), series_label(planner, h)], [v or NO_RUNS for v in values]))
+                    rows.append(([str(k), series_label(shown[planner], h)], [v or NO_RUNS for v in values]))
         title = f"{entry.label}: {label}{f' ({unit})' if unit else ''} by estimator"
-        grid = Grid(title, ["k", "planner"], estimators, rows, len(suite.seeds), kind="estimators")
+        notes = [steps_notes(results.runs, steps)[entry.label]] if entry.label in steps_notes(results.runs, steps) else []
+        grid = Grid(title, ["k", "planner"], estimators, rows, len(suite.seeds), notes, kind="estimators")
         sections.append(Section(entry.label, [grid], entry.label))
     return sections
 
 
 # the columns of the CSV format: the key, the metric's value and interval, then these
-CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_rate_true", "fallback_plans",
+CSV_COLUMNS = ["n", "diff_n", "mse_over_bound", "divergence_rate", "violation_rate_true", "breach_rate_true",
+               "breach_steps", "closest_target_m", "fallback_plans",
                "exposed_steps", "exposure_rate", "closest_threat_m", "threat_penalty", "plan_time_median_s",
                "plan_time_p95_s"]
 
 
 def csv_table(results, steps: list[int] | None = None, metric: str = "mse", last: bool = False) -> str:
     """One tidy CSV of every scenario (a family's geometries included), estimator, step,
-    planner and horizon at the chosen steps: the metric with its interval and
-    ``CSV_COLUMNS``, numbers in full precision."""
+    planner and horizon at the chosen steps: the metric with its interval,
+    ``CSV_COLUMNS`` and the lookahead difference (``metrics.LOOKAHEAD_COLUMNS``, empty but
+    for a horizon above the planner's smallest), numbers in full precision."""
     _check_metric(metric)
     value, interval, _, _ = METRICS[metric]
     m = table_metrics(results, steps, last)
     keys = ["scenario", "estimator", "step", "planner", "horizon"]
     columns = keys + [value] + (list(interval) if interval else []) + [c for c in CSV_COLUMNS if c != value]
-    m = m[columns].copy()
-    m["horizon"] = m["horizon"].astype("Int64")
+    la = lookahead_metrics(results, steps, last)
+    m = m[columns].merge(la, on=keys, how="left")  # the lookahead columns: NaN but above a smallest horizon
+    for column in ("horizon", "base_horizon", "lookahead_n"):
+        m[column] = m[column].astype("Int64")
     buf = io.StringIO()
     m.to_csv(buf, index=False, lineterminator="\n", float_format=lambda v: repr(float(v)))
     return buf.getvalue()
