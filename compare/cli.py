@@ -94,7 +94,7 @@ def cmd_table(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .report.plots import suite_figures
+    from .report.figures import suite_figures
     from .report.reading import read_results
 
     results = read_results(args.dir)

@@ -284,11 +284,11 @@ def test_the_mse_figure_has_a_panel_per_horizon_planner_and_two_bands_at_most(ti
 def test_plot_pdf_on_request(tmp_path):
     import matplotlib.pyplot as plt
 
-    from compare.report.plots import _save
+    from compare.report.plots import save_figure
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [1, 2])
-    paths = _save(fig, tmp_path, "f", pdf=True)
+    paths = save_figure(fig, tmp_path, "f", pdf=True)
     assert [p.name for p in paths] == ["f.png", "f.pdf"]
     assert (tmp_path / "f.pdf").read_bytes()[:5] == b"%PDF-"
 

@@ -31,7 +31,7 @@ import pandas as pd
 
 from models import InputError
 
-from . import family_tables, plots
+from . import family_tables, figures, plots
 from .metrics import plan_time_summary
 from .reading import read_results
 from ..results import check_output, write_output
@@ -157,7 +157,7 @@ def _scenario_figures(results, entry, steps: list, trajectories: bool) -> list:
     out.append(_figure_html(plots.accuracy_compute_figure(metrics, plan_time_summary(results.runs), scen, suite),
                             f"{scen}: MSE at the final step against median plan time"))
     if trajectories:
-        for label, h, fig, reproduced in plots.first_seed_trajectories(results, entry, _warn):
+        for label, h, fig, reproduced in figures.first_seed_trajectories(results, entry, _warn):
             caption = f"{scen}: trajectory of {series_label(label, h)}, seed {suite.seeds[0]}"
             if not reproduced:
                 caption += " (warning: does not reproduce the stored run; were the packages or the code changed?)"
