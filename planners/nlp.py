@@ -18,10 +18,10 @@ from models.safety import rollout_positions
 from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, lift_function, parameter_vector, rollout,
-                      costate_function, shift_blocks, shift_plan, shift_stage_multipliers, stage_problem,
-                      symbolic_parameters)
+                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
+                      shift_plan, symbolic_parameters)
 from .rti import RealTimeIteration
+from .stages import costate_function, lift_function, shift_stage_multipliers, stage_problem
 
 # Solver return statuses -> the toolkit's vocabulary (anything else is a failure).
 SOLVER_STATUS = {
@@ -51,7 +51,7 @@ class NLPOptions(HorizonOptions):
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     transcription: str = option("single", '"single" (headings only, the covariance rolled out in one expression) or '
-                                '"multiple" (stage states lifted, dynamics as equalities; horizon.stage_problem)')
+                                '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
                          'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
                          'convexified, one QP by qp_solver)')
@@ -221,7 +221,7 @@ class _NlpProblem:
         return ca.vertcat(psi, slack, threat_slack), params, objective, g, tracking
 
     def _multiple_shooting(self, scenario, cost, options, d_min, margin, phi):
-        """``horizon.stage_problem``: states lifted stage by stage, the dynamics as equalities."""
+        """``stages.stage_problem``: states lifted stage by stage, the dynamics as equalities."""
         import casadi as ca
 
         sp = stage_problem(cost, scenario, self.H, options.objective, options.stage, options.keep_out(scenario), d_min,
@@ -243,7 +243,7 @@ class _NlpProblem:
 
     def costates(self, x: np.ndarray, params: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
         """``lam_g`` with the gaps' and initial rows' multipliers those the other rows'
-        imply at ``x`` (``horizon.costate_function``; multiple shooting only)."""
+        imply at ``x`` (``stages.costate_function``; multiple shooting only)."""
         return self._costates(np.concatenate([x, params, lam_g]))
 
     def complete_function(self):
@@ -323,7 +323,7 @@ class NLPPlanner(HorizonPlanner):
     iterations (``solver="sqp"``, one by default; its clearance circle sits
     ``RTI_CLEARANCE_MARGIN`` further out, as it meets the constraint to first order
     only; its QP solver is ``qp_solver``).  ``transcription`` chooses the problem: the
-    headings alone (``"single"``) or ``horizon.stage_problem``'s states lifted stage by
+    headings alone (``"single"``) or ``stages.stage_problem``'s states lifted stage by
     stage (``"multiple"``).  ``jit=True`` compiles the problem's functions to C first.  When the solver
     fails the planner flies the shifted previous plan, or the greedy heading if
     there is none, and says ``fallback``.  ``horizon=1`` is the exact one-step

@@ -1,4 +1,4 @@
-"""The stage-structured (multiple-shooting) horizon problem of ``planners.horizon``: at any
+"""The stage-structured (multiple-shooting) horizon problem of ``planners.stages``: at any
 plan whose states follow its headings, its objective and constraints are the
 single-shooting ones; its Hessian is block diagonal by stage; its layouts name every entry;
 and the nlp options that choose it are checked."""
@@ -8,8 +8,8 @@ import pytest
 
 from models import CostModel, InputError, load_scenario
 from planners import make_planner
-from planners.horizon import (CONSTRAINT_MARGIN, ParameterLayout, StageLayout, lift_function, parameter_vector,
-                              stage_problem)
+from planners.horizon import CONSTRAINT_MARGIN, ParameterLayout, parameter_vector
+from planners.stages import StageLayout, lift_function, stage_problem
 from planners.nlp import NLPOptions, _NlpProblem
 from planners.testing import sample_requests
 from compare.testing import check_planner, check_threads
