@@ -1,5 +1,6 @@
 """Receding-horizon NLP planner (CasADi): the next H headings of every platform at once,
-with the turn-rate and clearance constraints inside the problem."""
+with the turn-rate and clearance constraints inside the problem.  Its solvers' options and
+the one call a solve makes are in ``planners.nlp_solvers``."""
 
 from __future__ import annotations
 
@@ -15,21 +16,16 @@ from models.ops import casadi_ops
 from models.options import option
 from models.safety import rollout_positions
 
-from .base import FALLBACK, INACCURATE, OK, Plan, PlanRequest
+from .base import FALLBACK, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
                       SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
                       shift_plan, symbolic_parameters)
+from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options, plugin_available, solver_options,
+                          stacked_solve)
 from .rti import RealTimeIteration
 from .stages import costate_function, lift_function, shift_stage_multipliers, stage_problem
 
-# Solver return statuses -> the toolkit's vocabulary (anything else is a failure).
-SOLVER_STATUS = {
-    "Solve_Succeeded": OK,
-    "Solved_To_Acceptable_Level": INACCURATE,
-    "Feasible_Point_Found": INACCURATE,
-}
-RTI_STATUS = {"Maximum_Iterations_Exceeded": OK}
 TRANSCRIPTIONS = ("single", "multiple")
 SOLVERS = ("ipopt", "fatrop", "sqp")
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
@@ -76,30 +72,13 @@ class NLPOptions(HorizonOptions):
              "solver 'fatrop' needs transcription = 'multiple' (it solves stage-structured problems)"),
             (self.qp_solver != "hpipm" or self.transcription == "multiple",
              "qp_solver 'hpipm' needs transcription = 'multiple' (it solves stage-structured QPs)"),
-            _plugin_available("nlpsol", self.solver if self.solver != "sqp" else "ipopt"),
-            _plugin_available("conic", self.qp_solver if self.solver == "sqp" else "qpoases"),
+            plugin_available("nlpsol", self.solver if self.solver != "sqp" else "ipopt"),
+            plugin_available("conic", self.qp_solver if self.solver == "sqp" else "qpoases"),
             (self.max_iter is None or (isinstance(self.max_iter, int) and self.max_iter >= 1),
              f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
             (self.max_time_s is None or self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
             (isinstance(self.jit, bool), f"jit must be true or false, got {self.jit!r}"),
         ])
-
-
-def _plugin_available(kind: str, name: str) -> tuple:
-    """``(ok, message)``: whether the installed CasADi loads the solver plugin ``name``."""
-    import casadi as ca
-
-    loads = ca.has_nlpsol(name) if kind == "nlpsol" else ca.has_conic(name)
-    return loads, f"the installed CasADi ({ca.__version__}) has no {kind} plugin {name!r}"
-
-
-def _jit_options(options: NLPOptions) -> dict:
-    """CasADi's just-in-time compilation through the system's C compiler, at -O1: of -O0,
-    -O1 and -O2, the level whose faster steps repay its compile time soonest
-    (docs/performance.md has the figures)."""
-    if not options.jit:
-        return {}
-    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
 class _NlpProblem:
@@ -144,24 +123,16 @@ class _NlpProblem:
         # --- solver
         if options.solver == "sqp":
             self.solve = RealTimeIteration(variables, params, objective, g, self, options.max_iter or 1,
-                                           _jit_options(options), self._curvature_blocks(), options.qp_solver,
+                                           jit_options(options), self._curvature_blocks(), options.qp_solver,
                                            self._qp_structure())
             return
         nlp = {"x": variables, "p": params, "f": objective, "g": g}
         with quiet_stdout():
-            self.solver = ca.nlpsol("aoa_nlp", options.solver, nlp, self._solver_options(options))
+            self.solver = ca.nlpsol("aoa_nlp", options.solver, nlp, solver_options(options, self.stage, self.H))
 
-        # --- one call per solve: the inputs stacked in one vector, the outputs in another, the
-        # bounds inside (each array that crosses from NumPy into CasADi has a fixed cost, and a
-        # plain solver call passes eight)
-        n_p = params.shape[0]
-        stacked = ca.MX.sym("stacked", 2 * self.n_x + n_p + self.n_g)
-        cut = np.cumsum([0, self.n_x, n_p, self.n_x, self.n_g])
-        x0_, p_, lam_x0_, lam_g0_ = (stacked[cut[i]:cut[i + 1]] for i in range(4))
-        sol = self.solver(x0=x0_, p=p_, lam_x0=lam_x0_, lam_g0=lam_g0_, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
-                          ubg=self.ubg)
-        self.solve = InPlace(ca.Function("solve", [stacked], [ca.vertcat(sol["x"], sol["f"], sol["lam_x"],
-                                                                           sol["lam_g"])]))
+        # --- one call per solve (nlp_solvers.stacked_solve)
+        self.solve = stacked_solve(self.solver, self.n_x, params.shape[0], self.n_g, self.lbx, self.ubx, self.lbg,
+                                   self.ubg)
 
     # ------------------------------------------------------------ the two transcriptions
 
@@ -284,32 +255,6 @@ class _NlpProblem:
         nx, nu = self.stage.layout.stage_sizes()
         return {"N": self.H, "nx": nx, "nu": nu, "ng": self.stage.ng}
 
-    def _solver_options(self, options: NLPOptions) -> dict:
-        common = {**_jit_options(options), "print_time": False, "error_on_fail": False}
-        if options.solver == "fatrop":
-            nx, nu = self.stage.layout.stage_sizes()
-            return {**common, "structure_detection": "manual", "N": self.H, "nx": nx, "nu": nu, "ng": self.stage.ng,
-                    "fatrop": {"print_level": 0, "max_iter": options.max_iter or 100, "tol": 1e-6,
-                               "mu_init": 1e-4}}
-        cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
-        return {**common, "calc_lam_p": False, "ipopt": {
-            **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
-            "tol": 1e-6, "acceptable_tol": 1e-4,
-            "mu_strategy": "adaptive", "mu_init": 1e-4,
-            # a warm start from the shifted plan, primal and dual (the slack bounds' multipliers
-            # too: about slack_weight when a slack is zero), pushed little; the bound multipliers
-            # 1e-5 into the interior (without the slacks' multipliers a solve takes more iterations,
-            # and a push of 1e-9 takes bad steps)
-            "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-            "warm_start_mult_bound_push": 1e-5, "warm_start_slack_bound_push": 1e-9,
-            # a KKT system of some 100 rows: MUMPS's scaling and ordering analyses cost more than
-            # they save (the iterates and objectives are the same without them)
-            "mumps_permuting_scaling": 0, "mumps_scaling": 0, "mumps_pivot_order": 0,
-            # multiple shooting: its multipliers are consistent (the costates) and the bound
-            # multipliers pushed 1e-9 in keep a warm solve at 3-4 iterations, against 5-6 at 1e-5
-            **({"warm_start_mult_bound_push": 1e-9} if self.stage is not None else {}),
-        }}
-
 
 class NLPPlanner(HorizonPlanner):
     """Receding horizon: minimise the predicted covariance rolled over the next H
@@ -372,7 +317,7 @@ class NLPPlanner(HorizonPlanner):
         return Plan(wrap_angle(psi[0]), status, float(f), positions, iterations, time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > problem.slack_used),
                      "solver_status": str(stats.get("return_status", "")), "first_guess": first_guess, "solve_s": solve_s,
-                     "casadi_s": _casadi_seconds(stats)})
+                     "casadi_s": casadi_seconds(stats)})
 
     # ------------------------------------------------------------ pieces
 
@@ -424,9 +369,3 @@ class NLPPlanner(HorizonPlanner):
         self._previous = (shift_plan(psi), *self._previous[1:])
         return self._fallback_plan(heading, SHIFTED_PLAN, start, iterations, solver_status=solver_status)
 
-
-def _casadi_seconds(stats: dict) -> float:
-    """Wall time of one solve spent in CasADi's evaluations of the problem's functions."""
-    if "t_wall_casadi" in stats:  # the real-time iteration's own count
-        return stats["t_wall_casadi"]
-    return float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
