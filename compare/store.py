@@ -21,8 +21,9 @@ written before ``runs/``, so a folder interrupted at any moment resumes.
 
 Every file read from a store is opened without following a link or blocking and
 read up to a size cap (``read_store_file``): a FIFO, a device, a link or a file
-too long is damaged, never read.  ``runs/``, ``.lock`` and ``suite.json`` are
-never symbolic links, so no write lands outside the folder.
+too long is damaged, never read; that reading and those checks are
+``compare.storefiles``'.  ``runs/``, ``.lock`` and ``suite.json`` are never
+symbolic links, so no write lands outside the folder.
 """
 
 from __future__ import annotations
@@ -40,75 +41,23 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from models import InputError, Scenario
+from models import InputError
 
 from models.estimators import DEFAULT_ESTIMATOR
-from models.limits import MAX_ROWS
 
 from .results import COLUMNS, HEADER, check_not_linked, check_output, write_atomic
-from .suite_model import FORMAT
+from .storefiles import (DTYPES, EXPOSURE, MAX_FAILURE_BYTES, MAX_RUNS_CSV_BYTES, READABLE_FORMATS, StoreFileError,
+                         failure_problem, read_manifest, read_run_csv, read_store_file, run_file_bytes,
+                         run_text_problem)
 
 if TYPE_CHECKING:
     import pandas as pd
 
 VERSIONED = ("numpy", "casadi", "cvxpy", "clarabel", "pandas", "aoa-pathopt")
 
-# dtypes of runs.csv: the plan fields of the last row are empty, so the integers are nullable
-DTYPES = {"scenario": "string", "planner": "string", "horizon": "Int64", "estimator": "string", "seed": "int64",
-          "step": "int64", "status": "string", "intervened": "Int64", "violated": "Int64",
-          "threats_inside": "Int64"}
-EXPOSURE = ["threats_inside", "min_threat_distance_m", "threat_penalty"]  # threat exposure, new in format 3
-
-# the most bytes read of each file of a store (a file longer is damaged, never read whole)
-MAX_ROW_BYTES = 2048  # one row of a run file: four labels of at most 64 characters and 16 numbers
-MAX_MANIFEST_BYTES = 64 * 2**20  # suite.json (100,000 seeds and 10,000 family scenarios fit)
-MAX_FAILURE_BYTES = 2**20  # a run's .failed.json
-MAX_RUNS_CSV_BYTES = MAX_ROWS * MAX_ROW_BYTES
-
-
-class StoreFileError(Exception):
-    """A file of a store that is not a regular file of at most its size: why, in a few words."""
-
 
 class FolderBusy(InputError):
     """Another process holds a store's lock."""
-
-
-def read_store_file(path, max_bytes: int) -> bytes:
-    """The bytes of ``path``, a file of a store: a regular file (never a symbolic link, a
-    FIFO, a device or a socket, which could hang a reader or never end) of at most
-    ``max_bytes``, or a ``StoreFileError`` saying what it is instead."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a FIFO must not block the open
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise StoreFileError("a symbolic link") from None
-        raise StoreFileError(f"cannot be read ({exc.strerror})") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise StoreFileError("not a regular file (a FIFO, a device or a socket)")
-        if info.st_size > max_bytes:
-            raise StoreFileError(f"{info.st_size:,} bytes, more than the {max_bytes:,} it can hold")
-        chunks, left = [], max_bytes + 1
-        while left > 0:
-            chunk = os.read(fd, min(left, 2**24))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            left -= len(chunk)
-    except OSError as exc:
-        raise StoreFileError(f"cannot be read ({exc.strerror})") from None
-    finally:
-        os.close(fd)
-    if left <= 0:
-        raise StoreFileError(f"more than the {max_bytes:,} bytes it can hold")
-    return b"".join(chunks)
-
-
-def run_file_bytes(spec) -> int:
-    """The most bytes a run file of ``spec`` can hold."""
-    return len(HEADER) + (spec.steps + 1) * MAX_ROW_BYTES
 
 
 def package_versions() -> dict:
@@ -119,16 +68,6 @@ def package_versions() -> dict:
         except PackageNotFoundError:
             out[name] = None
     return out
-
-
-def read_run_csv(source) -> pd.DataFrame:
-    """A per-run file or runs.csv as a frame, every float exactly as written."""
-    import pandas as pd  # here, not at the top: a suite's workers start before pandas is loaded
-
-    # pandas 3 reads floats exactly by default (and deprecates the option); pandas 2 needs it
-    exact = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
-    return pd.read_csv(source, dtype=DTYPES, keep_default_na=False, **exact,
-                       na_values={c: ["", "nan"] for c in COLUMNS if c not in ("scenario", "planner", "estimator")})
 
 
 def _first_difference(old, new, path="suite") -> str | None:
@@ -347,126 +286,10 @@ def load_store(root) -> tuple[dict, pd.DataFrame]:
     return suite, runs
 
 
-# what suite.json must hold for the store to be read: key -> type, of the file and of its suite
-MANIFEST = {"suite": dict, "versions": dict}
-MANIFEST_SUITE = {"format": int, "name": str, "seeds": list, "steps": (int, type(None)), "horizons": list,
-                  "baseline": str, "divergence_m": (int, float), "noise_scale": (int, float),
-                  "scenarios": list, "planners": list}
-
-
-# formats whose runs.csv and suite.json table and plot read (format 1 differs in the run
-# files' names only, which matter to a resume alone; formats 1 and 2 lack the exposure
-# columns, which load_store fills as unknown)
-READABLE_FORMATS = (1, 2, FORMAT)
-
-
-def read_manifest(root, formats=(FORMAT,)) -> dict:
-    """suite.json of the store at ``root``, checked to be of one of ``formats`` (by default
-    the one this version writes); any damage is an ``InputError`` of one line naming the
-    file and what is wrong."""
-    path = Path(root) / "suite.json"
-
-    def damaged(problem):
-        return InputError(f"{path}: damaged ({problem}); use a new --out, or restore the file")
-
-    try:
-        data = json.loads(read_store_file(path, MAX_MANIFEST_BYTES).decode("utf-8"))
-    except StoreFileError as exc:
-        raise InputError(f"{path}: {exc}; use a new --out, or restore the file") from None
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise damaged(f"not JSON: {str(exc).splitlines()[0][:80]}") from None
-    for where, table, fields in (("", data, MANIFEST), ("suite.", data.get("suite") if isinstance(data, dict)
-                                                       else None, MANIFEST_SUITE)):
-        if not isinstance(table, dict):
-            raise damaged(f"{where or 'the file'} is not an object")
-        for key, kind in fields.items():
-            if not isinstance(table.get(key), kind):
-                raise damaged(f"{where}{key} is missing or not a {getattr(kind, '__name__', 'number')}")
-    suite = data["suite"]
-    if suite["format"] not in formats:
-        raise InputError(f"{path}: a store of format {suite['format']} (this version writes {FORMAT}); "
-                         "use a new --out")
-    for group, keys in (("scenarios", ("label", "scenario")), ("planners", ("label", "name", "options", "horizons"))):
-        for i, entry in enumerate(suite[group]):
-            if not isinstance(entry, dict) or any(k not in entry for k in keys):
-                raise damaged(f"suite.{group}[{i}] lacks {', '.join(keys)}")
-    for i, entry in enumerate(suite["scenarios"]):
-        try:
-            Scenario(**entry["scenario"])  # what table and plot rebuild from it
-        except (TypeError, ValueError) as exc:
-            raise damaged(f"suite.scenarios[{i}]: {str(exc).splitlines()[0][:80]}") from None
-    return data
-
-
 def run_name(key: str) -> str:
     """The file name (without suffix) of run ``key``: a digest, the same length and
     characters whatever the labels."""
     return hashlib.sha256(key.encode("utf-8")).hexdigest()[:32]
-
-
-# what each column of a run file holds, by index: floats, whole numbers, the status (the plan
-# columns are empty in the last row, k = K)
-_FLOATS = [COLUMNS.index(c) for c in ("sq_err", "mse_filter", "crlb", "bound", "plan_time_s", "min_clearance_m",
-                                      "min_clearance_est_m", "nees", "min_threat_distance_m", "threat_penalty")]
-_INTS = [COLUMNS.index(c) for c in ("intervened", "violated", "threats_inside")]
-_STATUS = COLUMNS.index("status")
-_STEP = COLUMNS.index("step")  # the columns before it name the run
-_PLAN = [COLUMNS.index(c) for c in ("plan_time_s", "status", "intervened", "violated")]
-
-
-def run_text_problem(data: bytes, spec) -> str | None:
-    """What is wrong with ``data`` as the file of run ``spec``, or None: UTF-8 text of this
-    version's header, then exactly the rows k = 0..steps of this run (its scenario,
-    planner, horizon and seed in every row), every field of its column's kind."""
-    from planners import STATUSES
-
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        return "not UTF-8 text"
-    if not text.startswith(HEADER):
-        return "not a run file of this version (its header differs)"
-    if not text.endswith("\n"):
-        return "cut short (no final line break)"
-    lines = text[len(HEADER):-1].split("\n") if len(text) > len(HEADER) else []
-    if len(lines) != spec.steps + 1:
-        return f"{len(lines)} rows, expected {spec.steps + 1} (steps 0..{spec.steps})"
-    own = [spec.scenario_label, spec.planner_label, "" if spec.horizon is None else str(spec.horizon),
-           spec.estimator_label, str(spec.seed)]
-    for k, line in enumerate(lines):
-        fields = line.split(",")
-        if len(fields) != len(COLUMNS):
-            return f"row of step {k}: {len(fields)} fields, expected {len(COLUMNS)}"
-        if fields[:_STEP] != own:
-            return f"row of step {k} belongs to another run ({','.join(fields[:_STEP])[:80]})"
-        if fields[_STEP] != str(k):
-            return f"row {k} says step {fields[_STEP][:20]!r}"
-        last = k == spec.steps
-        if last and any(fields[i] for i in _PLAN):
-            return "the plan fields of the last step must be empty"
-        try:
-            for i in _FLOATS:
-                if not (last and i in _PLAN):
-                    float(fields[i])
-            for i in _INTS:
-                if not (last and i in _PLAN):
-                    int(fields[i])
-        except ValueError:
-            return f"a field of step {k} is not a number ({line[:60]!r})"
-        if not last and fields[_STATUS] not in STATUSES:
-            return f"status of step {k} is {fields[_STATUS][:20]!r}, not one of {', '.join(STATUSES)}"
-    return None
-
-
-def failure_problem(data: bytes, spec) -> str | None:
-    """What is wrong with ``data`` as the failure file of run ``spec``, or None."""
-    try:
-        info = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError):
-        return "not JSON"
-    if not isinstance(info, dict) or info.get("key") != spec.key or not isinstance(info.get("error"), str):
-        return "not the failure record of this run"
-    return None
 
 
 def _leftover(path: Path) -> bool:

@@ -179,7 +179,7 @@ class Suite:
 
 def suite_from_resolved(data: dict, source: str) -> Suite:
     """The typed suite of a resolved one (``Suite.resolved()``, the ``suite`` of a store's
-    suite.json, as ``store.read_manifest`` checked it): its ``runs()`` are the store's runs
+    suite.json, as ``storefiles.read_manifest`` checked it): its ``runs()`` are the store's runs
     and its ``resolved()`` is ``data`` again.  A field of another shape is an
     ``InputError`` of one line naming ``source``; every value gets the checks ``load_suite``
     gives it (``resolved_problem``), so a store read back is never trusted more than a

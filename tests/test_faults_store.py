@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from compare.cli import main
-from compare.store import Store, read_manifest
+from compare.store import Store
+from compare.storefiles import read_manifest
 from compare.suite import load_suite
 
 SUITE = """name = "t"

@@ -16,7 +16,8 @@ import pytest
 
 from compare.cli import main
 from compare.report.reading import read_results
-from compare.store import Store, read_run_csv
+from compare.store import Store
+from compare.storefiles import read_run_csv
 from compare.suite import load_suite
 from compare.report.render import CELL_DIGITS, number_text
 from compare.report.tables import EXPOSED_MARK

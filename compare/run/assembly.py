@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 
 from ..results import HEADER, write_atomic
-from ..store import read_run_csv
+from ..storefiles import read_run_csv
 
 
 def _group(cell) -> tuple:
