@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from models import InputError, Scenario
 from models.estimators import DEFAULT_ESTIMATOR, estimator_problem
 from models.limits import MAX_HORIZON, MAX_ROWS, MAX_SEED, MAX_SEEDS, MAX_STEPS, count_problem
-from models.scenario import scenario_to_dict
+from models.scenario_files import scenario_to_dict
 from planners import planner_names
 
 from .simulate import noise_scale_problem

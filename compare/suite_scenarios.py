@@ -9,7 +9,7 @@ from pathlib import Path
 
 from models import InputError, ScenarioError, load_scenario, shipped_scenarios
 from models.family import MAX_GEOMETRIES, family_from_dict
-from models.scenario import UNIT_FIELDS, scenario_from_dict
+from models.scenario_files import UNIT_FIELDS, scenario_from_dict
 from models.tomlfile import TomlError, read_toml
 
 from .suite_model import LABEL_RULE, ScenarioEntry, SuiteError, label_ok, seed_list

@@ -6,7 +6,8 @@
 from .cost import CostModel
 from .ekf import EKF, Belief
 from .errors import InputError, ScenarioError
-from .scenario import Scenario, Threat, load_scenario, shipped_scenarios
+from .scenario import Scenario, Threat
+from .scenario_files import load_scenario, shipped_scenarios
 
 __all__ = [
     "Belief",

@@ -11,7 +11,7 @@ import pytest
 
 from compare.cli import main
 from compare.suite import SuiteError, load_suite
-from models.scenario import scenario_to_dict
+from models.scenario_files import scenario_to_dict
 from models import ScenarioError, load_scenario
 from models.family import MAX_TRIES, family_from_dict
 

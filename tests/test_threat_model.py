@@ -13,7 +13,8 @@ from compare.simulate import simulate_batch
 from models import Belief, CostModel, ScenarioError, load_scenario, shipped_scenarios
 from models.estimators import make_estimator
 from models.motion import propagate, sample_process_noise, truth_transitions
-from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, keep_out_threats, scenario_from_dict
+from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, keep_out_threats
+from models.scenario_files import scenario_from_dict
 from planners import make_planner
 from planners.greedy import KEEP_OUT_NOT_HONOURED
 
