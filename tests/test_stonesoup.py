@@ -26,8 +26,8 @@ from compare.simulate import measured_bearings, simulate, simulate_batch  # noqa
 from compare.stonesoup import PlannerSensorManager, from_stonesoup, movables, to_stonesoup  # noqa: E402
 from models import EKF, InputError, load_scenario  # noqa: E402
 from models.estimators import make_estimator, stonesoup_estimator_names  # noqa: E402
-from models.stonesoup import (SeededSystematicResampler, bearings_model, detection,  # noqa: E402
-                              estimator_stream, timestamp, transition_model)
+from models.stonesoup import bearings_model, detection, estimator_stream, timestamp, transition_model  # noqa: E402
+from models.stonesoup_pf import SeededSystematicResampler  # noqa: E402
 from planners import make_planner  # noqa: E402
 
 PAPER_A = load_scenario("paper-a")
