@@ -78,11 +78,10 @@ class ConicData:
         import clarabel
 
         L = self.layout = layout
-        n, K, col = L.n, L.K, L.columns
+        n, col = L.n, L.columns
         d, slack, u = (np.arange(L.n_x)[col[name]] for name in ("d", "slack", "u"))
         threat_slack = np.arange(L.n_x)[col["threat_slack"]]
         self._b, row = [], 0
-        entries = []  # (rows, cols, values) of A, added once the row count is known
 
         def rows_of(count):
             nonlocal row
@@ -90,6 +89,36 @@ class ConicData:
             return np.arange(row - count, row)
 
         # --- nonnegative rows: b - A x >= 0
+        entries = self._nonnegative_entries(rows_of, d, slack, u, threat_slack)
+        cones = [clarabel.NonnegativeConeT(row)]
+
+        # --- second-order cones (u_i + 1, 2 d_i, u_i - 1)
+        r = rows_of(3 * n).reshape(n, 3)
+        entries += [(r[:, 0], u, -1.0), (r[:, 1], d, -2.0), (r[:, 2], u, -1.0)]
+        self._b.append(np.tile([1.0, 0.0, -1.0], n))
+        cones += [clarabel.SecondOrderConeT(3)] * n
+
+        # --- PSD cones of the sdp model, one per objective stage
+        if L.model == "sdp":
+            entries += self._psd_entries(rows_of, d, np.arange(L.n_x)[col["T"]])
+            cones += [clarabel.PSDTriangleConeT(6)] * len(L.stages)
+
+        self.m = row
+        self.A = _Pattern((row, L.n_x))
+        for rows, cols, values in entries:
+            self.A.add(rows, cols, values)
+        self.A.freeze()
+        self.cones = cones
+
+        self._objective_pattern(d)
+
+    def _nonnegative_entries(self, rows_of, d, slack, u, threat_slack) -> list:
+        """The entries ``(rows, cols, values)`` of A of the nonnegative rows (turn rate,
+        trust region, slacks >= 0, the clearance and threat half-planes), added once the
+        row count is known, and their parts of b."""
+        L = self.layout
+        n, K = L.n, L.K
+        entries = []
         turn_r, turn_c = np.nonzero(L.turn_of)
         for sign in (1.0, -1.0):  # sign * (turn0 + turn_of d) <= phi
             r = rows_of(n)
@@ -116,27 +145,13 @@ class ConicData:
             entries += [(r[rt], d[ct], lambda v: -v["A_threat"][rt, ct]), (r, threat_slack, -1.0),
                         (r[rt], u[ct], L.bend_threat()[rt, ct])]
             self._b.append(lambda v: v["b_threat"] - 1.0)
-        cones = [clarabel.NonnegativeConeT(row)]
+        return entries
 
-        # --- second-order cones (u_i + 1, 2 d_i, u_i - 1)
-        r = rows_of(3 * n).reshape(n, 3)
-        entries += [(r[:, 0], u, -1.0), (r[:, 1], d, -2.0), (r[:, 2], u, -1.0)]
-        self._b.append(np.tile([1.0, 0.0, -1.0], n))
-        cones += [clarabel.SecondOrderConeT(3)] * n
-
-        # --- PSD cones of the sdp model, one per objective stage
-        if L.model == "sdp":
-            entries += self._psd_entries(rows_of, d, np.arange(L.n_x)[col["T"]])
-            cones += [clarabel.PSDTriangleConeT(6)] * len(L.stages)
-
-        self.m = row
-        self.A = _Pattern((row, L.n_x))
-        for rows, cols, values in entries:
-            self.A.add(rows, cols, values)
-        self.A.freeze()
-        self.cones = cones
-
-        # --- objective: x' P x / 2 + q' x
+    def _objective_pattern(self, d) -> None:
+        """The objective ``x' P x / 2 + q' x``'s fixed part: the pattern of P (the clipped
+        Hessian's upper triangle on ``d``) and the columns that q weighs."""
+        L = self.layout
+        n, col = L.n, L.columns
         self.P = _Pattern((L.n_x, L.n_x))
         if L.quadratic:  # the upper triangle of the clipped Hessian on d
             upper_r, upper_c = np.triu_indices(n)

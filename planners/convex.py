@@ -192,22 +192,9 @@ class ConvexPlanner(HorizonPlanner):
             predicted = model0 - value
             if predicted < CONVERGED:  # converged: the nominal plan is optimal in its trust region
                 break
-            try:
-                psi = clamp_plan(current.psi + d.reshape(current.psi.shape), request.headings_rad, self._phi)
-                candidate = self._evaluate(psi, params, centers, request)
-                actual = current.merit - candidate.merit
-            except RuntimeError:
-                actual = -np.inf
-            if actual > 0.0:  # accepted only if the exact cost decreases
-                accepted += 1
-                current = candidate
-                if actual > 0.75 * predicted and np.abs(d).max() > 0.9 * radius:
-                    radius = min(2.0 * radius, o.trust_region_rad)
-                elif actual < 0.25 * predicted:
-                    radius *= 0.5
-            else:
-                rejected += 1
-                radius *= 0.5
+            current, radius, step_accepted = self._step(current, d, predicted, radius, params, centers, request)
+            accepted += step_accepted
+            rejected += not step_accepted
             if radius < MIN_RADIUS_RAD:
                 break
         self._radius = max(radius, MIN_RADIUS_RAD)
@@ -224,6 +211,25 @@ class ConvexPlanner(HorizonPlanner):
                      "radius_rad": radius, "first_guess": source, **times})
 
     # ------------------------------------------------------------ pieces
+
+    def _step(self, current, d, predicted: float, radius: float, params, centers, request: PlanRequest):
+        """One trust-region step ``d`` from ``current``: ``(current, radius, accepted)``,
+        the candidate accepted only if the exact cost decreases; the radius doubled (up to
+        ``trust_region_rad``) after a good step to its edge, halved after a poor or
+        rejected one."""
+        try:
+            psi = clamp_plan(current.psi + d.reshape(current.psi.shape), request.headings_rad, self._phi)
+            candidate = self._evaluate(psi, params, centers, request)
+            actual = current.merit - candidate.merit
+        except RuntimeError:
+            actual = -np.inf
+        if actual > 0.0:  # accepted only if the exact cost decreases
+            if actual > 0.75 * predicted and np.abs(d).max() > 0.9 * radius:
+                radius = min(2.0 * radius, self.options.trust_region_rad)
+            elif actual < 0.25 * predicted:
+                radius *= 0.5
+            return candidate, radius, True
+        return current, radius * 0.5, False
 
     def _parameters(self, request: PlanRequest) -> np.ndarray:
         o = self.options
