@@ -71,7 +71,8 @@ def cmd_table(args) -> int:
     from .report import family_tables
     from .report.reading import read_results
     from .report.render import FORMATS
-    from .report.tables import build_tables, csv_table, estimator_tables, steps_notes
+    from .report.steps import steps_notes
+    from .report.tables import build_tables, csv_table, estimator_tables
 
     results = read_results(args.dir)
     steps = parse_list(args.steps, "--steps", int)

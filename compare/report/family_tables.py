@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 
 from .metrics import t_half_width
-from .tables import Cell, Grid, Section, choose_steps, series_label
+from .steps import choose_steps
+from .tables import Cell, Grid, Section, series_label
 
 COLUMNS = ["family", "estimator", "step", "planner", "horizon", "geometries", "mse", "mse_lo", "mse_hi",
            "ratio", "ratio_lo", "ratio_hi", "better", "exposed"]
@@ -130,7 +131,7 @@ def format_csv(metrics: pd.DataFrame) -> str:
 
 
 def family_steps(results, steps: list[int] | None, last: bool = False) -> list[int]:
-    """The steps the family tables show (``tables.scenario_steps`` of the families'
+    """The steps the family tables show (``steps.scenario_steps`` of the families'
     geometries; asked steps beyond them are left out)."""
     runs = results.runs
     members = runs["scenario"].isin([label for labels in families_of(results.suite).values() for label in labels])

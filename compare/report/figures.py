@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import plan_time_summary
-from .plots import (figure_stem, mse_evolution_figure, mse_vs_horizon_figure, plan_time_figure, save_figure,
-                    trajectory_figure)
-from .tables import scenario_steps, series_label, steps_notes
+from . import plots
+from .steps import scenario_steps, steps_notes
+from .tables import series_label
 
 
 def first_seed_run(suite, entry, planner, horizon):
@@ -64,7 +64,7 @@ def first_seed_trajectories(results, entry, warn) -> list:
         if not reproduced:
             warn(f"warning: seed {suite.seeds[0]} of {p.label} on {entry.label} does not reproduce the stored "
                  "run (were the packages or the code changed?)")
-        out.append((p.label, h, trajectory_figure(run, entry.scenario), reproduced))
+        out.append((p.label, h, plots.trajectory_figure(run, entry.scenario), reproduced))
     return out
 
 
@@ -82,8 +82,8 @@ def _check_figure_paths(folder, suite, pdf: bool) -> None:
         return
     stems = ["plan_time"]
     for entry in figure_entries(suite):
-        stems += [figure_stem("mse", entry.label), figure_stem("mse_vs_horizon", entry.label)]
-        stems += [figure_stem("trajectory", entry.label, p.label, max(p.horizons) if p.takes_horizon else None)
+        stems += [plots.figure_stem("mse", entry.label), plots.figure_stem("mse_vs_horizon", entry.label)]
+        stems += [plots.figure_stem("trajectory", entry.label, p.label, max(p.horizons) if p.takes_horizon else None)
                   for p in suite.planners]
     for stem in stems:
         for fmt in ("png", "pdf") if pdf else ("png",):
@@ -108,7 +108,7 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
     ``figure_stem``): ``trajectory__<scenario>__<planner>[__H<h>]`` (the suite's first seed
     of each planner, at its largest horizon), ``mse__<scenario>``,
     ``mse_vs_horizon__<scenario>`` (when a planner takes a horizon; at the scenario's
-    steps, ``tables.scenario_steps`` of ``steps`` and ``last``) and ``plan_time``;
+    steps, ``steps.scenario_steps`` of ``steps`` and ``last``) and ``plan_time``;
     under the suite's first estimator."""
     import sys
     from pathlib import Path
@@ -132,10 +132,10 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
         if trajectories:
             for label, h, fig, _ in first_seed_trajectories(
                     results, entry, lambda line: print(f"aoa-compare: {line}", file=sys.stderr)):
-                written += save_figure(fig, folder, figure_stem("trajectory", scen, label, h), pdf)
-        written += save_figure(mse_evolution_figure(metrics, scen, suite), folder, figure_stem("mse", scen), pdf)
+                written += plots.save_figure(fig, folder, plots.figure_stem("trajectory", scen, label, h), pdf)
+        written += plots.save_figure(plots.mse_evolution_figure(metrics, scen, suite), folder, plots.figure_stem("mse", scen), pdf)
         if suite.horizon_planners:
-            written += save_figure(mse_vs_horizon_figure(metrics, scen, suite, shown.get(scen, [])), folder,
-                             figure_stem("mse_vs_horizon", scen), pdf)
-    written += save_figure(plan_time_figure(plan_time_summary(results.runs), suite), folder, "plan_time", pdf)
+            written += plots.save_figure(plots.mse_vs_horizon_figure(metrics, scen, suite, shown.get(scen, [])), folder,
+                             plots.figure_stem("mse_vs_horizon", scen), pdf)
+    written += plots.save_figure(plots.plan_time_figure(plan_time_summary(results.runs), suite), folder, "plan_time", pdf)
     return written

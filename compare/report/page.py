@@ -36,7 +36,8 @@ from .metrics import plan_time_summary
 from .reading import read_results
 from ..results import check_output, write_output
 from .render import format_html
-from .tables import EXPOSED_MARK, Grid, Section, build_tables, scenario_steps, series_label
+from .steps import scenario_steps
+from .tables import EXPOSED_MARK, Grid, Section, build_tables, series_label
 
 REPORT_NAME = "report.html"
 
@@ -273,7 +274,7 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 def report_html(results, steps: list | None = None, trajectories: bool = True, made_s: float | None = None,
                 last: bool = False) -> str:
     """The whole page of the store ``results`` (``reading.read_results``): tables at each
-    scenario's steps (``tables.scenario_steps`` of ``steps`` and ``last``), the figures,
+    scenario's steps (``steps.scenario_steps`` of ``steps`` and ``last``), the figures,
     the trajectories of the first seed unless ``trajectories`` is false.  ``made_s``: the
     time the page says it was made (now)."""
     made_s = dt.datetime.now(dt.timezone.utc).timestamp() if made_s is None else made_s
