@@ -13,7 +13,7 @@ from models.covariance import position_information
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
-from .horizon import rollout, symbolic_parameters
+from .horizon import ParameterLayout, rollout, symbolic_parameters
 
 
 class Linearisation:
@@ -166,7 +166,8 @@ def information(request, params, H: int, m, dm):
     for _ in range(H):
         powers.append(cost.F @ powers[-1])
     rows = np.array([F_j[[0, 2]] @ W for F_j in powers])  # E F^j W, j = 0..H: (H+1, 2, 4)
-    S = rows[1:] / np.sqrt(params[-2])
+    scale = params[ParameterLayout(request.scenario.n_platforms).scale][0]  # the tracking term's divisor
+    S = rows[1:] / np.sqrt(scale)
     ux, uy = rows[:H, 0], rows[:H, 1]  # stage i's bearings inform E F^(i-1) x_{k+1}
     basis = np.stack([np.einsum("ia,ib->iab", ux, ux),
                       np.einsum("ia,ib->iab", ux, uy) + np.einsum("ia,ib->iab", uy, ux),
