@@ -117,13 +117,18 @@ class CostModel:
         information = position_information(NUMPY, tx, ty, px, py, self.sigma_rad, self.gamma)
         return predicted_position_mse(prior.P, self.F, self.Q, *information)  # eq. 15
 
+    def keep_out_margin(self, px, py) -> np.ndarray:
+        """The least ``|p - c_i|^2 / kappa_i`` over the threats at each platform position
+        (..., N): below 1 inside a keep-out circle, the smaller the deeper; inf without threats."""
+        margin = np.full(np.shape(px), np.inf)
+        for cx, cy, kappa in self.threats:
+            margin = np.minimum(margin, ((px - cx) ** 2 + (py - cy) ** 2) / kappa)
+        return margin
+
     def inside_keep_out(self, px, py) -> np.ndarray:
         """Whether some platform of each candidate (..., N) is strictly inside some threat's
-        keep-out circle, ``|p_j - c_i|^2 < kappa_i`` (...,) bool; all False without threats."""
-        inside = np.zeros(np.shape(px), dtype=bool)
-        for cx, cy, kappa in self.threats:
-            inside |= (px - cx) ** 2 + (py - cy) ** 2 < kappa
-        return inside.any(axis=-1)
+        keep-out circle (``keep_out_margin`` below 1), (...,) bool; all False without threats."""
+        return (self.keep_out_margin(px, py) < 1.0).any(axis=-1)
 
     def keep_out_costs(self, prior, positions_m) -> np.ndarray:
         """``J`` (eq. 15) for each candidate in ``positions_m`` (..., N, 2), with the

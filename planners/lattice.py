@@ -78,12 +78,6 @@ def _joint_blocks(candidates: np.ndarray):
         yield block * m**tail, flat
 
 
-def _keep_out_margin(positions_m: np.ndarray, threats) -> np.ndarray:
-    """The least ``|p - c_i|^2 / kappa_i`` over the threats at each position (...,): below 1
-    inside a keep-out circle, the smaller the deeper."""
-    return np.min([np.sum((positions_m - t.center_m) ** 2, axis=-1) / t.kappa_m2 for t in threats], axis=0)
-
-
 def _best(costs: np.ndarray) -> int:
     costs = np.where(np.isnan(costs), np.inf, costs)
     return int(np.argmin(costs))
@@ -223,7 +217,7 @@ class LatticePlanner(Planner):
                 request, predicted, headings1, next1, second, keep_out)
         status = OK if np.isfinite(objective) else FALLBACK
         if status == FALLBACK and keep_out:  # every candidate enters a circle: the least deep, platform by platform
-            best = np.argmax(_keep_out_margin(next1, s.threats), axis=1)
+            best = np.argmax(request.cost.keep_out_margin(next1[..., 0], next1[..., 1]), axis=1)
             headings, planned = headings1[np.arange(len(best)), best], None
         elif status == FALLBACK:  # no finite cost anywhere: fly what the safety layer makes of the last heading
             headings, planned = headings1[:, int(np.argmin(np.abs(first)))], None

@@ -1,4 +1,4 @@
-"""Faults of the newer commands (issue 24, rows 4 and 9-14): counts within the limits of
+"""Faults of the newer commands: counts within the limits of
 ``models.limits``, output paths checked before the work, bounded estimator options and
 family ranges, TOML keys bounded before parsing, scenario names as plain text in figures."""
 

@@ -1,4 +1,4 @@
-"""Faults of a store's readers and writers (issue 24, rows 1-8 and the two "also" items):
+"""Faults of a store's readers and writers:
 every file read from a store is a regular file of bounded size, every value read back
 from suite.json gets the checks ``run`` applies, every file written is checked first,
 and a store never makes ``report`` or ``plot`` import code."""

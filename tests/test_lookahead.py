@@ -1,4 +1,4 @@
-"""Issue 23's presentation: each scenario at its own final step by default in ``table``,
+"""The MSE-versus-horizon tables: each scenario at its own final step by default in ``table``,
 ``plot`` and ``report``; the lookahead table (each H paired to the planner's smallest H)
 checked against SciPy's paired t; the cumulative clearance counts."""
 
