@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from compare.bench import bench_scenario, replayed_requests
+from compare.testing import bench_scenario, replayed_requests
 from planners import make_planner
 
 CONFIGS = {"ipopt": ("nlp", {}), "qp1 clarabel": ("convex", {"iterations": 1}),
