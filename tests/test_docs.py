@@ -62,6 +62,7 @@ SKIPPED = {
     ("docs/writing-a-planner.md", "pip install ./my-spiral"),
     ("docs/performance.md", "aoa-compare bench greedy"),
     ("docs/library.md", "aoa-compare run library --out DIR --jobs 2 \\"),
+    ("docs/horizon.md", "aoa-compare run horizon --dry-run --workers 2      # the projection: 464 s on a quiet machine"),
     ("docs/stonesoup.md", "pip install -e '.[stonesoup]'"),
     ("docs/stonesoup.md", "python docs/scripts/stonesoup_step.py --runs 4 --steps 200 --rounds 3"),
 }

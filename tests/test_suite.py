@@ -253,7 +253,7 @@ def test_plot_writes_the_figures(tiny, capsys):
     figures = {p.name for p in (out / "figures").iterdir()}
     for s in ("paper-a", "paper-c"):
         for name in (f"trajectory__{s}__greedy", f"trajectory__{s}__lookahead-toy__H3", f"mse__{s}",
-                     f"mse_vs_horizon__{s}"):
+                     f"mse_vs_horizon__{s}", f"accuracy__{s}"):
             assert f"{name}.png" in figures, sorted(figures)
     assert "plan_time.png" in figures
     assert (out / "figures" / "mse__paper-a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

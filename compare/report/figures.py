@@ -82,7 +82,7 @@ def _check_figure_paths(folder, suite, pdf: bool) -> None:
         return
     stems = ["plan_time"]
     for entry in figure_entries(suite):
-        stems += [plots.figure_stem("mse", entry.label), plots.figure_stem("mse_vs_horizon", entry.label)]
+        stems += [plots.figure_stem(kind, entry.label) for kind in ("mse", "mse_vs_horizon", "accuracy")]
         stems += [plots.figure_stem("trajectory", entry.label, p.label, max(p.horizons) if p.takes_horizon else None)
                   for p in suite.planners]
     for stem in stems:
@@ -108,7 +108,8 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
     ``figure_stem``): ``trajectory__<scenario>__<planner>[__H<h>]`` (the suite's first seed
     of each planner, at its largest horizon), ``mse__<scenario>``,
     ``mse_vs_horizon__<scenario>`` (when a planner takes a horizon; at the scenario's
-    steps, ``steps.scenario_steps`` of ``steps`` and ``last``) and ``plan_time``;
+    steps, ``steps.scenario_steps`` of ``steps`` and ``last``), ``accuracy__<scenario>``
+    (final-step MSE against median plan time, as in the report) and ``plan_time``;
     under the suite's first estimator."""
     import sys
     from pathlib import Path
@@ -125,7 +126,7 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
     folder = Path(out) / "figures"
     _check_figure_paths(folder, suite, pdf)
     folder.mkdir(exist_ok=True)
-    metrics = results.metrics
+    metrics, times = results.metrics, plan_time_summary(results.runs)
     written = []
     for entry in figure_entries(suite):
         scen = entry.label
@@ -137,5 +138,7 @@ def suite_figures(results, out, steps=None, pdf: bool = False, trajectories: boo
         if suite.horizon_planners:
             written += plots.save_figure(plots.mse_vs_horizon_figure(metrics, scen, suite, shown.get(scen, [])), folder,
                              plots.figure_stem("mse_vs_horizon", scen), pdf)
-    written += plots.save_figure(plots.plan_time_figure(plan_time_summary(results.runs), suite), folder, "plan_time", pdf)
+        written += plots.save_figure(plots.accuracy_compute_figure(metrics, times, scen, suite), folder,
+                                     plots.figure_stem("accuracy", scen), pdf)
+    written += plots.save_figure(plots.plan_time_figure(times, suite), folder, "plan_time", pdf)
     return written
