@@ -1,5 +1,6 @@
 """The convexified planner's model of the horizon problem about a nominal plan: the exact
-cost and its derivatives (CasADi), and from them the values of the conic subproblem's
+cost and its derivatives (CasADi; the ``qp`` model's Hessian on the stage-structured
+problem of ``planners.stages``), and from them the values of the conic subproblem's
 parameters (``planners.conic``): tangent half-planes of the clearance and threat
 circles, the clipped Hessian's factor, and the SDP model's information terms."""
 
@@ -13,7 +14,8 @@ from models.covariance import position_information
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
-from .horizon import ParameterLayout, rollout, symbolic_parameters
+from .horizon import CONSTRAINT_MARGIN, ParameterLayout, rollout, symbolic_parameters
+from .stages import costate_function, lift_function, stage_problem
 
 
 class Linearisation:
@@ -24,10 +26,11 @@ class Linearisation:
     cost model's stage values, ``options.objective``, summed over the horizon or the
     last one, ``options.stage``, as in ``nlp``; plus eq. 26 when threats are soft) and
     the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` gives what the
-    model needs at a nominal plan: for ``qp`` the gradient and Hessian of J, for
-    ``sdp`` the position information of each stage (``position_information``), its
-    Jacobian, and the soft threat term's gradient and Hessian; last, for both, the
-    Jacobian of the positions.
+    model needs at a nominal plan: for ``qp`` the gradient and Hessian of J and the
+    Jacobian of the positions (``StageCurvature``: the same derivatives, computed on the
+    stage-structured problem), for ``sdp`` the position information of each stage
+    (``position_information``), its Jacobian, the soft threat term's gradient and
+    Hessian, and the Jacobian of the positions.
     """
 
     def __init__(self, scenario, cost, options):
@@ -49,19 +52,108 @@ class Linearisation:
         J = tracking / scale + threat
         self.cost = _Stacked("convex_cost", psi, params, [J, positions])
 
-        jac_pos = ca.jacobian(positions, psi)
         if options.model == "qp":
-            hess, grad = ca.hessian(J, psi)
-            outputs = [grad, hess, jac_pos]
-        else:
-            information, x = [], x_post
-            for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
-                x = ca.mtimes(cost.F, x)
-                information.extend(position_information(ops, x[0], x[2], sx, sy, cost.sigma_rad, cost.gamma))
-            m = ca.vertcat(*information)  # (Mxx, Mxy, Myy) of each stage, 3H
-            threat_hess, threat_grad = ca.hessian(threat, psi)
-            outputs = [m, ca.jacobian(m, psi), threat_grad, threat_hess, jac_pos]
+            self.linearise = StageCurvature(scenario, cost, options)
+            return
+        information, x = [], x_post
+        for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
+            x = ca.mtimes(cost.F, x)
+            information.extend(position_information(ops, x[0], x[2], sx, sy, cost.sigma_rad, cost.gamma))
+        m = ca.vertcat(*information)  # (Mxx, Mxy, Myy) of each stage, 3H
+        threat_hess, threat_grad = ca.hessian(threat, psi)
+        outputs = [m, ca.jacobian(m, psi), threat_grad, threat_hess, ca.jacobian(positions, psi)]
         self.linearise = _Stacked("convex_linearise", psi, params, outputs)
+
+
+class StageCurvature:
+    """The ``qp`` model's derivatives at headings ``psi`` (H*N): ``(grad, hess, jac_pos)``,
+    the gradient and the exact Hessian of ``Linearisation``'s cost J in the headings and
+    the Jacobian of the positions p_{k+1..k+H}, computed on the stage-structured problem
+    (``planners.stages.stage_problem``, the same objective and stage, no slack weight),
+    whose Lagrangian's Hessian is block diagonal by stage.
+
+    At the states lifted from ``psi`` (``lift_function``) J is the stage problem's
+    objective f, the gaps ``s_{j+1} = step(s_j, u_j)`` defining the states; with the gaps'
+    multipliers of the adjoint recursion (``costate_function``, the path rows' set to
+    zero) the reduced Hessian ``Z' W Z`` (``W`` the Lagrangian's Hessian in the stage
+    variables, ``Z = dx/dpsi`` the states' sensitivities by the forward recursion
+    ``Z_{j+1} = A_j Z_j + B_j`` through the gaps' Jacobians) is the Hessian of J, and
+    ``Z' grad f`` its gradient: the chain rule, so equal to CasADi's Hessian of the
+    rolled-out cost up to rounding, at a cost linear in H (that one grows as H^2 or
+    worse).  The slacks do not enter f or the gaps, so their rows of Z are zero."""
+
+    def __init__(self, scenario, cost, options):
+        import casadi as ca
+
+        H, N = options.horizon, scenario.n_platforms
+        hard = options.keep_out(scenario)
+        problem = stage_problem(cost, scenario, H, options.objective, options.stage, hard, scenario.d_min_m,
+                                CONSTRAINT_MARGIN, scenario.max_turn_rad, 0.0)
+        lift = lift_function(cost, scenario, H, hard, scenario.d_min_m, CONSTRAINT_MARGIN)
+        costates = costate_function(problem)
+        layout, x, g = problem.layout, problem.x, problem.g
+        lam = ca.SX.sym("lam", g.shape[0])
+        W = ca.hessian(problem.f + ca.dot(lam, g), x)[0]
+        gap = problem.rows["gap"].reshape(H, layout.n_state)
+        blocks = []  # A_j = d step / d s_j, B_j = d step / d psi_j, column-major
+        for j in range(H):
+            g_j = g[gap[j].tolist()]
+            blocks += [ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.state(j)]))),
+                       ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.headings(j)])))]
+        inner = ca.Function("convex_stage_curvature", [x, problem.p, lam],
+                            [ca.vertcat(*W.nonzeros()), ca.gradient(problem.f, x),
+                             ca.vertcat(*blocks)])
+        n_p = problem.p.shape[0]
+        stacked = ca.MX.sym("stacked", H * N + n_p)
+        psi, p = stacked[:H * N], stacked[H * N:]
+        lifted = lift(psi, p)
+        outputs = inner(lifted, p, costates(lifted, p, ca.MX.zeros(g.shape[0])))
+        self.function = InPlace(ca.Function("convex_curvature", [stacked], [ca.vertcat(*outputs)]))
+        sparsity = W.sparsity()
+        self.w_indices = np.asarray(sparsity.row(), dtype=np.int64)
+        self.w_indptr = np.asarray(sparsity.colind(), dtype=np.int64)
+        self.cut = np.cumsum([0, W.nnz(), layout.size])
+        self.size, self.n_state, self.H, self.N = layout.size, layout.n_state, H, N
+        self.state_rows = [layout.state(j + 1).start for j in range(H)]
+        self.heading_rows = [layout.headings(j).start for j in range(H)]
+        self.positions = np.concatenate([np.arange(layout.size)[layout.positions(j)] for j in range(1, H + 1)])
+
+    def __call__(self, psi, params) -> list[np.ndarray]:
+        import scipy.sparse as sp
+
+        ns, H, N = self.n_state, self.H, self.N
+        n = H * N
+        flat = self.function(np.concatenate([psi, params]))
+        a, b = self.cut[1:]
+        W = sp.csc_array((flat[:a], self.w_indices, self.w_indptr), shape=(self.size, self.size))
+        grad_f = flat[a:b]
+        blocks = flat[b:].reshape(H, -1)
+        A = blocks[:, :ns * ns].reshape(H, ns, ns).transpose(0, 2, 1)  # column-major blocks
+        B = blocks[:, ns * ns:].reshape(H, N, ns).transpose(0, 2, 1)
+        Z = np.zeros((self.size, n))
+        Z_state = np.zeros((ns, n))  # s_0 is fixed by the parameters
+        for j in range(H):
+            Z[self.heading_rows[j] + np.arange(N), j * N + np.arange(N)] = 1.0
+            Z_state = A[j] @ Z_state
+            Z_state[:, j * N:(j + 1) * N] += B[j]
+            Z[self.state_rows[j]:self.state_rows[j] + ns] = Z_state
+        return [Z.T @ grad_f, unthreaded_matmul(Z.T, W @ Z), Z[self.positions]]
+
+
+# OpenBLAS computes a product of 2^19 multiply-adds (m n k) or more on several threads (its
+# gemm: one thread per 2^18 of them), and those stall for milliseconds when other processes
+# keep the cores busy (docs/performance.md)
+UNTHREADED_PRODUCT = 1 << 19
+
+
+def unthreaded_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` in column blocks of ``b`` small enough for OpenBLAS to compute each on
+    the calling thread (``UNTHREADED_PRODUCT``); ``a @ b`` up to rounding."""
+    m, k = a.shape
+    width = max(1, (UNTHREADED_PRODUCT - 1) // max(1, m * k))
+    if width >= b.shape[1]:
+        return a @ b
+    return np.hstack([a @ b[:, i:i + width] for i in range(0, b.shape[1], width)])
 
 
 class _Stacked:
@@ -151,7 +243,7 @@ def subproblem_values(lin: Linearisation, current: Nominal, params, request, opt
         model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
     if layout.quadratic:  # qp: the cost's model; sdp: the soft threat term's
         R = psd_factor(hess)
-        values["grad"], values["R"], values["hess"] = grad.ravel(), R, R.T @ R
+        values["grad"], values["R"], values["hess"] = grad.ravel(), R, unthreaded_matmul(R.T, R)
     return values, model0
 
 
