@@ -44,6 +44,9 @@ class ConvexOptions(HorizonOptions):
                             'model "qp" only)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
+    curvature: str = option("exact", '"exact" (the qp model\'s Hessian at each subproblem\'s nominal plan) or '
+                            '"first" (the step\'s first Hessian re-used by its later subproblems, the gradient '
+                            'fresh)')
     trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem")
     backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
                           're-used) or "cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
@@ -57,6 +60,9 @@ class ConvexOptions(HorizonOptions):
             (self.stage in ("sum", "terminal"), f"stage must be 'sum' or 'terminal', got {self.stage!r}"),
             (self.model == "qp" or self.objective == "mse",
              f"objective {self.objective!r} needs model 'qp' (the sdp model bounds the MSE)"),
+            (self.curvature in ("exact", "first"), f"curvature must be 'exact' or 'first', got {self.curvature!r}"),
+            (self.curvature == "exact" or self.model == "qp",
+             f"curvature {self.curvature!r} needs model 'qp' (the sdp model has no Hessian to re-use)"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
             (self.trust_region_rad > MIN_RADIUS_RAD,
@@ -172,11 +178,13 @@ class ConvexPlanner(HorizonPlanner):
             current = None
         radius = min(o.trust_region_rad, 2.0 * self._radius)
         accepted = rejected = inaccurate = solved = 0
-        solver_status = ""
+        solver_status, curvature = "", None
         for _ in range(o.iterations if current is not None else 0):
             tic = time.perf_counter()
             try:
-                values, model0 = self._linearise(current, params, centers, request, radius)
+                values, model0 = self._linearise(current, params, centers, request, radius, curvature)
+                if o.curvature == "first":
+                    curvature = values["R"], values["hess"]
             except (RuntimeError, np.linalg.LinAlgError):
                 solver_status = "error: linearisation"
                 break
@@ -250,10 +258,11 @@ class ConvexPlanner(HorizonPlanner):
         circles = [(centers[:, None, :], self._d_min), *self._threats]
         return evaluate(self._problem.lin, psi, params, circles, self.options.slack_weight)
 
-    def _linearise(self, current: Nominal, params, centers, request, radius):
-        """The subproblem's parameter values at ``current`` and the model's value there."""
+    def _linearise(self, current: Nominal, params, centers, request, radius, curvature=None):
+        """The subproblem's parameter values at ``current`` and the model's value there
+        (``curvature``: the qp model's ``(R, hess)`` to re-use, or None)."""
         return subproblem_values(self._problem.lin, current, params, request, self.options, centers, self._d_min,
-                                 self._threats, radius, self._problem.layout)
+                                 self._threats, radius, self._problem.layout, curvature)
 
     def _fallback(self, request, psi0, source, start, solver_status, times) -> Plan:
         """The nominal plan's first heading (it becomes the previous plan)."""

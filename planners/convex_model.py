@@ -54,6 +54,9 @@ class Linearisation:
 
         if options.model == "qp":
             self.linearise = StageCurvature(scenario, cost, options)
+            # the gradient and the positions' Jacobian alone: a subproblem that re-uses a Hessian
+            self.gradient = _Stacked("convex_gradient", psi, params, [ca.gradient(J, psi),
+                                                                      ca.jacobian(positions, psi)])
             return
         information, x = [], x_post
         for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
@@ -215,12 +218,18 @@ def half_planes(positions, jac, center, rho):
 
 
 def subproblem_values(lin: Linearisation, current: Nominal, params, request, options, centres, d_min, threats,
-                      radius, layout):
+                      radius, layout, curvature=None):
     """The subproblem's parameter values at the nominal plan ``current``, and the model's
-    value at ``d = 0`` (for the predicted decrease); ``layout``: the ``conic.Layout``."""
+    value at ``d = 0`` (for the predicted decrease); ``layout``: the ``conic.Layout``;
+    ``curvature``: the qp model's ``(R, hess)`` to use instead of the Hessian at
+    ``current`` (the gradient is still the one at ``current``), or None."""
     N, H = request.scenario.n_platforms, options.horizon
     n = H * N
-    out = [np.asarray(v) for v in lin.linearise(current.psi.ravel(), params)]
+    if curvature is not None:
+        grad, jac = lin.gradient(current.psi.ravel(), params)
+        out = [grad, None, jac]
+    else:
+        out = [np.asarray(v) for v in lin.linearise(current.psi.ravel(), params)]
     positions, jac = current.positions, out[-1].reshape(H, N, 2, n)
     turn = np.diff(np.vstack([request.headings_rad, current.psi]), axis=0).ravel()
     A, b = half_planes(positions, jac, centres[:, None, :], d_min)
@@ -242,8 +251,10 @@ def subproblem_values(lin: Linearisation, current: Nominal, params, request, opt
         values.update(S=S.reshape(2 * m, 4), C=C.reshape(4 * m, 4), B=B.reshape(16 * m, n))
         model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
     if layout.quadratic:  # qp: the cost's model; sdp: the soft threat term's
-        R = psd_factor(hess)
-        values["grad"], values["R"], values["hess"] = grad.ravel(), R, unthreaded_matmul(R.T, R)
+        if curvature is None:
+            R = psd_factor(hess)
+            curvature = R, unthreaded_matmul(R.T, R)
+        values["grad"], (values["R"], values["hess"]) = grad.ravel(), curvature
     return values, model0
 
 
