@@ -18,6 +18,11 @@ from .horizon import CONSTRAINT_MARGIN, ParameterLayout, rollout, symbolic_param
 from .stages import costate_function, lift_function, stage_problem
 
 
+# the qp model's Hessian is computed on the stage-structured problem from this horizon on
+# (below it CasADi's Hessian of the rolled-out cost is the cheaper; docs/performance.md)
+STAGE_CURVATURE_FROM = 8
+
+
 class Linearisation:
     """CasADi Functions of the exact horizon cost, built once per (scenario, options).
 
@@ -27,10 +32,11 @@ class Linearisation:
     last one, ``options.stage``, as in ``nlp``; plus eq. 26 when threats are soft) and
     the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` gives what the
     model needs at a nominal plan: for ``qp`` the gradient and Hessian of J and the
-    Jacobian of the positions (``StageCurvature``: the same derivatives, computed on the
-    stage-structured problem), for ``sdp`` the position information of each stage
-    (``position_information``), its Jacobian, the soft threat term's gradient and
-    Hessian, and the Jacobian of the positions.
+    Jacobian of the positions (from ``STAGE_CURVATURE_FROM`` steps on by
+    ``StageCurvature``: the same derivatives, computed on the stage-structured
+    problem), and ``gradient`` the first and last of them alone; for ``sdp`` the
+    position information of each stage (``position_information``), its Jacobian, the
+    soft threat term's gradient and Hessian, and the Jacobian of the positions.
     """
 
     def __init__(self, scenario, cost, options):
@@ -53,7 +59,11 @@ class Linearisation:
         self.cost = _Stacked("convex_cost", psi, params, [J, positions])
 
         if options.model == "qp":
-            self.linearise = StageCurvature(scenario, cost, options)
+            if H >= STAGE_CURVATURE_FROM:
+                self.linearise = StageCurvature(scenario, cost, options)
+            else:
+                hess, grad = ca.hessian(J, psi)
+                self.linearise = _Stacked("convex_linearise", psi, params, [grad, hess, ca.jacobian(positions, psi)])
             # the gradient and the positions' Jacobian alone: a subproblem that re-uses a Hessian
             self.gradient = _Stacked("convex_gradient", psi, params, [ca.gradient(J, psi),
                                                                       ca.jacobian(positions, psi)])
@@ -73,7 +83,7 @@ class StageCurvature:
     the gradient and the exact Hessian of ``Linearisation``'s cost J in the headings and
     the Jacobian of the positions p_{k+1..k+H}, computed on the stage-structured problem
     (``planners.stages.stage_problem``, the same objective and stage, no slack weight),
-    whose Lagrangian's Hessian is block diagonal by stage.
+    whose Lagrangian's Hessian is block diagonal, one block per stage ``(s_j, u_j)``.
 
     At the states lifted from ``psi`` (``lift_function``) J is the stage problem's
     objective f, the gaps ``s_{j+1} = step(s_j, u_j)`` defining the states; with the gaps'
@@ -95,52 +105,57 @@ class StageCurvature:
         lift = lift_function(cost, scenario, H, hard, scenario.d_min_m, CONSTRAINT_MARGIN)
         costates = costate_function(problem)
         layout, x, g = problem.layout, problem.x, problem.g
+        ns, bs = layout.n_state, layout.n_state + layout.n_control  # a stage block: (s_j, u_j)
+        assert all(layout.state(j).start == j * bs for j in range(H + 1))  # blocks contiguous in x
         lam = ca.SX.sym("lam", g.shape[0])
         W = ca.hessian(problem.f + ca.dot(lam, g), x)[0]
-        gap = problem.rows["gap"].reshape(H, layout.n_state)
-        blocks = []  # A_j = d step / d s_j, B_j = d step / d psi_j, column-major
-        for j in range(H):
-            g_j = g[gap[j].tolist()]
-            blocks += [ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.state(j)]))),
-                       ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.headings(j)])))]
-        inner = ca.Function("convex_stage_curvature", [x, problem.p, lam],
-                            [ca.vertcat(*W.nonzeros()), ca.gradient(problem.f, x),
-                             ca.vertcat(*blocks)])
+        gap = problem.rows["gap"].reshape(H, ns)
+        outputs = [ca.gradient(problem.f, x)]
+        for j in range(H + 1):  # W's diagonal blocks (the last, s_H alone); A_j, B_j; column-major
+            block = slice(j * bs, min((j + 1) * bs, layout.size))
+            outputs.append(ca.vec(ca.densify(W[block, block])))
+            if j < H:
+                g_j = g[gap[j].tolist()]
+                outputs += [ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.state(j)]))),
+                            ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.headings(j)])))]
+        inner = ca.Function("convex_stage_curvature", [x, problem.p, lam], [ca.vertcat(*outputs)])
         n_p = problem.p.shape[0]
         stacked = ca.MX.sym("stacked", H * N + n_p)
         psi, p = stacked[:H * N], stacked[H * N:]
         lifted = lift(psi, p)
-        outputs = inner(lifted, p, costates(lifted, p, ca.MX.zeros(g.shape[0])))
-        self.function = InPlace(ca.Function("convex_curvature", [stacked], [ca.vertcat(*outputs)]))
-        sparsity = W.sparsity()
-        self.w_indices = np.asarray(sparsity.row(), dtype=np.int64)
-        self.w_indptr = np.asarray(sparsity.colind(), dtype=np.int64)
-        self.cut = np.cumsum([0, W.nnz(), layout.size])
-        self.size, self.n_state, self.H, self.N = layout.size, layout.n_state, H, N
-        self.state_rows = [layout.state(j + 1).start for j in range(H)]
-        self.heading_rows = [layout.headings(j).start for j in range(H)]
-        self.positions = np.concatenate([np.arange(layout.size)[layout.positions(j)] for j in range(1, H + 1)])
+        self.function = InPlace(ca.Function("convex_curvature", [stacked], [
+            inner(lifted, p, costates(lifted, p, ca.MX.zeros(g.shape[0])))]))
+        self.H, self.N, self.ns, self.bs, self.size = H, N, ns, bs, layout.size
+        # the identity of each stage's headings in Z (block j, row, column)
+        j, i = np.divmod(np.arange(H * N), N)
+        self.identity = j, layout.headings(0).start + i, j * N + i
 
     def __call__(self, psi, params) -> list[np.ndarray]:
-        import scipy.sparse as sp
-
-        ns, H, N = self.n_state, self.H, self.N
+        H, N, ns, bs = self.H, self.N, self.ns, self.bs
         n = H * N
         flat = self.function(np.concatenate([psi, params]))
-        a, b = self.cut[1:]
-        W = sp.csc_array((flat[:a], self.w_indices, self.w_indptr), shape=(self.size, self.size))
-        grad_f = flat[a:b]
-        blocks = flat[b:].reshape(H, -1)
-        A = blocks[:, :ns * ns].reshape(H, ns, ns).transpose(0, 2, 1)  # column-major blocks
-        B = blocks[:, ns * ns:].reshape(H, N, ns).transpose(0, 2, 1)
-        Z = np.zeros((self.size, n))
-        Z_state = np.zeros((ns, n))  # s_0 is fixed by the parameters
+        grad_f = np.zeros((H + 1) * bs)  # f's gradient in the stage variables, the last block padded
+        grad_f[:self.size] = flat[:self.size]
+        W = np.zeros((H + 1, bs, bs))
+        A, B = np.empty((H, ns, ns)), np.empty((H, ns, N))
+        at = self.size
+        for j in range(H + 1):
+            rows = bs if j < H else ns
+            W[j, :rows, :rows] = flat[at:at + rows * rows].reshape(rows, rows, order="F")
+            at += rows * rows
+            if j < H:
+                A[j] = flat[at:at + ns * ns].reshape(ns, ns, order="F")
+                B[j] = flat[at + ns * ns:at + ns * ns + ns * N].reshape(ns, N, order="F")
+                at += ns * ns + ns * N
+        Z = np.zeros((H + 1, bs, n))  # dx/dpsi stage by stage; s_0 is fixed by the parameters
+        Z[self.identity] = 1.0
         for j in range(H):
-            Z[self.heading_rows[j] + np.arange(N), j * N + np.arange(N)] = 1.0
-            Z_state = A[j] @ Z_state
-            Z_state[:, j * N:(j + 1) * N] += B[j]
-            Z[self.state_rows[j]:self.state_rows[j] + ns] = Z_state
-        return [Z.T @ grad_f, unthreaded_matmul(Z.T, W @ Z), Z[self.positions]]
+            Z[j + 1, :ns] = A[j] @ Z[j, :ns]
+            Z[j + 1, :ns, j * N:(j + 1) * N] += B[j]
+        WZ = np.matmul(W, Z).reshape(-1, n)
+        Z = Z.reshape(-1, n)
+        positions = Z.reshape(H + 1, bs, n)[1:, :2 * N].reshape(-1, n)
+        return [Z.T @ grad_f, unthreaded_matmul(Z.T, WZ), positions]
 
 
 # OpenBLAS computes a product of 2^19 multiply-adds (m n k) or more on several threads (its

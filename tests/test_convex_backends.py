@@ -10,6 +10,7 @@ from compare.testing import check_lockstep, check_planner, check_threads
 from models.ops import NUMPY
 from planners import INACCURATE, OK, make_planner
 from planners.conic import objective_scale, scale_objective
+from planners.convex_model import STAGE_CURVATURE_FROM
 
 CASES = [{"model": "qp", "horizon": 5}, {"model": "sdp", "horizon": 3},
          {"model": "qp", "horizon": 3, "hard_threats": True},
@@ -177,7 +178,8 @@ def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
 
 def _exact(request, psi, options, params):
     """The exact scaled horizon cost of headings ``psi`` (H, N) in NumPy: the shared cost
-    model's stages (objective, stage) over the positions flown, plus the eq. 26 excess."""
+    model's stages (objective, stage) over the positions flown, plus the eq. 26 excess
+    (unless the threats are hard)."""
     s = request.scenario
     steps, p = [], request.positions_m
     for heading in psi:
@@ -186,9 +188,40 @@ def _exact(request, psi, options, params):
     cost = request.cost
     stages = cost.horizon_stages(NUMPY, request.posterior.P, request.posterior.x, steps, options["objective"])
     tracking = sum(stages) if options["stage"] == "sum" else stages[-1]
+    if options.get("hard_threats"):
+        return tracking / params[-2]
     threat = sum(cost.threat_term(NUMPY, px, py) for px, py in steps)
     threat -= cost.threat_weight_m2 * len(cost.threats) * s.n_platforms * len(steps)
     return tracking / params[-2] + threat / params[-1]
+
+
+@pytest.mark.parametrize("options", [{"objective": "mse", "stage": "sum"},
+                                     {"objective": "logdet", "stage": "terminal"},
+                                     {"objective": "mse", "stage": "terminal", "hard_threats": True}])
+def test_the_qp_models_hessian_is_the_exact_costs(paper_a, requests_a, options):
+    """The qp model's gradient and Hessian (computed on the stage-structured problem at
+    this horizon) equal the exact horizon cost's: the gradient by central differences of the NumPy
+    cost apart, the Hessian by central differences of the rolled-out cost's gradient
+    (CasADi's reverse mode, a separate path); the Jacobian of the positions by central
+    differences of the positions flown."""
+    planner = make_planner("convex", horizon=STAGE_CURVATURE_FROM, curvature="first", **options)
+    planner.reset(paper_a)
+    request = requests_a[30]
+    params = planner._parameters(request)
+    psi = planner._nominal(request)[0]
+    lin, n = planner._problem.lin, psi.size
+    grad, hess, jac = lin.linearise(psi.ravel(), params)
+    step = lambda i, sign, h: psi + sign * h * np.eye(n)[i].reshape(psi.shape)
+    fd_grad = np.array([(_exact(request, step(i, 1, 1e-4), options, params)
+                         - _exact(request, step(i, -1, 1e-4), options, params)) / 2e-4 for i in range(n)])
+    np.testing.assert_allclose(grad, fd_grad, rtol=1e-5, atol=1e-6 * np.abs(fd_grad).max())
+    rolled = lambda x: lin.gradient(x.ravel(), params)[0].ravel()
+    np.testing.assert_allclose(rolled(psi), grad, rtol=1e-12, atol=1e-12 * np.abs(grad).max())
+    fd = np.stack([(rolled(step(i, 1, 1e-5)) - rolled(step(i, -1, 1e-5))) / 2e-5 for i in range(n)], axis=1)
+    np.testing.assert_allclose(hess, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+    flown = lambda x: planner._evaluate(x, params, planner._centers(request), request).positions.ravel()
+    fd_jac = np.stack([(flown(step(i, 1, 1e-5)) - flown(step(i, -1, 1e-5))) / 2e-5 for i in range(n)], axis=1)
+    np.testing.assert_allclose(jac, fd_jac, rtol=0, atol=1e-6 * np.abs(fd_jac).max())
 
 
 @pytest.mark.parametrize("objective", ["mse", "logdet"])

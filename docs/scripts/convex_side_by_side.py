@@ -19,6 +19,7 @@ CONFIGS = {"ipopt": ("nlp", {}), "qp1 clarabel": ("convex", {"iterations": 1}),
            "qp1 cvxpy": ("convex", {"iterations": 1, "backend": "cvxpy"}),
            "qp3 clarabel": ("convex", {}), "qp3 cvxpy": ("convex", {"backend": "cvxpy"}),
            "qp3 first clarabel": ("convex", {"curvature": "first"}),
+           "qp3 first cvxpy": ("convex", {"curvature": "first", "backend": "cvxpy"}),
            "qp2 clarabel": ("convex", {"iterations": 2})}
 
 
@@ -49,7 +50,8 @@ def main(n: int, horizon: int, steps: int, repeats: int, only=None) -> None:
         print(f"N={n} H={horizon} {label:14s} median {1e3 * np.median(times[label]):7.2f} ms  "
               f"ratio/ipopt {np.median(times[label]) / base:.2f}  linearise {share[0] / share[3]:.0%} "
               f"modelling {share[1] / share[3]:.0%} solver {share[2] / share[3]:.0%}")
-    for a, b in (("qp1 clarabel", "qp1 cvxpy"), ("qp3 clarabel", "qp3 cvxpy"), ("qp3 clarabel", "qp3 first clarabel"),
+    for a, b in (("qp1 clarabel", "qp1 cvxpy"), ("qp3 clarabel", "qp3 cvxpy"), ("qp3 first clarabel", "qp3 first cvxpy"),
+                 ("qp3 clarabel", "qp3 first clarabel"),
                  ("qp3 clarabel", "qp2 clarabel")):
         if a in headings and b in headings:
             largest = max(np.abs(x - y).max() for x, y in zip(headings[a], headings[b]))
