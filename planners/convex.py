@@ -44,9 +44,9 @@ class ConvexOptions(HorizonOptions):
                             'model "qp" only)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
-    curvature: str = option("exact", '"exact" (the qp model\'s Hessian at each subproblem\'s nominal plan) or '
-                            '"first" (the step\'s first Hessian re-used by its later subproblems, the gradient '
-                            'fresh)')
+    curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
+                            'its later ones, the gradient fresh) or "exact" (the Hessian at each subproblem\'s '
+                            'nominal plan); the sdp model computes its terms at each')
     trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem")
     backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
                           're-used) or "cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
@@ -61,8 +61,6 @@ class ConvexOptions(HorizonOptions):
             (self.model == "qp" or self.objective == "mse",
              f"objective {self.objective!r} needs model 'qp' (the sdp model bounds the MSE)"),
             (self.curvature in ("exact", "first"), f"curvature must be 'exact' or 'first', got {self.curvature!r}"),
-            (self.curvature == "exact" or self.model == "qp",
-             f"curvature {self.curvature!r} needs model 'qp' (the sdp model has no Hessian to re-use)"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
             (self.trust_region_rad > MIN_RADIUS_RAD,
@@ -116,8 +114,12 @@ class ConvexPlanner(HorizonPlanner):
     diagnostics when the plan ends inside), and hard threats the same way.  The
     objective:
 
-    * ``model="qp"``: the gradient and the exact Hessian (CasADi) of the cost in
-      the headings, its negative eigenvalues clipped to zero;
+    * ``model="qp"``: the gradient and the exact Hessian (CasADi; on the
+      stage-structured problem from ``convex_model.STAGE_CURVATURE_FROM`` steps on) of
+      the cost in the headings, its negative eigenvalues clipped to zero; with
+      ``curvature="first"`` (the default) the Hessian of the step's first subproblem
+      serves its later ones, each with the gradient at its own nominal plan (a
+      quasi-Newton model: the same fixed points, cheaper iterations);
     * ``model="sdp"``: the information about ``x_{k+1}`` accumulated over the
       horizon, ``Y_j = P_{k+1|k}^-1 + sum_{i<=j} F^(i-1)' E' M_i E F^(i-1)``, with
       the position information ``M_i`` of each stage affine in the increments
@@ -183,7 +185,7 @@ class ConvexPlanner(HorizonPlanner):
             tic = time.perf_counter()
             try:
                 values, model0 = self._linearise(current, params, centers, request, radius, curvature)
-                if o.curvature == "first":
+                if o.curvature == "first" and o.model == "qp":
                     curvature = values["R"], values["hess"]
             except (RuntimeError, np.linalg.LinAlgError):
                 solver_status = "error: linearisation"
