@@ -1,5 +1,5 @@
 """The convex planner against IPOPT, for docs/performance.md: the replayed requests of a
-greedy paper-a run (N platforms), every planner planning request k before any plans
+greedy paper-a run (N platforms; qp3 is the default, curvature "first"), every planner planning request k before any plans
 k + 1 (the order rotating, so all see the same load), REPEATS times; the median step,
 its ratio to IPOPT's, the shares of linearisation, modelling layer and solver, and the
 largest heading difference between the two backends.
@@ -18,8 +18,8 @@ from planners import make_planner
 CONFIGS = {"ipopt": ("nlp", {}), "qp1 clarabel": ("convex", {"iterations": 1}),
            "qp1 cvxpy": ("convex", {"iterations": 1, "backend": "cvxpy"}),
            "qp3 clarabel": ("convex", {}), "qp3 cvxpy": ("convex", {"backend": "cvxpy"}),
-           "qp3 first clarabel": ("convex", {"curvature": "first"}),
-           "qp3 first cvxpy": ("convex", {"curvature": "first", "backend": "cvxpy"}),
+           "qp3 exact clarabel": ("convex", {"curvature": "exact"}),
+           "qp3 exact cvxpy": ("convex", {"curvature": "exact", "backend": "cvxpy"}),
            "qp2 clarabel": ("convex", {"iterations": 2})}
 
 
@@ -50,9 +50,8 @@ def main(n: int, horizon: int, steps: int, repeats: int, only=None) -> None:
         print(f"N={n} H={horizon} {label:14s} median {1e3 * np.median(times[label]):7.2f} ms  "
               f"ratio/ipopt {np.median(times[label]) / base:.2f}  linearise {share[0] / share[3]:.0%} "
               f"modelling {share[1] / share[3]:.0%} solver {share[2] / share[3]:.0%}")
-    for a, b in (("qp1 clarabel", "qp1 cvxpy"), ("qp3 clarabel", "qp3 cvxpy"), ("qp3 first clarabel", "qp3 first cvxpy"),
-                 ("qp3 clarabel", "qp3 first clarabel"),
-                 ("qp3 clarabel", "qp2 clarabel")):
+    for a, b in (("qp1 clarabel", "qp1 cvxpy"), ("qp3 clarabel", "qp3 cvxpy"), ("qp3 exact clarabel", "qp3 exact cvxpy"),
+                 ("qp3 clarabel", "qp3 exact clarabel"), ("qp3 clarabel", "qp2 clarabel")):
         if a in headings and b in headings:
             largest = max(np.abs(x - y).max() for x, y in zip(headings[a], headings[b]))
             print(f"largest heading difference, {a} against {b}: {largest:.2e} rad")
