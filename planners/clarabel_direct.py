@@ -212,16 +212,6 @@ class ConicData:
         return value
 
 
-def changes(new: np.ndarray, old: np.ndarray):
-    """Clarabel's ``update()`` argument for the data vector ``new`` replacing ``old``: the
-    whole vector, or ``(indices, values)`` of the entries that differ when those are
-    fewer; as lists (the wrapper reads a list many times faster than an array)."""
-    index = np.flatnonzero(new != old)
-    if 2 * index.size >= new.size:
-        return new.tolist()
-    return index.tolist(), new[index].tolist()
-
-
 class ClarabelSolve:
     """Clarabel on the data built here (``ConicData``), one solver kept and re-used.
 
@@ -237,7 +227,7 @@ class ClarabelSolve:
         start = time.perf_counter()
         self.form = ConicData(layout)
         self.compile_s = time.perf_counter() - start  # the pattern, built once
-        self.solver, self.held = None, None
+        self.solver = None
 
     def settings(self):
         import clarabel
@@ -257,10 +247,7 @@ class ClarabelSolve:
                                       self.settings())
 
     def solve(self, values: dict) -> Result:
-        """Solve the subproblem with ``values`` as its parameters.  An update hands the
-        solver only the entries that differ from the data it holds (``held``: with
-        equilibration off it keeps them as given), which leaves it holding the new data
-        exactly, as a fresh solver would."""
+        """Solve the subproblem with ``values`` as its parameters."""
         start = time.perf_counter()
         c = objective_scale(self.form.layout, values)
         P, q, A, b = self.form.data(values, c)
@@ -269,16 +256,12 @@ class ClarabelSolve:
         tic = start
         try:
             if self.solver is not None:
-                update = {name: changes(new, old) for name, new, old in zip("PqAb", (P, q, A, b), self.held)
-                          if not np.array_equal(new, old)}
-                try:
-                    if update:  # (an update of nothing panics in the wrapper)
-                        self.solver.update(**update)
+                try:  # as lists: the wrapper reads a list many times faster than an array
+                    self.solver.update(P=P.tolist(), q=q.tolist(), A=A.tolist(), b=b.tolist())
                 except Exception:  # refused: a fresh solver on the same data gives the same answer
                     self.solver = None
             if self.solver is None:
                 self.solver = self.fresh(P, q, A, b)
-            self.held = P, q, A, b
             tic = time.perf_counter()
             solution = self.solver.solve()
         except (ArithmeticError, ValueError, RuntimeError) as exc:

@@ -130,7 +130,6 @@ def test_a_refused_update_builds_a_fresh_solver_with_the_same_answer(paper_a, re
     planner, seen = _subproblem_values(paper_a, requests_a[:3], horizon=3)
     backend = planner._problem.backend
     expected = backend.solve(seen[0])
-    backend.solve(seen[1])  # the solver now holds other data: solving seen[0] updates it
 
     class Refusing:
         def update(self, **data):
