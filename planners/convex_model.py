@@ -155,7 +155,8 @@ class StageCurvature:
         WZ = np.matmul(W, Z).reshape(-1, n)
         Z = Z.reshape(-1, n)
         positions = Z.reshape(H + 1, bs, n)[1:, :2 * N].reshape(-1, n)
-        return [Z.T @ grad_f, unthreaded_matmul(Z.T, WZ), positions]
+        # einsum's own loop: OpenBLAS's gemv too runs on several threads from 9,216 entries
+        return [np.einsum("ij,i->j", Z, grad_f), unthreaded_matmul(Z.T, WZ), positions]
 
 
 # OpenBLAS computes a product of 2^19 multiply-adds (m n k) or more on several threads (its
