@@ -1,5 +1,6 @@
 """The convexified planner's model of the horizon problem about a nominal plan: the exact
-cost and its derivatives (CasADi), and from them the values of the conic subproblem's
+cost and its derivatives (CasADi; the ``qp`` model's Hessian on the stage-structured
+problem of ``planners.stages``), and from them the values of the conic subproblem's
 parameters (``planners.conic``): tangent half-planes of the clearance and threat
 circles, the clipped Hessian's factor, and the SDP model's information terms."""
 
@@ -13,7 +14,13 @@ from models.covariance import position_information
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
-from .horizon import ParameterLayout, rollout, symbolic_parameters
+from .horizon import CONSTRAINT_MARGIN, ParameterLayout, rollout, symbolic_parameters
+from .stages import costate_function, lift_function, stage_problem
+
+
+# the qp model's Hessian is computed on the stage-structured problem from this horizon on
+# (below it CasADi's Hessian of the rolled-out cost is the cheaper; docs/performance.md)
+STAGE_CURVATURE_FROM = 8
 
 
 class Linearisation:
@@ -24,10 +31,12 @@ class Linearisation:
     cost model's stage values, ``options.objective``, summed over the horizon or the
     last one, ``options.stage``, as in ``nlp``; plus eq. 26 when threats are soft) and
     the positions p_{k+1..k+H} as (H, N, 2) flattened; ``linearise`` gives what the
-    model needs at a nominal plan: for ``qp`` the gradient and Hessian of J, for
-    ``sdp`` the position information of each stage (``position_information``), its
-    Jacobian, and the soft threat term's gradient and Hessian; last, for both, the
-    Jacobian of the positions.
+    model needs at a nominal plan: for ``qp`` the gradient and Hessian of J and the
+    Jacobian of the positions (from ``STAGE_CURVATURE_FROM`` steps on by
+    ``StageCurvature``: the same derivatives, computed on the stage-structured
+    problem), and ``gradient`` the first and last of them alone; for ``sdp`` the
+    position information of each stage (``position_information``), its Jacobian, the
+    soft threat term's gradient and Hessian, and the Jacobian of the positions.
     """
 
     def __init__(self, scenario, cost, options):
@@ -49,19 +58,121 @@ class Linearisation:
         J = tracking / scale + threat
         self.cost = _Stacked("convex_cost", psi, params, [J, positions])
 
-        jac_pos = ca.jacobian(positions, psi)
         if options.model == "qp":
-            hess, grad = ca.hessian(J, psi)
-            outputs = [grad, hess, jac_pos]
-        else:
-            information, x = [], x_post
-            for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
-                x = ca.mtimes(cost.F, x)
-                information.extend(position_information(ops, x[0], x[2], sx, sy, cost.sigma_rad, cost.gamma))
-            m = ca.vertcat(*information)  # (Mxx, Mxy, Myy) of each stage, 3H
-            threat_hess, threat_grad = ca.hessian(threat, psi)
-            outputs = [m, ca.jacobian(m, psi), threat_grad, threat_hess, jac_pos]
+            if H >= STAGE_CURVATURE_FROM:
+                self.linearise = StageCurvature(scenario, cost, options)
+            else:
+                hess, grad = ca.hessian(J, psi)
+                self.linearise = _Stacked("convex_linearise", psi, params, [grad, hess, ca.jacobian(positions, psi)])
+            # the gradient and the positions' Jacobian alone: a subproblem that re-uses a Hessian
+            self.gradient = _Stacked("convex_gradient", psi, params, [ca.gradient(J, psi),
+                                                                      ca.jacobian(positions, psi)])
+            return
+        information, x = [], x_post
+        for sx, sy in steps:  # H and R at the predicted target F^j x_{k|k}, as horizon_stages
+            x = ca.mtimes(cost.F, x)
+            information.extend(position_information(ops, x[0], x[2], sx, sy, cost.sigma_rad, cost.gamma))
+        m = ca.vertcat(*information)  # (Mxx, Mxy, Myy) of each stage, 3H
+        threat_hess, threat_grad = ca.hessian(threat, psi)
+        outputs = [m, ca.jacobian(m, psi), threat_grad, threat_hess, ca.jacobian(positions, psi)]
         self.linearise = _Stacked("convex_linearise", psi, params, outputs)
+
+
+class StageCurvature:
+    """The ``qp`` model's derivatives at headings ``psi`` (H*N): ``(grad, hess, jac_pos)``,
+    the gradient and the exact Hessian of ``Linearisation``'s cost J in the headings and
+    the Jacobian of the positions p_{k+1..k+H}, computed on the stage-structured problem
+    (``planners.stages.stage_problem``, the same objective and stage, no slack weight),
+    whose Lagrangian's Hessian is block diagonal, one block per stage ``(s_j, u_j)``.
+
+    At the states lifted from ``psi`` (``lift_function``) J is the stage problem's
+    objective f, the gaps ``s_{j+1} = step(s_j, u_j)`` defining the states; with the gaps'
+    multipliers of the adjoint recursion (``costate_function``, the path rows' set to
+    zero) the reduced Hessian ``Z' W Z`` (``W`` the Lagrangian's Hessian in the stage
+    variables, ``Z = dx/dpsi`` the states' sensitivities by the forward recursion
+    ``Z_{j+1} = A_j Z_j + B_j`` through the gaps' Jacobians) is the Hessian of J, and
+    ``Z' grad f`` its gradient: the chain rule, so equal to CasADi's Hessian of the
+    rolled-out cost up to rounding, at a cost linear in H (that one grows as H^2 or
+    worse).  The slacks do not enter f or the gaps, so their rows of Z are zero."""
+
+    def __init__(self, scenario, cost, options):
+        import casadi as ca
+
+        H, N = options.horizon, scenario.n_platforms
+        hard = options.keep_out(scenario)
+        problem = stage_problem(cost, scenario, H, options.objective, options.stage, hard, scenario.d_min_m,
+                                CONSTRAINT_MARGIN, scenario.max_turn_rad, 0.0)
+        lift = lift_function(cost, scenario, H, hard, scenario.d_min_m, CONSTRAINT_MARGIN)
+        costates = costate_function(problem)
+        layout, x, g = problem.layout, problem.x, problem.g
+        ns, bs = layout.n_state, layout.n_state + layout.n_control  # a stage block: (s_j, u_j)
+        assert all(layout.state(j).start == j * bs for j in range(H + 1))  # blocks contiguous in x
+        lam = ca.SX.sym("lam", g.shape[0])
+        W = ca.hessian(problem.f + ca.dot(lam, g), x)[0]
+        gap = problem.rows["gap"].reshape(H, ns)
+        outputs = [ca.gradient(problem.f, x)]
+        for j in range(H + 1):  # W's diagonal blocks (the last, s_H alone); A_j, B_j; column-major
+            block = slice(j * bs, min((j + 1) * bs, layout.size))
+            outputs.append(ca.vec(ca.densify(W[block, block])))
+            if j < H:
+                g_j = g[gap[j].tolist()]
+                outputs += [ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.state(j)]))),
+                            ca.vec(ca.densify(-ca.jacobian(g_j, x[layout.headings(j)])))]
+        inner = ca.Function("convex_stage_curvature", [x, problem.p, lam], [ca.vertcat(*outputs)])
+        n_p = problem.p.shape[0]
+        stacked = ca.MX.sym("stacked", H * N + n_p)
+        psi, p = stacked[:H * N], stacked[H * N:]
+        lifted = lift(psi, p)
+        self.function = InPlace(ca.Function("convex_curvature", [stacked], [
+            inner(lifted, p, costates(lifted, p, ca.MX.zeros(g.shape[0])))]))
+        self.H, self.N, self.ns, self.bs, self.size = H, N, ns, bs, layout.size
+        # the identity of each stage's headings in Z (block j, row, column)
+        j, i = np.divmod(np.arange(H * N), N)
+        self.identity = j, layout.headings(0).start + i, j * N + i
+
+    def __call__(self, psi, params) -> list[np.ndarray]:
+        H, N, ns, bs = self.H, self.N, self.ns, self.bs
+        n = H * N
+        flat = self.function(np.concatenate([psi, params]))
+        grad_f = np.zeros((H + 1) * bs)  # f's gradient in the stage variables, the last block padded
+        grad_f[:self.size] = flat[:self.size]
+        W = np.zeros((H + 1, bs, bs))
+        A, B = np.empty((H, ns, ns)), np.empty((H, ns, N))
+        at = self.size
+        for j in range(H + 1):
+            rows = bs if j < H else ns
+            W[j, :rows, :rows] = flat[at:at + rows * rows].reshape(rows, rows, order="F")
+            at += rows * rows
+            if j < H:
+                A[j] = flat[at:at + ns * ns].reshape(ns, ns, order="F")
+                B[j] = flat[at + ns * ns:at + ns * ns + ns * N].reshape(ns, N, order="F")
+                at += ns * ns + ns * N
+        Z = np.zeros((H + 1, bs, n))  # dx/dpsi stage by stage; s_0 is fixed by the parameters
+        Z[self.identity] = 1.0
+        for j in range(H):
+            Z[j + 1, :ns] = A[j] @ Z[j, :ns]
+            Z[j + 1, :ns, j * N:(j + 1) * N] += B[j]
+        WZ = np.matmul(W, Z).reshape(-1, n)
+        Z = Z.reshape(-1, n)
+        positions = Z.reshape(H + 1, bs, n)[1:, :2 * N].reshape(-1, n)
+        # einsum's own loop: OpenBLAS's gemv too runs on several threads from 9,216 entries
+        return [np.einsum("ij,i->j", Z, grad_f), unthreaded_matmul(Z.T, WZ), positions]
+
+
+# OpenBLAS computes a product of 2^19 multiply-adds (m n k) or more on several threads (its
+# gemm: one thread per 2^18 of them), and those stall for milliseconds when other processes
+# keep the cores busy (docs/performance.md)
+UNTHREADED_PRODUCT = 1 << 19
+
+
+def unthreaded_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` in column blocks of ``b`` small enough for OpenBLAS to compute each on
+    the calling thread (``UNTHREADED_PRODUCT``); ``a @ b`` up to rounding."""
+    m, k = a.shape
+    width = max(1, (UNTHREADED_PRODUCT - 1) // max(1, m * k))
+    if width >= b.shape[1]:
+        return a @ b
+    return np.hstack([a @ b[:, i:i + width] for i in range(0, b.shape[1], width)])
 
 
 class _Stacked:
@@ -123,12 +234,18 @@ def half_planes(positions, jac, center, rho):
 
 
 def subproblem_values(lin: Linearisation, current: Nominal, params, request, options, centres, d_min, threats,
-                      radius, layout):
+                      radius, layout, curvature=None):
     """The subproblem's parameter values at the nominal plan ``current``, and the model's
-    value at ``d = 0`` (for the predicted decrease); ``layout``: the ``conic.Layout``."""
+    value at ``d = 0`` (for the predicted decrease); ``layout``: the ``conic.Layout``;
+    ``curvature``: the qp model's ``(R, hess)`` to use instead of the Hessian at
+    ``current`` (the gradient is still the one at ``current``), or None."""
     N, H = request.scenario.n_platforms, options.horizon
     n = H * N
-    out = [np.asarray(v) for v in lin.linearise(current.psi.ravel(), params)]
+    if curvature is not None:
+        grad, jac = lin.gradient(current.psi.ravel(), params)
+        out = [grad, None, jac]
+    else:
+        out = [np.asarray(v) for v in lin.linearise(current.psi.ravel(), params)]
     positions, jac = current.positions, out[-1].reshape(H, N, 2, n)
     turn = np.diff(np.vstack([request.headings_rad, current.psi]), axis=0).ravel()
     A, b = half_planes(positions, jac, centres[:, None, :], d_min)
@@ -150,8 +267,10 @@ def subproblem_values(lin: Linearisation, current: Nominal, params, request, opt
         values.update(S=S.reshape(2 * m, 4), C=C.reshape(4 * m, 4), B=B.reshape(16 * m, n))
         model0 += sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
     if layout.quadratic:  # qp: the cost's model; sdp: the soft threat term's
-        R = psd_factor(hess)
-        values["grad"], values["R"], values["hess"] = grad.ravel(), R, R.T @ R
+        if curvature is None:
+            R = psd_factor(hess)
+            curvature = R, unthreaded_matmul(R.T, R)
+        values["grad"], (values["R"], values["hess"]) = grad.ravel(), curvature
     return values, model0
 
 
