@@ -23,7 +23,7 @@ def rolled_out_hessian(planner, scenario):
     from models.ops import casadi_ops
     from planners.horizon import rollout, symbolic_parameters
 
-    o, cost = planner.options, planner._problem.lin
+    o = planner.options
     H, N = o.horizon, scenario.n_platforms
     psi = ca.SX.sym("psi", H * N)
     (p0, _, x_post, P_post, scale, threat_scale), params = symbolic_parameters(ca, N)
