@@ -44,7 +44,15 @@ def solver_options(options, stage, horizon: int) -> dict:
         nx, nu = stage.layout.stage_sizes()
         return {**common, "structure_detection": "manual", "N": horizon, "nx": nx, "nu": nu, "ng": stage.ng,
                 "fatrop": {"print_level": 0, "max_iter": options.max_iter or 100, "tol": 1e-6,
-                           "mu_init": 1e-4}}
+                           "mu_init": 1e-4,
+                           # CasADi hands FATROP the variables' bounds as inequality rows, each with
+                           # a slack that FATROP pushes bound_push into the interior while the
+                           # variable stays on the bound: the warm start's zero clearance slacks
+                           # become rows 1e-2 off, which the slack weight rewards pushing further
+                           # out; its line search then stalls and its restoration phase can loop
+                           # without end (its inertia correction has no cap).  Pushed little, as
+                           # IPOPT's warm start is.
+                           "bound_push": 1e-8, "bound_frac": 1e-8}}
     cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
     return {**common, "calc_lam_p": False, "ipopt": {
         **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,

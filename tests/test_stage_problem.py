@@ -139,3 +139,37 @@ def test_an_unavailable_plugin_is_one_line_naming_it(monkeypatch):
         with pytest.raises(InputError, match="planner nlp") as info:
             make_planner("nlp", **options)
         assert name in str(info.value) and "plugin" in str(info.value) and "\n" not in str(info.value)
+
+
+def _cluttered_first_request():
+    """The first request of a greedy closed loop on ``cluttered`` (one platform, five soft threats)."""
+    from compare.testing import replayed_requests
+
+    scenario = load_scenario("cluttered")
+    return scenario, replayed_requests("greedy", scenario, 1)[0]
+
+
+def test_fatrop_keeps_the_warm_starts_slacks_on_their_bounds():
+    # CasADi hands FATROP the bounds as inequality rows whose slacks FATROP pushes inside;
+    # pushed by its default 1e-2, the zero clearance slacks of the warm start became -1e-2
+    # after one iteration, the slack weight rewarding the violation (and, further on, a
+    # restoration phase that never returned)
+    scenario, request = _cluttered_first_request()
+    planner = make_planner("nlp", horizon=10, transcription="multiple", solver="fatrop", max_iter=1)
+    planner.reset(scenario)
+    problem = planner._problem
+    params = parameter_vector(request, 10)
+    x0, lam_x, lam_g, _ = planner._initial_guess(request, params)
+    x = problem.solve(np.concatenate([x0, params, lam_x, lam_g]))[:problem.n_x]
+    assert x[problem.slack_index].min() >= -1e-6
+
+
+def test_fatrop_solves_a_cluttered_request_within_the_constraints():
+    from compare.bench.frameworks import violation
+
+    scenario, request = _cluttered_first_request()
+    planner = make_planner("nlp", horizon=10, transcription="multiple", solver="fatrop", max_iter=30)
+    planner.reset(scenario)
+    plan = planner.plan(request)  # this request hung FATROP (restoration without end) before
+    assert plan.status == "ok" and plan.iterations < 30
+    assert violation(request, plan.planned_positions_m) <= 1e-6
