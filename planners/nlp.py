@@ -19,8 +19,8 @@ from models.safety import rollout_positions
 from .base import FALLBACK, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
-                      shift_plan, symbolic_parameters)
+                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, clamp_plan, parameter_vector, rollout,
+                      shift_blocks, shift_plan, symbolic_parameters)
 from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options, plugin_available, solver_options,
                           stacked_solve)
 from .rti import RealTimeIteration
@@ -109,6 +109,7 @@ class _NlpProblem:
         # a slack above this (relative to the radius squared) enters the true circle
         self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
         phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
+        self.turn_limit_rad = phi  # the turn bound of the problem's rows
         if options.transcription == "single":
             variables, params, objective, g, tracking = self._single_shooting(scenario, cost, options, d_min, margin,
                                                                               phi)
@@ -339,7 +340,7 @@ class NLPPlanner(HorizonPlanner):
                 lam_g[:] = shift_blocks(prev_lam_g, H, N)
             else:  # states, controls, gaps and path rows, each by its stage blocks
                 lam_x[:], lam_g[:] = shift_stage_multipliers(problem.stage, prev_lam_x, prev_lam_g)
-            psi, source = anchor(shift_plan(psi), request.headings_rad), SHIFTED_PLAN
+            psi, source = self._shifted(psi, request), SHIFTED_PLAN
         else:
             psi, source = self.first_guess(request)
         if problem.stage is None:
@@ -349,6 +350,17 @@ class NLPPlanner(HorizonPlanner):
             x0 = problem.complete(psi, params)
             lam_g = problem.costates(x0, params, lam_g)
         return x0, lam_x, lam_g, source
+
+    def _shifted(self, psi: np.ndarray, request: PlanRequest) -> np.ndarray:
+        """The previous plan one step on, anchored at the last headings; for a real-time
+        iteration also turn-clamped (``clamp_plan``) to the problem's turn bound.  Its line
+        search moves along the QP step from this point, and the turn bounds are linear in
+        the headings, so a start within them keeps every step length within them; a
+        replayed or disturbed request starts the shifted plan off the limits, and steps
+        shorter than one then left a turn up to 2.5 times the limit."""
+        if self.options.solver != "sqp":
+            return anchor(shift_plan(psi), request.headings_rad)
+        return clamp_plan(shift_plan(psi), request.headings_rad, self._problem.turn_limit_rad)
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):

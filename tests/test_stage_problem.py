@@ -173,3 +173,27 @@ def test_fatrop_solves_a_cluttered_request_within_the_constraints():
     plan = planner.plan(request)  # this request hung FATROP (restoration without end) before
     assert plan.status == "ok" and plan.iterations < 30
     assert violation(request, plan.planned_positions_m) <= 1e-6
+
+
+@pytest.mark.parametrize("options", [{"transcription": "multiple", "qp_solver": "hpipm"}, {"qp_solver": "daqp"}],
+                         ids=["multiple-hpipm", "single-daqp"])
+def test_a_real_time_iteration_starts_and_stays_within_the_turn_limits(options):
+    # a request whose headings are not those the last plan flew (a replayed request, a
+    # disturbance): the shifted plan breaks the turn limit there, and a line-search step
+    # shorter than one left that in the plan
+    import dataclasses
+
+    from compare.bench.frameworks import violation
+
+    scenario = load_scenario("paper-a")
+    first, second = sample_requests(scenario, count=2)
+    planner = make_planner("nlp", horizon=5, solver="sqp", **options)
+    planner.reset(scenario)
+    planner.plan(first)
+    turned = dataclasses.replace(second, headings_rad=second.headings_rad + 1.5)
+    limit = planner._problem.turn_limit_rad
+    psi = planner._shifted(planner._previous[0], turned)
+    turns = np.diff(np.vstack([turned.headings_rad, psi]), axis=0)
+    assert np.abs(turns).max() <= limit * (1.0 + 1e-12)
+    plan = planner.plan(turned)
+    assert plan.status == "ok" and violation(turned, plan.planned_positions_m) <= 1e-6
