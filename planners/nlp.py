@@ -241,13 +241,19 @@ class _NlpProblem:
 
     def _curvature_blocks(self) -> list:
         """The variables the Lagrangian is curved in, as the index sets of its diagonal
-        blocks: all headings in single shooting; each stage's state and headings in multiple."""
+        blocks: all headings in single shooting; in multiple, each stage's positions,
+        covariance and headings (the last headings enter every row linearly: the turn
+        rows and the gaps that copy them, so their rows of the Hessian are zero)."""
         if self.stage is None:
             return [self.heading_index]
         layout = self.stage.layout
         index = np.arange(layout.size)
-        return [np.concatenate([index[layout.state(j)], index[layout.headings(j)]]) for j in range(self.H)] + \
-            [index[layout.state(self.H)]]
+
+        def curved_state(j):
+            return np.concatenate([index[layout.positions(j)], index[layout.covariance(j)]])
+
+        return [np.concatenate([curved_state(j), index[layout.headings(j)]]) for j in range(self.H)] + \
+            [curved_state(self.H)]
 
     def _qp_structure(self) -> dict:
         """The stage structure (HPIPM's N, nx, nu, ng) of the multiple-shooting QP."""

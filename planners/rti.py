@@ -44,9 +44,13 @@ class RealTimeIteration:
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
-                  # its interior point at the iteration cap), far beyond any step of a plan
+                  # its interior point at the iteration cap), far beyond any step of a plan.  Its
+                  # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
+                  # "robust" (to 1e-8) on the same QPs, at the same plans to 1e-7 in cost
+                  # (docs/performance.md); each iteration is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 100}},
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
+                                                  "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
