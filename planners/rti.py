@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .casadi_util import InPlace, quiet_stdout
 
@@ -158,9 +159,12 @@ class RealTimeIteration:
                 continue
             except np.linalg.LinAlgError:
                 pass
-            # SciPy's LAPACK, a block at a time: NumPy's eigh (batched or not) runs on OpenBLAS
-            # threads, which stall whenever the other cores are busy (0.8 s for ten 50 x 50 blocks)
-            pairs = [scipy.linalg.eigh(block, driver="evd", check_finite=False) for block in h]
+            # LAPACK's dsyevd through SciPy, a block at a time: NumPy's eigh (batched or not) runs
+            # on OpenBLAS threads, which stall whenever the other cores are busy (0.8 s for ten
+            # 50 x 50 blocks); the raw routine skips scipy.linalg.eigh's checks and dispatch
+            pairs = [scipy.linalg.lapack.dsyevd(block, compute_v=1) for block in h]
+            if any(pair[2] != 0 for pair in pairs):
+                raise np.linalg.LinAlgError("dsyevd did not converge")
             w, V = np.stack([pair[0] for pair in pairs]), np.stack([pair[1] for pair in pairs])
             w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
             out[where] = (V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
@@ -185,7 +189,11 @@ class RealTimeIteration:
                 break
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
-            h = self._convexified(hess)
+            try:
+                h = self._convexified(hess)
+            except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
+                self._stats["return_status"] = "Convexification_Failed"
+                break
             tic = time.perf_counter()
             qp = self.qp(np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
                                          problem.ubx - x, lam_x, lam_g, x, p]))
