@@ -26,7 +26,9 @@ from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options
 from .rti import RealTimeIteration
 from .stages import costate_function, lift_function, shift_stage_multipliers, stage_problem
 
-TRANSCRIPTIONS = ("single", "multiple")
+TRANSCRIPTIONS = ("auto", "single", "multiple")
+# "auto": the stage-structured problem from this horizon on (docs/planners.md says why)
+AUTO_MULTIPLE_FROM_HORIZON = 20
 SOLVERS = ("ipopt", "fatrop", "sqp")
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
@@ -46,8 +48,9 @@ def inflated_clearance(d_min_m: float, step_m: float) -> float:
 class NLPOptions(HorizonOptions):
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
-    transcription: str = option("single", '"single" (headings only, the covariance rolled out in one expression) or '
-                                '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem)')
+    transcription: str = option("auto", '"single" (headings only, the covariance rolled out in one expression), '
+                                '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem), or '
+                                '"auto" (multiple for fatrop, hpipm and horizons of 20 steps or more, else single)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
                          'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
                          'convexified, one QP by qp_solver)')
@@ -60,6 +63,20 @@ class NLPOptions(HorizonOptions):
     max_time_s: float | None = option(None, "IPOPT's wall-time cap of one solve (ipopt only); off by default")
     inflate_clearance: bool = option(False, "keep the legs between waypoints outside d_min too")
 
+    def resolved_transcription(self) -> str:
+        """The transcription a problem is built in: ``transcription`` itself, or for
+        ``"auto"`` the stage-structured problem where a solver needs it (FATROP, HPIPM) or
+        where the horizon is ``AUTO_MULTIPLE_FROM_HORIZON`` steps or more (IPOPT), else
+        single shooting (a real-time iteration on another QP solver stays single: the
+        lifted QP is too large for a dense one)."""
+        if self.transcription != "auto":
+            return self.transcription
+        if self.solver == "fatrop" or (self.solver == "sqp" and self.qp_solver == "hpipm"):
+            return "multiple"
+        if self.solver == "ipopt" and self.horizon >= AUTO_MULTIPLE_FROM_HORIZON:
+            return "multiple"
+        return "single"
+
     def __post_init__(self):
         self.check("nlp", [
             (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
@@ -68,9 +85,9 @@ class NLPOptions(HorizonOptions):
              f"transcription must be one of {', '.join(TRANSCRIPTIONS)}, got {self.transcription!r}"),
             (self.solver in SOLVERS, f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"),
             (self.qp_solver in QP_SOLVERS, f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}"),
-            (self.solver != "fatrop" or self.transcription == "multiple",
+            (self.solver != "fatrop" or self.transcription != "single",
              "solver 'fatrop' needs transcription = 'multiple' (it solves stage-structured problems)"),
-            (self.qp_solver != "hpipm" or self.transcription == "multiple",
+            (self.solver != "sqp" or self.qp_solver != "hpipm" or self.transcription != "single",
              "qp_solver 'hpipm' needs transcription = 'multiple' (it solves stage-structured QPs)"),
             plugin_available("nlpsol", self.solver if self.solver != "sqp" else "ipopt"),
             plugin_available("conic", self.qp_solver if self.solver == "sqp" else "qpoases"),
@@ -102,7 +119,7 @@ class _NlpProblem:
         K = len(scenario.threats) if options.keep_out(scenario) else 0
         step_m = scenario.speed_mps * scenario.dt_s
         self.H, self.N, self.K = H, N, K
-        self.transcription = options.transcription
+        self.transcription = options.resolved_transcription()
         d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
         margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
         d_min *= 1.0 + margin
@@ -110,7 +127,7 @@ class _NlpProblem:
         self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
         phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
         self.turn_limit_rad = phi  # the turn bound of the problem's rows
-        if options.transcription == "single":
+        if self.transcription == "single":
             variables, params, objective, g, tracking = self._single_shooting(scenario, cost, options, d_min, margin,
                                                                               phi)
         else:

@@ -13,8 +13,8 @@ from compare.bench.frameworks import COLUMNS, bench_frameworks
 def test_rows_table_and_csv_agree(tmp_path, capsys):
     rows = bench_frameworks(counts=(3,), horizons=(2,), steps=6, out=tmp_path, only=["ipopt", "qp 1 it"])
     labels = [r["backend"] for r in rows]
-    assert labels == ["nlp ipopt", "nlp ipopt multiple", "convex qp 1 it clarabel", "convex qp 1 it cvxpy+clarabel",
-                      "convex qp 1 it cvxpy+scs"]
+    assert labels == ["nlp ipopt", "nlp ipopt default (auto)", "nlp ipopt multiple", "convex qp 1 it clarabel",
+                      "convex qp 1 it cvxpy+clarabel", "convex qp 1 it cvxpy+scs"]
     with open(tmp_path / "frameworks.csv") as f:
         written = list(csv.DictReader(f))
     assert [r["backend"] for r in written] == labels and list(written[0]) == list(COLUMNS)
@@ -25,7 +25,8 @@ def test_rows_table_and_csv_agree(tmp_path, capsys):
         assert r["steps"] == 6 and r["fallbacks"] == 0
         assert abs(r["ours"] + r["casadi"] + r["modelling"] + r["solver"] - 1.0) < 1e-9
         assert r["max_violation"] <= 1e-6  # constraints inside the problem: plans keep them
-    ipopt, multiple, clarabel, cvxpy = rows[:4]
+    ipopt, default, multiple, clarabel, cvxpy = rows[:5]
+    assert default["gap_median"] == ipopt["gap_median"]  # at H = 2 the default is single shooting
     assert ipopt["gap_median"] >= 0.0  # the best converged objective is at most IPOPT's own
     # the two transcriptions of one problem, both converged: the same optimum
     assert abs(multiple["gap_median"] - ipopt["gap_median"]) <= 1e-5

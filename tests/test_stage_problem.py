@@ -97,7 +97,8 @@ def test_layouts_name_every_entry():
 
 
 @pytest.mark.parametrize("bad", [{"transcription": "triple"}, {"solver": "snopt"}, {"qp_solver": "gurobi"},
-                                 {"solver": "fatrop"}, {"solver": "sqp", "qp_solver": "hpipm"}])
+                                 {"solver": "fatrop", "transcription": "single"},
+                                 {"solver": "sqp", "qp_solver": "hpipm", "transcription": "single"}])
 def test_bad_solver_options_are_one_line(bad):
     with pytest.raises(InputError, match="planner nlp") as info:
         make_planner("nlp", **bad)
@@ -197,3 +198,20 @@ def test_a_real_time_iteration_starts_and_stays_within_the_turn_limits(options):
     assert np.abs(turns).max() <= limit * (1.0 + 1e-12)
     plan = planner.plan(turned)
     assert plan.status == "ok" and violation(turned, plan.planned_positions_m) <= 1e-6
+
+
+@pytest.mark.parametrize("options, expected", [
+    ({"horizon": 10}, "single"), ({"horizon": 19}, "single"), ({"horizon": 20}, "multiple"),
+    ({"horizon": 40, "transcription": "single"}, "single"), ({"horizon": 3, "transcription": "multiple"}, "multiple"),
+    ({"horizon": 3, "solver": "fatrop"}, "multiple"), ({"horizon": 3, "solver": "sqp", "qp_solver": "hpipm"}, "multiple"),
+    ({"horizon": 40, "solver": "sqp"}, "single")])
+def test_auto_transcription_follows_its_documented_rule(options, expected):
+    from planners.nlp import AUTO_MULTIPLE_FROM_HORIZON
+
+    assert AUTO_MULTIPLE_FROM_HORIZON == 20  # the rule docs/planners.md states
+    assert NLPOptions(**options).resolved_transcription() == expected
+    if options["horizon"] > 20:
+        return  # building it takes seconds; the problem follows resolved_transcription as below
+    planner = make_planner("nlp", **options)
+    planner.reset(load_scenario("paper-a"))
+    assert planner._problem.transcription == expected

@@ -36,7 +36,10 @@ def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
     converged with each backend and each installed conic solver that fits the model."""
     import cvxpy as cp
 
-    out = [("nlp ipopt", "nlp", {"transcription": "single"}, True)]
+    # the nlp planner's default ("auto": single shooting below AUTO_MULTIPLE_FROM_HORIZON, multiple
+    # from there) beside both transcriptions it chooses between
+    out = [("nlp ipopt", "nlp", {"transcription": "single"}, True),
+           ("nlp ipopt default (auto)", "nlp", {}, True)]
     if jit:
         out.append(("nlp ipopt jit", "nlp", {"transcription": "single", "jit": True}, True))
     out += structured_backends()
