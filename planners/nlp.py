@@ -119,6 +119,7 @@ class _NlpProblem:
         K = len(scenario.threats) if options.keep_out(scenario) else 0
         step_m = scenario.speed_mps * scenario.dt_s
         self.H, self.N, self.K = H, N, K
+        self._cold = None  # (nlp, options) of first_solve's solver, where it has one of its own
         self.transcription = options.resolved_transcription()
         d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
         margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
@@ -151,6 +152,9 @@ class _NlpProblem:
         # --- one call per solve (nlp_solvers.stacked_solve)
         self.solve = stacked_solve(self.solver, self.n_x, params.shape[0], self.n_g, self.lbx, self.ubx, self.lbg,
                                    self.ubg)
+        # IPOPT on the lifted problem with no previous plan: its own cold start (built on first use)
+        self._cold = (nlp, options) if options.solver == "ipopt" and self.stage is not None else None
+        self._cold_solve = None
 
     # ------------------------------------------------------------ the two transcriptions
 
@@ -229,6 +233,25 @@ class _NlpProblem:
         lift = lift_function(cost, scenario, self.H, options.keep_out(scenario), d_min, margin)
         self._complete_sym = lambda h, p: lift(h, p)
         return sp.x, sp.p, sp.f, sp.g, sp.tracking
+
+    def first_solve(self):
+        """The solve of a step with no previous plan: for IPOPT on the lifted problem, one
+        with IPOPT's own start (``solver_options(cold=True)``): from the first guess over a
+        long horizon, the warm-start options (bound multipliers pushed 1e-9 in, barrier
+        1e-4) ran into the iteration cap (N = 3, H = 40: 100 iterations unsolved, against 53
+        to the optimum cold).  Otherwise ``solve``.  Built on first use, once a problem."""
+        if self._cold is None:
+            return self.solve
+        if self._cold_solve is None:
+            import casadi as ca
+
+            nlp, options = self._cold
+            with quiet_stdout():
+                solver = ca.nlpsol("aoa_nlp_cold", options.solver, nlp,
+                                   solver_options(options, self.stage, self.H, cold=True))
+            self._cold_solve = stacked_solve(solver, self.n_x, nlp["p"].shape[0], self.n_g, self.lbx, self.ubx,
+                                             self.lbg, self.ubg)
+        return self._cold_solve
 
     def costates(self, x: np.ndarray, params: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
         """``lam_g`` with the gaps' and initial rows' multipliers those the other rows'
@@ -317,6 +340,8 @@ class NLPPlanner(HorizonPlanner):
         params = parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
         x0, lam_x, lam_g, first_guess = self._initial_guess(request, params)
         solve = self._solve
+        if self._previous is None and not isinstance(solve, RealTimeIteration):
+            solve = problem.first_solve()
         quiet = quiet_stdout() if not solve.solved_once else contextlib.nullcontext()  # qpOASES's banner
         tic = time.perf_counter()
         try:

@@ -35,10 +35,11 @@ def jit_options(options) -> dict:
     return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
-def solver_options(options, stage, horizon: int) -> dict:
+def solver_options(options, stage, horizon: int, cold: bool = False) -> dict:
     """The ``nlpsol`` options of IPOPT or FATROP for the ``NLPOptions`` ``options``;
     ``stage`` is the ``StageProblem`` of a multiple-shooting problem (None in single
-    shooting), ``horizon`` its steps."""
+    shooting), ``horizon`` its steps.  ``cold``: IPOPT's own start (no warm-start pushes,
+    its default barrier ``mu_init`` of 0.1), for a solve that has no previous plan."""
     common = {**jit_options(options), "print_time": False, "error_on_fail": False}
     if options.solver == "fatrop":
         nx, nu = stage.layout.stage_sizes()
@@ -54,6 +55,11 @@ def solver_options(options, stage, horizon: int) -> dict:
                            # IPOPT's warm start is.
                            "bound_push": 1e-8, "bound_frac": 1e-8}}
     cap = {} if options.max_time_s is None else {"max_wall_time": options.max_time_s}
+    if cold:
+        return {**common, "calc_lam_p": False, "ipopt": {
+            **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100, "tol": 1e-6,
+            "acceptable_tol": 1e-4, "mu_strategy": "adaptive",
+            "mumps_permuting_scaling": 0, "mumps_scaling": 0, "mumps_pivot_order": 0}}
     return {**common, "calc_lam_p": False, "ipopt": {
         **cap, "print_level": 0, "sb": "yes", "max_iter": options.max_iter or 100,
         "tol": 1e-6, "acceptable_tol": 1e-4,

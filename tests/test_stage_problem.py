@@ -215,3 +215,16 @@ def test_auto_transcription_follows_its_documented_rule(options, expected):
     planner = make_planner("nlp", **options)
     planner.reset(load_scenario("paper-a"))
     assert planner._problem.transcription == expected
+
+
+def test_the_first_step_of_a_long_lifted_horizon_converges():
+    # from the first guess over 40 steps, IPOPT with the warm-start options (bound
+    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here
+    from compare.testing import bench_scenario, replayed_requests
+
+    scenario = bench_scenario(3)
+    request = replayed_requests("greedy", scenario, 1)[0]
+    planner = make_planner("nlp", horizon=40, transcription="multiple")
+    planner.reset(scenario)
+    plan = planner.plan(request)
+    assert plan.status == "ok" and plan.diagnostics["first_guess"] == "greedy heading held"
