@@ -28,7 +28,7 @@ from .stages import costate_function, lift_function, shift_stage_multipliers, st
 
 TRANSCRIPTIONS = ("auto", "single", "multiple")
 # "auto": the stage-structured problem from this horizon on (docs/planners.md says why)
-AUTO_MULTIPLE_FROM_HORIZON = 20
+AUTO_MULTIPLE_FROM_HORIZON = 30
 SOLVERS = ("ipopt", "fatrop", "sqp")
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
@@ -50,7 +50,7 @@ class NLPOptions(HorizonOptions):
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     transcription: str = option("auto", '"single" (headings only, the covariance rolled out in one expression), '
                                 '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem), or '
-                                '"auto" (multiple for fatrop, hpipm and horizons of 20 steps or more, else single)')
+                                '"auto" (multiple for fatrop, hpipm and horizons of 30 steps or more, else single)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
                          'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
                          'convexified, one QP by qp_solver)')
