@@ -203,7 +203,8 @@ def test_a_real_time_iteration_starts_and_stays_within_the_turn_limits(options):
 @pytest.mark.parametrize("options, expected", [
     ({"horizon": 10}, "single"), ({"horizon": 29}, "single"), ({"horizon": 30}, "multiple"),
     ({"horizon": 40, "transcription": "single"}, "single"), ({"horizon": 3, "transcription": "multiple"}, "multiple"),
-    ({"horizon": 3, "solver": "fatrop"}, "multiple"), ({"horizon": 3, "solver": "sqp", "qp_solver": "hpipm"}, "multiple"),
+    ({"horizon": 3, "solver": "fatrop"}, "multiple"),
+    ({"horizon": 3, "solver": "sqp", "qp_solver": "hpipm"}, "multiple"),
     ({"horizon": 40, "solver": "sqp"}, "single")])
 def test_auto_transcription_follows_its_documented_rule(options, expected):
     from planners.nlp import AUTO_MULTIPLE_FROM_HORIZON
