@@ -19,14 +19,16 @@ from models.safety import rollout_positions
 from .base import FALLBACK, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, parameter_vector, rollout, shift_blocks,
-                      shift_plan, symbolic_parameters)
+                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, clamp_plan, parameter_vector, rollout,
+                      shift_blocks, shift_plan, symbolic_parameters)
 from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options, plugin_available, solver_options,
                           stacked_solve)
 from .rti import RealTimeIteration
 from .stages import costate_function, lift_function, shift_stage_multipliers, stage_problem
 
-TRANSCRIPTIONS = ("single", "multiple")
+TRANSCRIPTIONS = ("auto", "single", "multiple")
+# "auto": the stage-structured problem from this horizon on (docs/planners.md says why)
+AUTO_MULTIPLE_FROM_HORIZON = 30
 SOLVERS = ("ipopt", "fatrop", "sqp")
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
@@ -46,8 +48,9 @@ def inflated_clearance(d_min_m: float, step_m: float) -> float:
 class NLPOptions(HorizonOptions):
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
-    transcription: str = option("single", '"single" (headings only, the covariance rolled out in one expression) or '
-                                '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem)')
+    transcription: str = option("auto", '"single" (headings only, the covariance rolled out in one expression), '
+                                '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem), or '
+                                '"auto" (multiple for fatrop, hpipm and horizons of 30 steps or more, else single)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
                          'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
                          'convexified, one QP by qp_solver)')
@@ -60,6 +63,20 @@ class NLPOptions(HorizonOptions):
     max_time_s: float | None = option(None, "IPOPT's wall-time cap of one solve (ipopt only); off by default")
     inflate_clearance: bool = option(False, "keep the legs between waypoints outside d_min too")
 
+    def resolved_transcription(self) -> str:
+        """The transcription a problem is built in: ``transcription`` itself, or for
+        ``"auto"`` the stage-structured problem where a solver needs it (FATROP, HPIPM) or
+        where the horizon is ``AUTO_MULTIPLE_FROM_HORIZON`` steps or more (IPOPT), else
+        single shooting (a real-time iteration on another QP solver stays single: the
+        lifted QP is too large for a dense one)."""
+        if self.transcription != "auto":
+            return self.transcription
+        if self.solver == "fatrop" or (self.solver == "sqp" and self.qp_solver == "hpipm"):
+            return "multiple"
+        if self.solver == "ipopt" and self.horizon >= AUTO_MULTIPLE_FROM_HORIZON:
+            return "multiple"
+        return "single"
+
     def __post_init__(self):
         self.check("nlp", [
             (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
@@ -68,9 +85,9 @@ class NLPOptions(HorizonOptions):
              f"transcription must be one of {', '.join(TRANSCRIPTIONS)}, got {self.transcription!r}"),
             (self.solver in SOLVERS, f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"),
             (self.qp_solver in QP_SOLVERS, f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}"),
-            (self.solver != "fatrop" or self.transcription == "multiple",
+            (self.solver != "fatrop" or self.transcription != "single",
              "solver 'fatrop' needs transcription = 'multiple' (it solves stage-structured problems)"),
-            (self.qp_solver != "hpipm" or self.transcription == "multiple",
+            (self.solver != "sqp" or self.qp_solver != "hpipm" or self.transcription != "single",
              "qp_solver 'hpipm' needs transcription = 'multiple' (it solves stage-structured QPs)"),
             plugin_available("nlpsol", self.solver if self.solver != "sqp" else "ipopt"),
             plugin_available("conic", self.qp_solver if self.solver == "sqp" else "qpoases"),
@@ -102,14 +119,16 @@ class _NlpProblem:
         K = len(scenario.threats) if options.keep_out(scenario) else 0
         step_m = scenario.speed_mps * scenario.dt_s
         self.H, self.N, self.K = H, N, K
-        self.transcription = options.transcription
+        self._cold = None  # (nlp, options) of first_solve's solver, where it has one of its own
+        self.transcription = options.resolved_transcription()
         d_min = inflated_clearance(scenario.d_min_m, step_m) if options.inflate_clearance else scenario.d_min_m
         margin = RTI_CLEARANCE_MARGIN if options.solver == "sqp" else CONSTRAINT_MARGIN
         d_min *= 1.0 + margin
         # a slack above this (relative to the radius squared) enters the true circle
         self.slack_used = (1.0 + margin) ** 2 - 1.0 + SLACK_USED if options.solver == "sqp" else SLACK_USED
         phi = scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN)
-        if options.transcription == "single":
+        self.turn_limit_rad = phi  # the turn bound of the problem's rows
+        if self.transcription == "single":
             variables, params, objective, g, tracking = self._single_shooting(scenario, cost, options, d_min, margin,
                                                                               phi)
         else:
@@ -133,6 +152,9 @@ class _NlpProblem:
         # --- one call per solve (nlp_solvers.stacked_solve)
         self.solve = stacked_solve(self.solver, self.n_x, params.shape[0], self.n_g, self.lbx, self.ubx, self.lbg,
                                    self.ubg)
+        # IPOPT on the lifted problem with no previous plan: its own cold start (built on first use)
+        self._cold = (nlp, options) if options.solver == "ipopt" and self.stage is not None else None
+        self._cold_solve = None
 
     # ------------------------------------------------------------ the two transcriptions
 
@@ -212,6 +234,25 @@ class _NlpProblem:
         self._complete_sym = lambda h, p: lift(h, p)
         return sp.x, sp.p, sp.f, sp.g, sp.tracking
 
+    def first_solve(self):
+        """The solve of a step with no previous plan: for IPOPT on the lifted problem, one
+        with IPOPT's own start (``solver_options(cold=True)``): from the first guess over a
+        long horizon, the warm-start options (bound multipliers pushed 1e-9 in, barrier
+        1e-4) ran into the iteration cap (N = 3, H = 40: 100 iterations unsolved, against 53
+        to the optimum cold).  Otherwise ``solve``.  Built on first use, once a problem."""
+        if self._cold is None:
+            return self.solve
+        if self._cold_solve is None:
+            import casadi as ca
+
+            nlp, options = self._cold
+            with quiet_stdout():
+                solver = ca.nlpsol("aoa_nlp_cold", options.solver, nlp,
+                                   solver_options(options, self.stage, self.H, cold=True))
+            self._cold_solve = stacked_solve(solver, self.n_x, nlp["p"].shape[0], self.n_g, self.lbx, self.ubx,
+                                             self.lbg, self.ubg)
+        return self._cold_solve
+
     def costates(self, x: np.ndarray, params: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
         """``lam_g`` with the gaps' and initial rows' multipliers those the other rows'
         imply at ``x`` (``stages.costate_function``; multiple shooting only)."""
@@ -240,13 +281,19 @@ class _NlpProblem:
 
     def _curvature_blocks(self) -> list:
         """The variables the Lagrangian is curved in, as the index sets of its diagonal
-        blocks: all headings in single shooting; each stage's state and headings in multiple."""
+        blocks: all headings in single shooting; in multiple, each stage's positions,
+        covariance and headings (the last headings enter every row linearly: the turn
+        rows and the gaps that copy them, so their rows of the Hessian are zero)."""
         if self.stage is None:
             return [self.heading_index]
         layout = self.stage.layout
         index = np.arange(layout.size)
-        return [np.concatenate([index[layout.state(j)], index[layout.headings(j)]]) for j in range(self.H)] + \
-            [index[layout.state(self.H)]]
+
+        def curved_state(j):
+            return np.concatenate([index[layout.positions(j)], index[layout.covariance(j)]])
+
+        return [np.concatenate([curved_state(j), index[layout.headings(j)]]) for j in range(self.H)] + \
+            [curved_state(self.H)]
 
     def _qp_structure(self) -> dict:
         """The stage structure (HPIPM's N, nx, nu, ng) of the multiple-shooting QP."""
@@ -293,6 +340,8 @@ class NLPPlanner(HorizonPlanner):
         params = parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
         x0, lam_x, lam_g, first_guess = self._initial_guess(request, params)
         solve = self._solve
+        if self._previous is None and not isinstance(solve, RealTimeIteration):
+            solve = problem.first_solve()
         quiet = quiet_stdout() if not solve.solved_once else contextlib.nullcontext()  # qpOASES's banner
         tic = time.perf_counter()
         try:
@@ -339,7 +388,7 @@ class NLPPlanner(HorizonPlanner):
                 lam_g[:] = shift_blocks(prev_lam_g, H, N)
             else:  # states, controls, gaps and path rows, each by its stage blocks
                 lam_x[:], lam_g[:] = shift_stage_multipliers(problem.stage, prev_lam_x, prev_lam_g)
-            psi, source = anchor(shift_plan(psi), request.headings_rad), SHIFTED_PLAN
+            psi, source = self._shifted(psi, request), SHIFTED_PLAN
         else:
             psi, source = self.first_guess(request)
         if problem.stage is None:
@@ -349,6 +398,17 @@ class NLPPlanner(HorizonPlanner):
             x0 = problem.complete(psi, params)
             lam_g = problem.costates(x0, params, lam_g)
         return x0, lam_x, lam_g, source
+
+    def _shifted(self, psi: np.ndarray, request: PlanRequest) -> np.ndarray:
+        """The previous plan one step on, anchored at the last headings; for a real-time
+        iteration also turn-clamped (``clamp_plan``) to the problem's turn bound.  Its line
+        search moves along the QP step from this point, and the turn bounds are linear in
+        the headings, so a start within them keeps every step length within them; a
+        replayed or disturbed request starts the shifted plan off the limits, and steps
+        shorter than one then left a turn up to 2.5 times the limit."""
+        if self.options.solver != "sqp":
+            return anchor(shift_plan(psi), request.headings_rad)
+        return clamp_plan(shift_plan(psi), request.headings_rad, self._problem.turn_limit_rad)
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .casadi_util import InPlace, quiet_stdout
 
@@ -44,9 +45,13 @@ class RealTimeIteration:
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
-                  # its interior point at the iteration cap), far beyond any step of a plan
+                  # its interior point at the iteration cap), far beyond any step of a plan.  Its
+                  # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
+                  # "robust" (to 1e-8) on the same QPs, at the same plans to 1e-7 in cost
+                  # (docs/performance.md); each iteration is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "robust", "iter_max": 100}},
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
+                                                  "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
@@ -154,9 +159,12 @@ class RealTimeIteration:
                 continue
             except np.linalg.LinAlgError:
                 pass
-            # SciPy's LAPACK, a block at a time: NumPy's eigh (batched or not) runs on OpenBLAS
-            # threads, which stall whenever the other cores are busy (0.8 s for ten 50 x 50 blocks)
-            pairs = [scipy.linalg.eigh(block, driver="evd", check_finite=False) for block in h]
+            # LAPACK's dsyevd through SciPy, a block at a time: NumPy's eigh (batched or not) runs
+            # on OpenBLAS threads, which stall whenever the other cores are busy (0.8 s for ten
+            # 50 x 50 blocks); the raw routine skips scipy.linalg.eigh's checks and dispatch
+            pairs = [scipy.linalg.lapack.dsyevd(block, compute_v=1) for block in h]
+            if any(pair[2] != 0 for pair in pairs):
+                raise np.linalg.LinAlgError("dsyevd did not converge")
             w, V = np.stack([pair[0] for pair in pairs]), np.stack([pair[1] for pair in pairs])
             w = np.maximum(np.abs(w), self.EIGEN_FLOOR)  # eigen-reflect
             out[where] = (V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
@@ -181,7 +189,11 @@ class RealTimeIteration:
                 break
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
-            h = self._convexified(hess)
+            try:
+                h = self._convexified(hess)
+            except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
+                self._stats["return_status"] = "Convexification_Failed"
+                break
             tic = time.perf_counter()
             qp = self.qp(np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
                                          problem.ubx - x, lam_x, lam_g, x, p]))

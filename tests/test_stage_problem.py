@@ -97,7 +97,8 @@ def test_layouts_name_every_entry():
 
 
 @pytest.mark.parametrize("bad", [{"transcription": "triple"}, {"solver": "snopt"}, {"qp_solver": "gurobi"},
-                                 {"solver": "fatrop"}, {"solver": "sqp", "qp_solver": "hpipm"}])
+                                 {"solver": "fatrop", "transcription": "single"},
+                                 {"solver": "sqp", "qp_solver": "hpipm", "transcription": "single"}])
 def test_bad_solver_options_are_one_line(bad):
     with pytest.raises(InputError, match="planner nlp") as info:
         make_planner("nlp", **bad)
@@ -139,3 +140,92 @@ def test_an_unavailable_plugin_is_one_line_naming_it(monkeypatch):
         with pytest.raises(InputError, match="planner nlp") as info:
             make_planner("nlp", **options)
         assert name in str(info.value) and "plugin" in str(info.value) and "\n" not in str(info.value)
+
+
+def _cluttered_first_request():
+    """The first request of a greedy closed loop on ``cluttered`` (one platform, five soft threats)."""
+    from compare.testing import replayed_requests
+
+    scenario = load_scenario("cluttered")
+    return scenario, replayed_requests("greedy", scenario, 1)[0]
+
+
+def test_fatrop_keeps_the_warm_starts_slacks_on_their_bounds():
+    # CasADi hands FATROP the bounds as inequality rows whose slacks FATROP pushes inside;
+    # pushed by its default 1e-2, the zero clearance slacks of the warm start became -1e-2
+    # after one iteration, the slack weight rewarding the violation (and, further on, a
+    # restoration phase that never returned)
+    scenario, request = _cluttered_first_request()
+    planner = make_planner("nlp", horizon=10, transcription="multiple", solver="fatrop", max_iter=1)
+    planner.reset(scenario)
+    problem = planner._problem
+    params = parameter_vector(request, 10)
+    x0, lam_x, lam_g, _ = planner._initial_guess(request, params)
+    x = problem.solve(np.concatenate([x0, params, lam_x, lam_g]))[:problem.n_x]
+    assert x[problem.slack_index].min() >= -1e-6
+
+
+def test_fatrop_solves_a_cluttered_request_within_the_constraints():
+    from compare.bench.frameworks import violation
+
+    scenario, request = _cluttered_first_request()
+    planner = make_planner("nlp", horizon=10, transcription="multiple", solver="fatrop", max_iter=30)
+    planner.reset(scenario)
+    plan = planner.plan(request)  # this request hung FATROP (restoration without end) before
+    assert plan.status == "ok" and plan.iterations < 30
+    assert violation(request, plan.planned_positions_m) <= 1e-6
+
+
+@pytest.mark.parametrize("options", [{"transcription": "multiple", "qp_solver": "hpipm"}, {"qp_solver": "daqp"}],
+                         ids=["multiple-hpipm", "single-daqp"])
+def test_a_real_time_iteration_starts_and_stays_within_the_turn_limits(options):
+    # a request whose headings are not those the last plan flew (a replayed request, a
+    # disturbance): the shifted plan breaks the turn limit there, and a line-search step
+    # shorter than one left that in the plan
+    import dataclasses
+
+    from compare.bench.frameworks import violation
+
+    scenario = load_scenario("paper-a")
+    first, second = sample_requests(scenario, count=2)
+    planner = make_planner("nlp", horizon=5, solver="sqp", **options)
+    planner.reset(scenario)
+    planner.plan(first)
+    turned = dataclasses.replace(second, headings_rad=second.headings_rad + 1.5)
+    limit = planner._problem.turn_limit_rad
+    psi = planner._shifted(planner._previous[0], turned)
+    turns = np.diff(np.vstack([turned.headings_rad, psi]), axis=0)
+    assert np.abs(turns).max() <= limit * (1.0 + 1e-12)
+    plan = planner.plan(turned)
+    assert plan.status == "ok" and violation(turned, plan.planned_positions_m) <= 1e-6
+
+
+@pytest.mark.parametrize("options, expected", [
+    ({"horizon": 10}, "single"), ({"horizon": 29}, "single"), ({"horizon": 30}, "multiple"),
+    ({"horizon": 40, "transcription": "single"}, "single"), ({"horizon": 3, "transcription": "multiple"}, "multiple"),
+    ({"horizon": 3, "solver": "fatrop"}, "multiple"),
+    ({"horizon": 3, "solver": "sqp", "qp_solver": "hpipm"}, "multiple"),
+    ({"horizon": 40, "solver": "sqp"}, "single")])
+def test_auto_transcription_follows_its_documented_rule(options, expected):
+    from planners.nlp import AUTO_MULTIPLE_FROM_HORIZON
+
+    assert AUTO_MULTIPLE_FROM_HORIZON == 30  # the rule docs/planners.md states
+    assert NLPOptions(**options).resolved_transcription() == expected
+    if options["horizon"] > 10:
+        return  # building it takes seconds; the problem follows resolved_transcription as below
+    planner = make_planner("nlp", **options)
+    planner.reset(load_scenario("paper-a"))
+    assert planner._problem.transcription == expected
+
+
+def test_the_first_step_of_a_long_lifted_horizon_converges():
+    # from the first guess over 40 steps, IPOPT with the warm-start options (bound
+    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here
+    from compare.testing import bench_scenario, replayed_requests
+
+    scenario = bench_scenario(3)
+    request = replayed_requests("greedy", scenario, 1)[0]
+    planner = make_planner("nlp", horizon=40, transcription="multiple")
+    planner.reset(scenario)
+    plan = planner.plan(request)
+    assert plan.status == "ok" and plan.diagnostics["first_guess"] == "greedy heading held"
