@@ -238,7 +238,7 @@ def test_figure_names_never_collide(tmp_path, capsys):
     assert main(["plot", str(out)]) == 0
     said = int(capsys.readouterr().out.split()[1])
     files = sorted(p.name for p in (out / "figures").iterdir())
-    assert said == len(files) == 2 * (2 + 1) + 1, files
+    assert said == len(files) == 2 * (2 + 2) + 1, files  # a scenario: 2 trajectories, mse, accuracy
 
 
 @pytest.mark.parametrize("argv, words", [
