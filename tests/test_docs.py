@@ -57,7 +57,7 @@ TIMEOUT_S = 300  # a hung command fails its test instead of hanging the suite
 # (document, first line of the block): every block marked skip, on purpose
 SKIPPED = {
     ("README.md", "python3 -m venv .venv && . .venv/bin/activate && pip install -e '.[test]'"),
-    ("README.md", "python -m pytest -q"),
+    ("README.md", "python -m pytest -q -n 2"),
     ("docs/suites.md", "aoa-compare run paper --scheduler tcp://scheduler.example:8786 --out out/paper"),
     ("docs/writing-a-planner.md", "pip install ./my-spiral"),
     ("docs/performance.md", "aoa-compare bench greedy"),
