@@ -40,6 +40,7 @@ from stonesoup.types.prediction import GaussianStatePrediction
 from stonesoup.types.state import GaussianState
 from stonesoup.updater.kalman import ExtendedKalmanUpdater, UnscentedKalmanUpdater
 
+from .bearings import bearing_variance
 from .bearings import bearings as bearing_model
 from .bearings import wrap_angle
 from .covariance import measurement_model
@@ -101,15 +102,25 @@ class BearingsModel(NonLinearGaussianMeasurement):
         with ``own_range_noise``, else ``noise_covar``."""
         xy = self._xy(state2)  # (M, 2)
         z = np.asarray(state1.state_vector, dtype=float).ravel()
-        r = wrap_angle(z - bearing_model(xy, self.platforms_m))  # (M, N)
         if self.own_range_noise:
-            _, r_var = measurement_model(NUMPY, (xy[:, :1], xy[:, 1:]), self.platforms_m[:, 0],
-                                         self.platforms_m[:, 1], self.sigma_rad, self.noise_exponent)
-            like = -0.5 * np.sum(r * r / r_var + np.log(2.0 * math.pi * r_var), axis=-1)
+            like = bearings_log_likelihood(xy, z, self.platforms_m, self.sigma_rad, self.noise_exponent)
         else:
+            r = wrap_angle(z - bearing_model(xy, self.platforms_m))  # (M, N)
             like = np.atleast_1d(multivariate_normal.logpdf(r, cov=self.covar()))
         like = self.likelihood_power * like
         return like[0] if len(like) == 1 else like
+
+
+def bearings_log_likelihood(xy_m, bearings_rad, platforms_m, sigma_rad: float, gamma: float) -> np.ndarray:
+    """log N(z; h(x), R(x)) of bearings ``bearings_rad`` (..., N) taken from ``platforms_m``
+    (..., N, 2) of targets at ``xy_m`` (..., 2), the leading axes broadcast: eq. 6's
+    bearings with R of eq. 7 at each target's own range, the residual wrapped, summed
+    over the platforms (the particle filter's exact likelihood)."""
+    xy_m, platforms_m = np.asarray(xy_m, dtype=float), np.asarray(platforms_m, dtype=float)
+    r = wrap_angle(bearings_rad - bearing_model(xy_m, platforms_m))  # (..., N)
+    r_var = bearing_variance(NUMPY, xy_m[..., :1], xy_m[..., 1:], platforms_m[..., 0], platforms_m[..., 1],
+                             sigma_rad, gamma)
+    return -0.5 * np.sum(r * r / r_var + np.log(2.0 * math.pi * r_var), axis=-1)
 
 
 def bearings_model(scenario, positions_m, at_xy_m, own_range_noise: bool = False,

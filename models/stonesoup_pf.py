@@ -18,6 +18,8 @@ from scipy.stats import multivariate_normal
 from stonesoup.base import Property
 from stonesoup.functions import cholesky_eps
 from stonesoup.predictor.particle import ParticlePredictor
+from scipy.linalg import solve_triangular
+from stonesoup.regulariser.base import Regulariser
 from stonesoup.regulariser.particle import MCMCRegulariser
 from stonesoup.resampler import Resampler
 from stonesoup.resampler.particle import ESSResampler
@@ -30,7 +32,10 @@ from stonesoup.updater.particle import ParticleUpdater
 
 from .errors import InputError
 from .options import option
-from .stonesoup import StoneSoupEstimator, bearings_model, detection, estimator_stream, initial_mean, timestamp
+from .stonesoup import (StoneSoupEstimator, bearings_log_likelihood, bearings_model, detection, estimator_stream,
+                        initial_mean, timestamp)
+
+MOVES = ("all-bearings", "stonesoup", "none")  # the move steps after a resampling (``move``)
 
 
 class SeededSystematicResampler(Resampler):
@@ -98,14 +103,107 @@ class SeededMCMCRegulariser(MCMCRegulariser):
 
 
 @dataclass(frozen=True, eq=False)
+class BearingHistory:
+    """Everything a run's particles have been weighed with, as arrays: the prior
+    (eq. 12: its mean and the Cholesky factor of its covariance, at step 0) and, for
+    each step 0..k so far, the bearings, the platforms' positions and the power of
+    that step's likelihood weighed so far (1 once its update is done; less between
+    the stages of a progressive update).  ``then`` adds a stage."""
+
+    mean0: np.ndarray  # (4,)
+    chol0: np.ndarray  # (4, 4), lower
+    bearings_rad: np.ndarray  # (K, N)
+    positions_m: np.ndarray  # (K, N, 2)
+    powers: np.ndarray  # (K,)
+
+    @classmethod
+    def prior(cls, mean0, cov0, platforms: int) -> BearingHistory:
+        return cls(np.asarray(mean0, dtype=float), np.linalg.cholesky(cov0), np.zeros((0, platforms)),
+                   np.zeros((0, platforms, 2)), np.zeros(0))
+
+    def then(self, step: int, bearings_rad, positions_m, power: float) -> BearingHistory:
+        """The history with ``power`` more of step ``step``'s likelihood: a new row for a
+        new step, else more power on the last one."""
+        if step == len(self.powers) - 1:
+            return dataclasses.replace(self, powers=np.append(self.powers[:-1], self.powers[-1] + power))
+        if step != len(self.powers):
+            raise ValueError(f"step {step} after {len(self.powers)} steps of history")
+        return dataclasses.replace(self, bearings_rad=np.vstack([self.bearings_rad, [bearings_rad]]),
+                                   positions_m=np.concatenate([self.positions_m, [positions_m]]),
+                                   powers=np.append(self.powers, power))
+
+
+def all_bearings_log_target(x, history: BearingHistory, transition_matrix, sigma_rad: float, gamma: float,
+                            chunk: int = 32) -> np.ndarray:
+    """The log of the posterior of the states ``x`` (4, M) at the history's last step k
+    given every bearing so far, up to a constant, for a target moving by
+    ``transition_matrix`` F without process noise: each state's step-j state is
+    F^(j-k) x (F invertible, eq. 2), so the posterior is the prior (eq. 12) at
+    F^-k x times every step's likelihood (eqs. 6-7, R at the state's own range) to
+    the power weighed so far.  Steps are taken ``chunk`` at a time to bound memory."""
+    x = np.asarray(x, dtype=float)
+    steps = len(history.powers)
+    back, f_inv = np.empty((max(steps, 1), 4, 4)), np.linalg.inv(transition_matrix)
+    back[-1] = np.eye(4)  # back[j] = F^(j-k)
+    for j in range(len(back) - 2, -1, -1):
+        back[j] = f_inv @ back[j + 1]
+    log_target = np.zeros(x.shape[1])
+    for lo in range(0, steps, chunk):
+        hi = min(lo + chunk, steps)
+        xy = np.einsum("jab,bm->jma", back[lo:hi][:, [0, 2]], x)  # (J, M, 2): the positions at steps lo..hi-1
+        like = bearings_log_likelihood(xy, history.bearings_rad[lo:hi, None, :], history.positions_m[lo:hi, None],
+                                       sigma_rad, gamma)  # (J, M)
+        log_target += history.powers[lo:hi] @ like
+    white = solve_triangular(history.chol0, back[0] @ x - history.mean0[:, None], lower=True)
+    return log_target - 0.5 * np.sum(white * white, axis=0)
+
+
+class AllBearingsMove(Regulariser):
+    """A resample-move step (Gilks and Berzuini 2001) whose target is the posterior
+    given every bearing so far (``all_bearings_log_target``): ``steps`` random-walk
+    Metropolis-Hastings moves of every particle at once, each proposing x + s L e
+    (L the Cholesky factor of the cloud's covariance, s = 2.38 / 2, e standard normal)
+    and accepting with the ratio of the targets, all drawn from ``random_state``.
+    Exact without process noise; with it, the target leaves the process noise out (the
+    posterior of a target that moves by F alone).  Stone Soup's ``ParticleUpdater``
+    calls it after each resampling."""
+
+    random_state: np.random.RandomState = Property(doc="the run's generator")
+    history: BearingHistory = Property(doc="every bearing weighed so far, this stage's included")
+    transition_matrix: np.ndarray = Property(doc="F of the filter's motion model")
+    sigma_rad: float = Property(doc="bearing standard deviation at unit range (eq. 7)")
+    noise_exponent: float = Property(doc="gamma of eq. 7")
+    steps: int = Property(default=1, doc="Metropolis-Hastings moves per particle")
+
+    def log_target(self, x) -> np.ndarray:
+        return all_bearings_log_target(x, self.history, self.transition_matrix, self.sigma_rad, self.noise_exponent)
+
+    def regularise(self, prior, posterior, **kwargs):
+        x = np.array(posterior.state_vector, dtype=float)
+        scale = 2.38 / math.sqrt(x.shape[0]) * cholesky_eps(np.asarray(posterior.covar, dtype=float))
+        log_target = self.log_target(x)
+        for _ in range(self.steps):
+            proposal = x + scale @ self.random_state.randn(*x.shape)
+            proposed = self.log_target(proposal)
+            with np.errstate(invalid="ignore"):
+                accept = np.log(self.random_state.uniform(size=x.shape[1])) < proposed - log_target
+            x[:, accept], log_target[accept] = proposal[:, accept], proposed[accept]
+        moved = copy.copy(posterior)
+        moved.state_vector = StateVectors(x)
+        return moved
+
+
+@dataclass(frozen=True, eq=False)
 class ParticleRun:
     """One run's particle filter: its particles (a Stone Soup ``ParticleState``), its
-    own updater (whose resampler and regulariser hold its generator) and generator."""
+    resampler (which holds its generator), its generator, its step and every bearing
+    it has weighed."""
 
     particles: ParticleState
-    updater: ParticleUpdater
+    resampler: ESSResampler
     random_state: np.random.RandomState
     step: int
+    history: BearingHistory
 
     @property
     def state_vector(self):
@@ -121,14 +219,17 @@ class StoneSoupParticle(StoneSoupEstimator):
     moved by its ``ParticlePredictor`` (our model, process noise drawn per particle),
     weighed by its ``ParticleUpdater`` with eq. 7's noise at each particle's own range,
     resampled systematically when the effective sample size falls below
-    ``resample_below`` of the count, and then, with ``regularise``, moved by Stone
-    Soup's Metropolis-Hastings move step.  Where one step's likelihood would leave
-    fewer effective particles than that, the update is progressive (Oudjane and
-    Musso 2000): in up to ``max_stages`` stages of powers of the likelihood, each
-    the largest that keeps the effective size, each resampled and moved.  The prior's
-    particles are given themselves one step back as parents, so that the move step
-    works from the first bearings.  The belief out is the particles' weighted mean
-    and covariance."""
+    ``resample_below`` of the count, and then moved: by default (``move =
+    "all-bearings"``) by ``move_steps`` Metropolis-Hastings moves whose target is the
+    posterior given every bearing so far (``AllBearingsMove``; exact without process
+    noise), with ``"stonesoup"`` by Stone Soup's own move step (``MCMCRegulariser``,
+    which weighs the current bearings only), with ``"none"`` not at all.  Where one
+    step's likelihood would leave fewer effective particles than that, the update is
+    progressive (Oudjane and Musso 2000): in up to ``max_stages`` stages of powers of
+    the likelihood, each the largest that keeps the effective size, each resampled
+    and moved.  The prior's particles are given themselves one step back as parents,
+    so that Stone Soup's move step works from the first bearings.  The belief out is
+    the particles' weighted mean and covariance."""
 
     name = "stonesoup-pf"
     description = "Stone Soup's particle filter, systematic resampling and a move step (the stonesoup extra)"
@@ -137,59 +238,76 @@ class StoneSoupParticle(StoneSoupEstimator):
     class Options:
         particles: int = option(5000, "particles, 10..100000")
         resample_below: float = option(0.5, "resample when the effective sample size falls below this share")
-        regularise: bool = option(True, "Stone Soup's Metropolis-Hastings move step after resampling")
+        move: str = option("all-bearings", "the move after resampling: all-bearings (ours, every bearing so far), "
+                                           "stonesoup (its MCMCRegulariser, the current bearings) or none")
+        move_steps: int = option(1, "Metropolis-Hastings moves per resampling with move = all-bearings, 1..100")
         max_stages: int = option(20, "stages of a progressive update (1: the plain update)")
 
     def __init__(self, scenario, options=None):
         super().__init__(scenario, options)
-        m = self.options.particles
+        o = self.options
+        m = o.particles
         if isinstance(m, bool) or not isinstance(m, int) or not 10 <= m <= 100_000:
             raise InputError(f"estimator {self.name}: particles must be a whole number in 10..100000, got {m!r}")
-        if not 0 < self.options.resample_below <= 1:
-            raise InputError(f"estimator {self.name}: resample_below must lie in (0, 1], "
-                             f"got {self.options.resample_below!r}")
-        stages = self.options.max_stages
-        if isinstance(stages, bool) or not isinstance(stages, int) or not 1 <= stages <= 1000:
-            raise InputError(f"estimator {self.name}: max_stages must be a whole number in 1..1000, got {stages!r}")
+        if not 0 < o.resample_below <= 1:
+            raise InputError(f"estimator {self.name}: resample_below must lie in (0, 1], got {o.resample_below!r}")
+        if o.move not in MOVES:
+            raise InputError(f"estimator {self.name}: move must be one of {', '.join(MOVES)}, got {o.move!r}")
+        for name, top in (("move_steps", 100), ("max_stages", 1000)):
+            n = getattr(o, name)
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= top:
+                raise InputError(f"estimator {self.name}: {name} must be a whole number in 1..{top}, got {n!r}")
         self.predictor = ParticlePredictor(self.transition)
+        self.F = np.asarray(self.transition.matrix(), dtype=float)
 
-    def _updater(self, rng, regularise: bool) -> ParticleUpdater:
-        """A run's particle updater: its resampler and move step draw from ``rng``."""
-        resampler = ESSResampler(threshold=self.options.resample_below * self.options.particles,
-                                 resampler=SeededSystematicResampler(random_state=rng))
-        regulariser = SeededMCMCRegulariser(transition_model=self.transition, random_state=rng) \
-            if regularise else None
-        return ParticleUpdater(measurement_model=None, resampler=resampler, regulariser=regulariser)
+    def _updater(self, run: ParticleRun, history: BearingHistory) -> ParticleUpdater:
+        """A stage's particle updater: the run's resampler and a move step drawing from
+        the run's generator (the all-bearings move weighing ``history``)."""
+        if self.options.move == "all-bearings":
+            move = AllBearingsMove(random_state=run.random_state, history=history, transition_matrix=self.F,
+                                   sigma_rad=self.scenario.bearing_sigma_rad,
+                                   noise_exponent=self.scenario.noise_exponent, steps=self.options.move_steps)
+        elif self.options.move == "stonesoup":
+            move = SeededMCMCRegulariser(transition_model=self.transition, random_state=run.random_state)
+        else:
+            move = None
+        return ParticleUpdater(measurement_model=None, resampler=run.resampler, regulariser=move)
 
     def start(self, seeds, means=None) -> tuple:
         out, m = [], self.options.particles
         for i, seed in enumerate(seeds):
             rng = estimator_stream(seed)
-            x = rng.multivariate_normal(initial_mean(self.initial, means, i), self.initial.P, size=m).T
+            mean0 = initial_mean(self.initial, means, i)
+            x = rng.multivariate_normal(mean0, self.initial.P, size=m).T
             log_w, t0 = np.full(m, -math.log(m)), timestamp(self.scenario, 0)
-            # the move step weighs a move against where the particle came from: the prior's
-            # particles come from themselves one step back (F is invertible)
-            parent = ParticleState(StateVectors(np.linalg.solve(self.transition.matrix(), x)), log_weight=log_w,
+            # Stone Soup's move step weighs a move against where the particle came from:
+            # the prior's particles come from themselves one step back (F is invertible)
+            parent = ParticleState(StateVectors(np.linalg.solve(self.F, x)), log_weight=log_w,
                                    timestamp=t0 - self.dt)
             particles = ParticleStatePrediction(StateVectors(x), log_weight=log_w, timestamp=t0, parent=parent)
-            out.append(ParticleRun(particles, self._updater(rng, self.options.regularise), rng, 0))
+            resampler = ESSResampler(threshold=self.options.resample_below * m,
+                                     resampler=SeededSystematicResampler(random_state=rng))
+            history = BearingHistory.prior(mean0, self.initial.P, self.scenario.n_platforms)
+            out.append(ParticleRun(particles, resampler, rng, 0, history))
         return tuple(out)
 
     def update(self, state, bearings_rad, positions_m) -> tuple:
         out = []
         for run, z, p in zip(state, np.asarray(bearings_rad, dtype=float), np.asarray(positions_m, dtype=float)):
-            particles, left, stages = run.particles, 1.0, 0
+            particles, history, left, stages = run.particles, run.history, 1.0, 0
             while left > 0:
                 mean = np.asarray(particles.mean, dtype=float).ravel()
                 power = self._stage(particles, z, p, mean, left, stages)
+                history = history.then(run.step, z, p, power)
                 model = bearings_model(self.scenario, p, mean[[0, 2]], own_range_noise=True, likelihood_power=power)
-                post = run.updater.update(SingleHypothesis(particles, detection(self.scenario, z, p, run.step, model)))
+                post = self._updater(run, history).update(
+                    SingleHypothesis(particles, detection(self.scenario, z, p, run.step, model)))
                 particles = ParticleStatePrediction(
                     StateVectors(np.asarray(post.state_vector, dtype=float)),
                     log_weight=np.asarray(post.log_weight, dtype=float), timestamp=post.timestamp,
                     parent=post.parent)  # the history dropped; the move step's prior kept (resampled with it)
                 left, stages = left - power, stages + 1
-            out.append(dataclasses.replace(run, particles=ParticleState(
+            out.append(dataclasses.replace(run, history=history, particles=ParticleState(
                 particles.state_vector, log_weight=particles.log_weight, timestamp=particles.timestamp)))
         return tuple(out)
 
