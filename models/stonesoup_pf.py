@@ -18,7 +18,6 @@ from scipy.stats import multivariate_normal
 from stonesoup.base import Property
 from stonesoup.functions import cholesky_eps
 from stonesoup.predictor.particle import ParticlePredictor
-from scipy.linalg import solve_triangular
 from stonesoup.regulariser.base import Regulariser
 from stonesoup.regulariser.particle import MCMCRegulariser
 from stonesoup.resampler import Resampler
@@ -105,20 +104,20 @@ class SeededMCMCRegulariser(MCMCRegulariser):
 @dataclass(frozen=True, eq=False)
 class BearingHistory:
     """Everything a run's particles have been weighed with, as arrays: the prior
-    (eq. 12: its mean and the Cholesky factor of its covariance, at step 0) and, for
+    (eq. 12: its mean and the inverse of its covariance's Cholesky factor, at step 0) and, for
     each step 0..k so far, the bearings, the platforms' positions and the power of
     that step's likelihood weighed so far (1 once its update is done; less between
     the stages of a progressive update).  ``then`` adds a stage."""
 
     mean0: np.ndarray  # (4,)
-    chol0: np.ndarray  # (4, 4), lower
+    whiten0: np.ndarray  # (4, 4): L^-1 with L L' the prior covariance
     bearings_rad: np.ndarray  # (K, N)
     positions_m: np.ndarray  # (K, N, 2)
     powers: np.ndarray  # (K,)
 
     @classmethod
     def prior(cls, mean0, cov0, platforms: int) -> BearingHistory:
-        return cls(np.asarray(mean0, dtype=float), np.linalg.cholesky(cov0), np.zeros((0, platforms)),
+        return cls(np.asarray(mean0, dtype=float), np.linalg.inv(np.linalg.cholesky(cov0)), np.zeros((0, platforms)),
                    np.zeros((0, platforms, 2)), np.zeros(0))
 
     def then(self, step: int, bearings_rad, positions_m, power: float) -> BearingHistory:
@@ -154,7 +153,7 @@ def all_bearings_log_target(x, history: BearingHistory, transition_matrix, sigma
         like = bearings_log_likelihood(xy, history.bearings_rad[lo:hi, None, :], history.positions_m[lo:hi, None],
                                        sigma_rad, gamma)  # (J, M)
         log_target += history.powers[lo:hi] @ like
-    white = solve_triangular(history.chol0, back[0] @ x - history.mean0[:, None], lower=True)
+    white = np.einsum("ab,bm->am", history.whiten0 @ back[0], x) - (history.whiten0 @ history.mean0)[:, None]
     return log_target - 0.5 * np.sum(white * white, axis=0)
 
 
