@@ -324,8 +324,8 @@ def estimator_class(name):
 def estimator_problem(name, options) -> str | None:
     """What is wrong with estimator ``name`` and its ``options`` (a dict), or None: an
     unknown name or option, a value of the wrong kind (``models.options.make_options``),
-    or one outside the estimator's ``option_bounds``.  Checked without a scenario, so a
-    store's suite.json can be too."""
+    or one outside the estimator's ``option_bounds`` or ``option_choices``.  Checked
+    without a scenario, so a store's suite.json can be too."""
     try:
         cls = estimator_class(name)
     except InputError as exc:
@@ -339,9 +339,11 @@ def estimator_problem(name, options) -> str | None:
         make_options(f"estimator {name}", cls.Options, options)
     except InputError as exc:
         return str(exc)
-    bounds = getattr(cls, "option_bounds", {})
+    bounds, choices = getattr(cls, "option_bounds", {}), getattr(cls, "option_choices", {})
     for key, value in options.items():
+        if key in choices and value not in choices[key]:
+            return f"estimator {name}: {key} must be one of {', '.join(choices[key])}, got {value!r:.80}"
         lo, hi = bounds.get(key, (-math.inf, math.inf))
-        if not lo <= value <= hi:
+        if key in bounds and not lo <= value <= hi:
             return f"estimator {name}: option {key} must be in [{lo:g}, {hi:g}], got {value!r:.80}"
     return None

@@ -232,6 +232,7 @@ class StoneSoupParticle(StoneSoupEstimator):
 
     name = "stonesoup-pf"
     description = "Stone Soup's particle filter, systematic resampling and a move step (the stonesoup extra)"
+    option_choices = {"move": MOVES}
 
     @dataclass(frozen=True)
     class Options:

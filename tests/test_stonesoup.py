@@ -148,8 +148,10 @@ def test_listing_and_bad_names():
         make_estimator("stonesoup-kalman", PAPER_A)
     with pytest.raises(InputError, match="particles must be a whole number"):
         make_estimator("stonesoup-pf", PAPER_A, particles=3)
-    with pytest.raises(InputError, match="regularise must be true or false"):
-        make_estimator("stonesoup-pf", PAPER_A, regularise=1)
+    with pytest.raises(InputError, match="move must be one of all-bearings, stonesoup, none"):
+        make_estimator("stonesoup-pf", PAPER_A, move="mcmc")
+    with pytest.raises(InputError, match="move_steps must be a whole number in 1..100"):
+        make_estimator("stonesoup-pf", PAPER_A, move_steps=0)
 
 
 def test_without_the_extra_a_stonesoup_name_is_one_line_status_2(tmp_path):

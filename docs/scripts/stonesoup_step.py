@@ -1,7 +1,8 @@
 """The cost of a step (update, belief, predict) of our EKF and of Stone Soup's filters
 (the stonesoup extra), for docs/stonesoup.md: the bearings and positions of greedy
 paper-a runs replayed to each filter in turn, round by round; the median per run-step
-and its ratio to the EKF's.  Our EKF filters the runs in one batch; Stone Soup's
+and its ratio to the EKF's.  The particle filter is timed with its default move (all
+bearings) and with Stone Soup's (``move=stonesoup``).  Our EKF filters the runs in one batch; Stone Soup's
 filters take them one by one.
 
     python docs/scripts/stonesoup_step.py [--runs 4] [--steps 200] [--rounds 3]
@@ -29,11 +30,13 @@ def main() -> None:
     runs = [simulate(scenario, make_planner("greedy"), seed=s, steps=args.steps) for s in range(args.runs)]
     z = np.stack([measured_bearings(r) for r in runs])
     positions = np.stack([r.positions for r in runs])
-    names = ["ekf"] + stonesoup_estimator_names()
+    filters = {name: (name, {}) for name in ["ekf"] + stonesoup_estimator_names()}
+    filters["stonesoup-pf move=stonesoup"] = ("stonesoup-pf", {"move": "stonesoup"})
+    names = list(filters)
     times = {name: [] for name in names}
     for _ in range(args.rounds):
         for name in names:
-            est = make_estimator(name, scenario)
+            est = make_estimator(filters[name][0], scenario, **filters[name][1])
             state = est.start(list(range(args.runs)))
             start = time.perf_counter()
             for k in range(args.steps + 1):
