@@ -104,21 +104,25 @@ class SeededMCMCRegulariser(MCMCRegulariser):
 @dataclass(frozen=True, eq=False)
 class BearingHistory:
     """Everything a run's particles have been weighed with, as arrays: the prior
-    (eq. 12: its mean and the inverse of its covariance's Cholesky factor, at step 0) and, for
-    each step 0..k so far, the bearings, the platforms' positions and the power of
-    that step's likelihood weighed so far (1 once its update is done; less between
-    the stages of a progressive update).  ``then`` adds a stage."""
+    (eq. 12: its mean and the inverse of its covariance's Cholesky factor, at step
+    0); for each step 0..k so far, the bearings, the platforms' positions and the
+    power of that step's likelihood weighed so far (1 once its update is done; less
+    between the stages of a progressive update); and for each finished step, the
+    cloud's mean and covariance after it.  ``then`` adds a stage, ``settled`` a
+    finished step's cloud."""
 
     mean0: np.ndarray  # (4,)
     whiten0: np.ndarray  # (4, 4): L^-1 with L L' the prior covariance
     bearings_rad: np.ndarray  # (K, N)
     positions_m: np.ndarray  # (K, N, 2)
     powers: np.ndarray  # (K,)
+    means: np.ndarray  # (K', 4), K' the finished steps
+    covs: np.ndarray  # (K', 4, 4)
 
     @classmethod
     def prior(cls, mean0, cov0, platforms: int) -> BearingHistory:
         return cls(np.asarray(mean0, dtype=float), np.linalg.inv(np.linalg.cholesky(cov0)), np.zeros((0, platforms)),
-                   np.zeros((0, platforms, 2)), np.zeros(0))
+                   np.zeros((0, platforms, 2)), np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4, 4)))
 
     def then(self, step: int, bearings_rad, positions_m, power: float) -> BearingHistory:
         """The history with ``power`` more of step ``step``'s likelihood: a new row for a
@@ -131,29 +135,48 @@ class BearingHistory:
                                    positions_m=np.concatenate([self.positions_m, [positions_m]]),
                                    powers=np.append(self.powers, power))
 
+    def settled(self, mean, cov) -> BearingHistory:
+        """The history with the cloud's mean (4,) and covariance (4, 4) after the last step."""
+        return dataclasses.replace(self, means=np.vstack([self.means, [mean]]),
+                                   covs=np.concatenate([self.covs, [cov]]))
+
 
 def all_bearings_log_target(x, history: BearingHistory, transition_matrix, sigma_rad: float, gamma: float,
-                            chunk: int = 32) -> np.ndarray:
-    """The log of the posterior of the states ``x`` (4, M) at the history's last step k
-    given every bearing so far, up to a constant, for a target moving by
-    ``transition_matrix`` F without process noise: each state's step-j state is
-    F^(j-k) x (F invertible, eq. 2), so the posterior is the prior (eq. 12) at
-    F^-k x times every step's likelihood (eqs. 6-7, R at the state's own range) to
-    the power weighed so far.  Steps are taken ``chunk`` at a time to bound memory."""
+                            window: int = 0, process_noise=None, chunk: int = 32) -> np.ndarray:
+    """The log of the posterior of the states ``x`` (4, M) at the history's last step k,
+    up to a constant, for a target moving by ``transition_matrix`` F: each state's
+    step-j state is F^(j-k) x (F invertible, eq. 2), and each step's likelihood
+    (eqs. 6-7, R at the state's own range) is taken to the power weighed so far.
+
+    With ``window`` 0 (or k < ``window``), given the prior (eq. 12) at F^-k x and
+    every bearing so far: the exact posterior without process noise.  Else given
+    the last ``window`` steps' bearings and, for all before them, the cloud's
+    Gaussian fit after step k - ``window`` carried on to k with ``process_noise``
+    Q (eq. 3): N(x; F^w m, F^w C F^w' + sum_i F^i Q F^i').  Steps are taken
+    ``chunk`` at a time to bound memory."""
     x = np.asarray(x, dtype=float)
     steps = len(history.powers)
-    back, f_inv = np.empty((max(steps, 1), 4, 4)), np.linalg.inv(transition_matrix)
-    back[-1] = np.eye(4)  # back[j] = F^(j-k)
+    first = steps - window if window and steps > window else 0
+    back, f_inv = np.empty((max(steps - first, 1), 4, 4)), np.linalg.inv(transition_matrix)
+    back[-1] = np.eye(4)  # back[i] = F^(first + i - k)
     for j in range(len(back) - 2, -1, -1):
         back[j] = f_inv @ back[j + 1]
     log_target = np.zeros(x.shape[1])
-    for lo in range(0, steps, chunk):
-        hi = min(lo + chunk, steps)
-        xy = np.einsum("jab,bm->jma", back[lo:hi][:, [0, 2]], x)  # (J, M, 2): the positions at steps lo..hi-1
-        like = bearings_log_likelihood(xy, history.bearings_rad[lo:hi, None, :], history.positions_m[lo:hi, None],
-                                       sigma_rad, gamma)  # (J, M)
-        log_target += history.powers[lo:hi] @ like
-    white = np.einsum("ab,bm->am", history.whiten0 @ back[0], x) - (history.whiten0 @ history.mean0)[:, None]
+    for lo in range(0, steps - first, chunk):
+        hi = min(lo + chunk, steps - first)
+        xy = np.einsum("jab,bm->jma", back[lo:hi][:, [0, 2]], x)  # (J, M, 2): the positions at those steps
+        like = bearings_log_likelihood(xy, history.bearings_rad[first + lo:first + hi, None, :],
+                                       history.positions_m[first + lo:first + hi, None], sigma_rad, gamma)  # (J, M)
+        log_target += history.powers[first + lo:first + hi] @ like
+    if first == 0:
+        whiten, mean = history.whiten0 @ back[0], history.whiten0 @ history.mean0
+    else:
+        mean, cov = history.means[first - 1], history.covs[first - 1]
+        for _ in range(window):  # eq. 3, w times
+            mean, cov = transition_matrix @ mean, transition_matrix @ cov @ transition_matrix.T + process_noise
+        whiten = np.linalg.inv(cholesky_eps(0.5 * (cov + cov.T), lower=True))
+        mean = whiten @ mean
+    white = np.einsum("ab,bm->am", whiten, x) - mean[:, None]
     return log_target - 0.5 * np.sum(white * white, axis=0)
 
 
@@ -164,8 +187,8 @@ class AllBearingsMove(Regulariser):
     (L the Cholesky factor of the cloud's covariance, s = 2.38 / 2, e standard normal)
     and accepting with the ratio of the targets, all drawn from ``random_state``.
     Exact without process noise; with it, the target leaves the process noise out (the
-    posterior of a target that moves by F alone).  Stone Soup's ``ParticleUpdater``
-    calls it after each resampling."""
+    posterior of a target that moves by F alone), or with a ``window`` only the
+    window's.  Stone Soup's ``ParticleUpdater`` calls it after each resampling."""
 
     random_state: np.random.RandomState = Property(doc="the run's generator")
     history: BearingHistory = Property(doc="every bearing weighed so far, this stage's included")
@@ -173,13 +196,16 @@ class AllBearingsMove(Regulariser):
     sigma_rad: float = Property(doc="bearing standard deviation at unit range (eq. 7)")
     noise_exponent: float = Property(doc="gamma of eq. 7")
     steps: int = Property(default=1, doc="Metropolis-Hastings moves per particle")
+    window: int = Property(default=0, doc="steps of bearings weighed (0: all)")
+    process_noise: np.ndarray = Property(default=None, doc="Q of the filter's motion model (with a window)")
 
     def log_target(self, x) -> np.ndarray:
-        return all_bearings_log_target(x, self.history, self.transition_matrix, self.sigma_rad, self.noise_exponent)
+        return all_bearings_log_target(x, self.history, self.transition_matrix, self.sigma_rad, self.noise_exponent,
+                                       self.window, self.process_noise)
 
     def regularise(self, prior, posterior, **kwargs):
         x = np.array(posterior.state_vector, dtype=float)
-        scale = 2.38 / math.sqrt(x.shape[0]) * cholesky_eps(np.asarray(posterior.covar, dtype=float))
+        scale = 2.38 / math.sqrt(x.shape[0]) * cholesky_eps(np.asarray(posterior.covar, dtype=float), lower=True)
         log_target = self.log_target(x)
         for _ in range(self.steps):
             proposal = x + scale @ self.random_state.randn(*x.shape)
@@ -241,6 +267,8 @@ class StoneSoupParticle(StoneSoupEstimator):
         move: str = option("all-bearings", "the move after resampling: all-bearings (ours, every bearing so far), "
                                            "stonesoup (its MCMCRegulariser, the current bearings) or none")
         move_steps: int = option(1, "Metropolis-Hastings moves per resampling with move = all-bearings, 1..100")
+        move_window: int = option(0, "steps of bearings the all-bearings move weighs, 0 (all: exact without "
+                                     "process noise) or 1..100000 (the cloud's Gaussian before them)")
         max_stages: int = option(20, "stages of a progressive update (1: the plain update)")
 
     def __init__(self, scenario, options=None):
@@ -253,12 +281,14 @@ class StoneSoupParticle(StoneSoupEstimator):
             raise InputError(f"estimator {self.name}: resample_below must lie in (0, 1], got {o.resample_below!r}")
         if o.move not in MOVES:
             raise InputError(f"estimator {self.name}: move must be one of {', '.join(MOVES)}, got {o.move!r}")
-        for name, top in (("move_steps", 100), ("max_stages", 1000)):
+        for name, bottom, top in (("move_steps", 1, 100), ("move_window", 0, 100_000), ("max_stages", 1, 1000)):
             n = getattr(o, name)
-            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= top:
-                raise InputError(f"estimator {self.name}: {name} must be a whole number in 1..{top}, got {n!r}")
+            if isinstance(n, bool) or not isinstance(n, int) or not bottom <= n <= top:
+                raise InputError(f"estimator {self.name}: {name} must be a whole number in {bottom}..{top}, "
+                                 f"got {n!r}")
         self.predictor = ParticlePredictor(self.transition)
         self.F = np.asarray(self.transition.matrix(), dtype=float)
+        self.Q = np.asarray(self.transition.covar(), dtype=float)
 
     def _updater(self, run: ParticleRun, history: BearingHistory) -> ParticleUpdater:
         """A stage's particle updater: the run's resampler and a move step drawing from
@@ -266,7 +296,8 @@ class StoneSoupParticle(StoneSoupEstimator):
         if self.options.move == "all-bearings":
             move = AllBearingsMove(random_state=run.random_state, history=history, transition_matrix=self.F,
                                    sigma_rad=self.scenario.bearing_sigma_rad,
-                                   noise_exponent=self.scenario.noise_exponent, steps=self.options.move_steps)
+                                   noise_exponent=self.scenario.noise_exponent, steps=self.options.move_steps,
+                                   window=self.options.move_window, process_noise=self.Q)
         elif self.options.move == "stonesoup":
             move = SeededMCMCRegulariser(transition_model=self.transition, random_state=run.random_state)
         else:
@@ -307,6 +338,8 @@ class StoneSoupParticle(StoneSoupEstimator):
                     log_weight=np.asarray(post.log_weight, dtype=float), timestamp=post.timestamp,
                     parent=post.parent)  # the history dropped; the move step's prior kept (resampled with it)
                 left, stages = left - power, stages + 1
+            history = history.settled(np.asarray(particles.mean, dtype=float).ravel(),
+                                      np.asarray(particles.covar, dtype=float))
             out.append(dataclasses.replace(run, history=history, particles=ParticleState(
                 particles.state_vector, log_weight=particles.log_weight, timestamp=particles.timestamp)))
         return tuple(out)

@@ -17,7 +17,7 @@ from stonesoup.types.state import ParticleState, State  # noqa: E402
 
 from models import load_scenario  # noqa: E402
 from models.motion import transition_matrix  # noqa: E402
-from models.stonesoup import bearings_model, transition_model  # noqa: E402
+from models.stonesoup import bearings_model, timestamp, transition_model  # noqa: E402
 from models.stonesoup_pf import AllBearingsMove, BearingHistory, all_bearings_log_target  # noqa: E402
 
 F1 = transition_matrix(1.0)  # dt = 1 s
@@ -123,3 +123,44 @@ def test_move_is_fixed_by_its_generator():
     a, b, c = (np.asarray(_move(history, 0.05, np.random.RandomState(s), steps=2).regularise(
         None, _particles(x)).state_vector) for s in (5, 5, 6))
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_windowed_target_is_the_clouds_gaussian_times_the_windows_bearings():
+    """With a window of w steps the target is the Gaussian fit of the cloud after step
+    k - w, carried on with F and Q by Stone Soup's own Kalman predictor, times the
+    last w steps' likelihoods; a window longer than the history is the full target."""
+    from stonesoup.predictor.kalman import KalmanPredictor
+    from stonesoup.types.state import GaussianState
+
+    scenario = load_scenario("paper-d")
+    rng = np.random.default_rng(7)
+    steps, window, mean0, cov0 = 7, 3, np.array([3000.0, 1.0, 50.0, -2.0]), np.diag([4e4, 4.0, 4e4, 4.0])
+    positions = rng.uniform(-2000, 2000, size=(steps, 1, 2))
+    bearings = rng.uniform(-np.pi, np.pi, size=(steps, 1))
+    history = BearingHistory.prior(mean0, cov0, 1)
+    clouds = []
+    for k in range(steps):
+        history = history.then(k, bearings[k], positions[k], 1.0)
+        if k < steps - 1:
+            a = rng.standard_normal((4, 4))
+            clouds.append((rng.standard_normal(4) * 100, a @ a.T * 50 + np.eye(4)))
+            history = history.settled(*clouds[-1])
+    transition = transition_model(scenario)
+    F, Q = np.asarray(transition.matrix(), float), np.asarray(transition.covar(), float)
+    x = rng.multivariate_normal([300.0, 1.0, -200.0, 0.5], cov0, size=30).T
+    ours = all_bearings_log_target(x, history, F, scenario.bearing_sigma_rad, scenario.noise_exponent,
+                                   window=window, process_noise=Q)
+    start = steps - window - 1  # the cloud after this step stands for everything up to it
+    gauss = GaussianState(StateVector(clouds[start][0]), clouds[start][1], timestamp=timestamp(scenario, start))
+    for k in range(start + 1, steps):
+        gauss = KalmanPredictor(transition).predict(gauss, timestamp=timestamp(scenario, k))
+    theirs = multivariate_normal(np.ravel(gauss.state_vector).astype(float), np.asarray(gauss.covar, float)).logpdf(x.T)
+    back = x.copy()
+    for k in range(steps - 1, start, -1):
+        model = bearings_model(scenario, positions[k], [0.0, 0.0], own_range_noise=True)
+        theirs += model.logpdf(Detection(StateVector(bearings[k])), ParticleState(StateVectors(back)))
+        back = np.linalg.solve(F, back)
+    np.testing.assert_allclose(ours - ours[0], theirs - theirs[0], rtol=0, atol=1e-7 * np.abs(theirs).max())
+    full = all_bearings_log_target(x, history, F, scenario.bearing_sigma_rad, scenario.noise_exponent)
+    assert np.array_equal(full, all_bearings_log_target(x, history, F, scenario.bearing_sigma_rad,
+                                                        scenario.noise_exponent, window=steps, process_noise=Q))
