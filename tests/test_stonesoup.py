@@ -70,11 +70,12 @@ def test_seeded_resampler_is_stone_soups_with_the_runs_generator():
     assert np.array_equal(np.asarray(ours.state_vector), np.asarray(theirs.state_vector))
 
 
-def test_particle_filter_is_fixed_by_its_seed_and_equal_in_lockstep():
-    """A seed fixes a particle filter run; each run of a batch is the run alone, to the
-    bit; and different seeds draw different particles."""
+@pytest.mark.parametrize("move", [{}, {"move_window": 2, "move_steps": 2}, {"move": "stonesoup"}])
+def test_particle_filter_is_fixed_by_its_seed_and_equal_in_lockstep(move):
+    """A seed fixes a particle filter run, whichever move step; each run of a batch is
+    the run alone, to the bit; and different seeds draw different particles."""
     scenario = load_scenario("paper-b")
-    options = {"particles": 200}
+    options = {"particles": 200, **move}
     seeds = [3, 4, 3]
     batch = simulate_batch(scenario, [make_planner("greedy") for _ in seeds], seeds, steps=6,
                            estimator="stonesoup-pf", estimator_options=options)
