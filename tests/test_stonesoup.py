@@ -70,11 +70,12 @@ def test_seeded_resampler_is_stone_soups_with_the_runs_generator():
     assert np.array_equal(np.asarray(ours.state_vector), np.asarray(theirs.state_vector))
 
 
-def test_particle_filter_is_fixed_by_its_seed_and_equal_in_lockstep():
-    """A seed fixes a particle filter run; each run of a batch is the run alone, to the
-    bit; and different seeds draw different particles."""
+@pytest.mark.parametrize("move", [{}, {"move_window": 2, "move_steps": 2}, {"move": "stonesoup"}])
+def test_particle_filter_is_fixed_by_its_seed_and_equal_in_lockstep(move):
+    """A seed fixes a particle filter run, whichever move step; each run of a batch is
+    the run alone, to the bit; and different seeds draw different particles."""
     scenario = load_scenario("paper-b")
-    options = {"particles": 200}
+    options = {"particles": 200, **move}
     seeds = [3, 4, 3]
     batch = simulate_batch(scenario, [make_planner("greedy") for _ in seeds], seeds, steps=6,
                            estimator="stonesoup-pf", estimator_options=options)
@@ -148,8 +149,10 @@ def test_listing_and_bad_names():
         make_estimator("stonesoup-kalman", PAPER_A)
     with pytest.raises(InputError, match="particles must be a whole number"):
         make_estimator("stonesoup-pf", PAPER_A, particles=3)
-    with pytest.raises(InputError, match="regularise must be true or false"):
-        make_estimator("stonesoup-pf", PAPER_A, regularise=1)
+    with pytest.raises(InputError, match="move must be one of all-bearings, stonesoup, none"):
+        make_estimator("stonesoup-pf", PAPER_A, move="mcmc")
+    with pytest.raises(InputError, match="move_steps must be a whole number in 1..100"):
+        make_estimator("stonesoup-pf", PAPER_A, move_steps=0)
 
 
 def test_without_the_extra_a_stonesoup_name_is_one_line_status_2(tmp_path):
