@@ -13,7 +13,7 @@ pytest.importorskip("stonesoup")
 from scipy.stats import multivariate_normal  # noqa: E402
 from stonesoup.types.array import StateVector, StateVectors  # noqa: E402
 from stonesoup.types.detection import Detection  # noqa: E402
-from stonesoup.types.state import ParticleState, State  # noqa: E402
+from stonesoup.types.state import ParticleState  # noqa: E402
 
 from models import load_scenario  # noqa: E402
 from models.motion import transition_matrix  # noqa: E402
