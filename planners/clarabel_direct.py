@@ -70,7 +70,8 @@ class ConicData:
     cone ``(u_i + 1, 2 d_i, u_i - 1)`` per increment, and for the ``sdp`` model one PSD
     cone per objective stage, ``[[T_j, S_j], [S_j', C_j + B_j d]]`` by its upper
     triangle column by column (off-diagonal entries times sqrt 2, as Clarabel's
-    ``PSDTriangleConeT``).  The pattern (every entry any request can fill) is fixed here
+    ``PSDTriangleConeT``); with ``objective="logdet"`` two PSD cones per stage and then
+    two exponential cones per stage instead (``_logdet_entries``).  The pattern (every entry any request can fill) is fixed here
     once; ``data(values, scale)`` fills it.
     """
 
@@ -98,8 +99,13 @@ class ConicData:
         self._b.append(np.tile([1.0, 0.0, -1.0], n))
         cones += [clarabel.SecondOrderConeT(3)] * n
 
-        # --- PSD cones of the sdp model, one per objective stage
-        if L.model == "sdp":
+        # --- PSD cones of the sdp model, one per objective stage (logdet: two, and two
+        # exponential cones)
+        if L.logdet:
+            entries += self._logdet_entries(rows_of, d, *(np.arange(L.n_x)[col[name]] for name in ("Z", "L", "t")))
+            cones += [clarabel.PSDTriangleConeT(4)] * (2 * len(L.stages))
+            cones += [clarabel.ExponentialConeT()] * (2 * len(L.stages))
+        elif L.model == "sdp":
             entries += self._psd_entries(rows_of, d, np.arange(L.n_x)[col["T"]])
             cones += [clarabel.PSDTriangleConeT(6)] * len(L.stages)
 
@@ -159,7 +165,9 @@ class ConicData:
             self.P.add(d[upper_r], d[upper_c], lambda v: np.take(v["hess"], flat))
         self.P.freeze()
         self.weighted = {"slack_weight": np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])}
-        if L.model == "sdp":
+        if L.logdet:
+            self.weighted["trace_weight"] = np.arange(L.n_x)[col["t"]]  # -sum t, weighted below
+        elif L.model == "sdp":
             self.weighted["trace_weight"] = np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]].ravel()  # tr T_j
 
     def _psd_entries(self, rows_of, d, T):
@@ -187,13 +195,50 @@ class ConicData:
             self._b.append(b_psd)
         return entries
 
+    def _logdet_entries(self, rows_of, d, Z, Lv, t):
+        """The entries of A of each stage's two PSD cones, ``Y_j - [[Z_j, 0], [0, 0]]`` and
+        ``[[Z_j, L_j], [L_j', diag L_j]]`` (by the upper triangle, column by column, off
+        the diagonal times sqrt 2), then of all the exponential cones ``(t_i, 1, (L_j)_ii)``
+        (Clarabel's order: ``y exp(x / y) <= z``), and their parts of b."""
+        svec = [(r, c) for c in range(4) for r in range(c + 1)]
+        scale = np.array([1.0 if r == c else SQRT2 for r, c in svec])
+        # [[Z, L], [L', diag L]]'s upper triangle: entry -> index into (l11, l21, l22), or None (a zero)
+        of_L = {(0, 2): 0, (1, 2): 1, (1, 3): 2, (2, 2): 0, (3, 3): 2}
+        L, entries = self.layout, []
+        B_rows, B_cols = L.sparsity["B"]
+        for j in range(len(L.stages)):
+            r = rows_of(len(svec))  # Y_j - [[Z_j, 0], [0, 0]]
+            for k, (a, c) in enumerate(svec):
+                chosen = B_rows == 16 * j + 4 * a + c
+                rows, cols = B_rows[chosen], B_cols[chosen]
+                entries.append((np.full(rows.size, r[k]), d[cols],
+                                lambda v, rows=rows, cols=cols, s=scale[k]: -s * v["B"][rows, cols]))
+                if c < 2:
+                    entries.append(([r[k]], [Z[3 * j + a + c]], scale[k]))
+            self._b.append(lambda v, j=j: np.array([v["C"][4 * j + a, c] for a, c in svec]) * scale)
+            r = rows_of(len(svec))  # [[Z_j, L_j], [L_j', diag L_j]]
+            for k, (a, c) in enumerate(svec):
+                if c < 2:
+                    entries.append(([r[k]], [Z[3 * j + a + c]], -scale[k]))
+                elif (a, c) in of_L:
+                    entries.append(([r[k]], [Lv[3 * j + of_L[a, c]]], -scale[k]))
+            self._b.append(np.zeros(len(svec)))
+        for j in range(len(L.stages)):
+            for i, l_ii in enumerate((Lv[3 * j], Lv[3 * j + 2])):
+                r = rows_of(3)
+                entries += [([r[0]], [t[2 * j + i]], -1.0), ([r[2]], [l_ii], -1.0)]
+                self._b.append(np.array([0.0, 1.0, 0.0]))
+        return entries
+
     def data(self, values: dict, scale: float = 1.0):
         """``(P data, q, A data, b)`` for the subproblem's ``values`` (P, A on the fixed
         pattern), the objective times ``scale`` (``conic.scale_objective``'s factor:
         ``data(values, c)`` is ``data(scale_objective(layout, values)[0])``, bit for bit)."""
         q = np.zeros(self.layout.n_x)
         q[self.weighted["slack_weight"]] = scale * self.layout.slack_weight
-        if "trace_weight" in self.weighted:
+        if self.layout.logdet:
+            q[self.weighted["trace_weight"]] = -scale * values["stage_weight"]
+        elif "trace_weight" in self.weighted:
             q[self.weighted["trace_weight"]] = scale
         P = self.P.data(values)
         if self.layout.quadratic:

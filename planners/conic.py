@@ -70,9 +70,10 @@ def objective_scale(layout, values: dict) -> float:
 def scale_objective(layout, values: dict):
     """The subproblem's values with its objective times ``c = objective_scale(...)``, and
     ``c``: ``grad``, ``hess`` times c, ``R`` times sqrt c, and the weights of the slacks
-    (``slack_weight``) and of the traces (``trace_weight``)."""
+    (``slack_weight``) and of the traces, or for ``logdet`` of the ``-t`` (``trace_weight``:
+    c, or c times ``values["stage_weight"]``, the tracking term's ``1 / scale``)."""
     c = objective_scale(layout, values)
-    scaled = {**values, "slack_weight": c * layout.slack_weight, "trace_weight": c}
+    scaled = {**values, "slack_weight": c * layout.slack_weight, "trace_weight": c * values.get("stage_weight", 1.0)}
     if layout.quadratic:
         scaled.update(grad=c * values["grad"], hess=c * values["hess"], R=np.sqrt(c) * values["R"])
     return scaled, c
@@ -83,9 +84,12 @@ class Layout:
 
     Variables, in this order: the heading increments ``d`` (H*N, row-major (step,
     platform)), the clearance slacks (H*N), the hard-threat slacks (H*N*K), ``u`` (H*N)
-    with ``u_i >= d_i^2``, and for the ``sdp`` model the entries ``(t11, t12, t22)`` of
-    each ``T_j`` of the objective's stages.  ``stages``: the stages in the objective
-    (all H for ``stage="sum"``, the last for ``"terminal"``).
+    with ``u_i >= d_i^2``, and for the ``sdp`` model with ``objective="mse"`` the entries
+    ``(t11, t12, t22)`` of each ``T_j`` of the objective's stages, with ``"logdet"``
+    (``logdet`` true) for each such stage the entries ``(z11, z12, z22)`` of ``Z_j``,
+    ``(l11, l21, l22)`` of the lower triangular ``L_j`` and the two ``t`` with
+    ``t_i <= log (L_j)_ii``.  ``stages``: the stages in the objective (all H for
+    ``stage="sum"``, the last for ``"terminal"``).
     """
 
     def __init__(self, scenario, options):
@@ -97,8 +101,12 @@ class Layout:
         self.stages = list(range(H)) if getattr(options, "stage", "sum") == "sum" else [H - 1]
         self.soft_threats = bool(scenario.threats) and not options.keep_out(scenario)
         self.quadratic = options.model == "qp" or self.soft_threats  # a P in the objective
+        self.logdet = options.model == "sdp" and getattr(options, "objective", "mse") == "logdet"
+        m = len(self.stages) if options.model == "sdp" else 0
         sizes = {"d": n, "slack": n, "threat_slack": n * self.K, "u": n,
-                 "T": 3 * len(self.stages) if options.model == "sdp" else 0}
+                 "T": 0 if self.logdet else 3 * m,
+                 "Z": 3 * m if self.logdet else 0, "L": 3 * m if self.logdet else 0,
+                 "t": 2 * m if self.logdet else 0}
         ends = np.cumsum(list(sizes.values()))
         self.columns = {name: slice(end - size, end) for (name, size), end in zip(sizes.items(), ends)}
         self.n_x = int(ends[-1])
@@ -167,7 +175,26 @@ class Subproblem:
 
         # --- objective: the convex model of the cost about the nominal plan
         lmis, model = [], 0
-        if options.model == "sdp":
+        T = Z = Lv = t = None
+        if L.logdet:  # maximise sum log det Z_j, Z_j <= the Schur complement of Y_j's velocity block
+            m = len(L.stages)
+            Z, Lv, t = cp.Variable(3 * m, name="Z"), cp.Variable(3 * m, name="L"), cp.Variable(2 * m, name="t")
+            # Y_j = C_j + B_j d: the information in the coordinates where E Y_j^-1 E' is the
+            # stage's (unscaled) position covariance, (position, velocity) order
+            p["C"] = cp.Parameter((4 * m, 4), name="C")
+            p["B"] = cp.Parameter((16 * m, n), sparsity=L.sparsity["B"], name="B")
+            p["trace_weight"] = cp.Parameter(nonneg=True, name="trace_weight")
+            Bd, zero = p["B"] @ d, np.zeros((2, 2))
+            for j in range(m):
+                Z_j = cp.reshape(Z[[3 * j, 3 * j + 1, 3 * j + 1, 3 * j + 2]], (2, 2), order="C")
+                L_j = cp.reshape(cp.hstack([Lv[3 * j], 0.0, Lv[3 * j + 1], Lv[3 * j + 2]]), (2, 2), order="C")
+                diag_j = cp.reshape(cp.hstack([Lv[3 * j], 0.0, 0.0, Lv[3 * j + 2]]), (2, 2), order="C")
+                Y = p["C"][4 * j:4 * j + 4] + cp.reshape(Bd[16 * j:16 * (j + 1)], (4, 4), order="C")
+                lmis += [Y - cp.bmat([[Z_j, zero], [zero, zero]]) >> 0,  # Z_j <= Y_pp - Y_pv Y_vv^-1 Y_vp
+                         cp.bmat([[Z_j, L_j], [L_j.T, diag_j]]) >> 0,  # log det Z_j >= sum_i log (L_j)_ii
+                         cp.ExpCone(t[2 * j:2 * j + 2], np.ones(2), Lv[[3 * j, 3 * j + 2]])]  # t_i <= log l_ii
+                model = model - p["trace_weight"] * cp.sum(t[2 * j:2 * j + 2])
+        elif options.model == "sdp":
             m = len(L.stages)
             T = cp.Variable(3 * m, name="T")
             # stacked over the objective's stages: S_j, C_j are rows 2j.., 4j.. and B_j rows 16j..
@@ -197,8 +224,8 @@ class Subproblem:
         if K:
             constraints += [threat_slack >= 0,
                             p["A_threat"] @ d + p["b_threat"] + threat_slack - L.bend_threat() @ u >= 1.0]
-        self.variables = {"d": d, "slack": slack, "threat_slack": threat_slack, "u": u,
-                          "T": T if options.model == "sdp" else None}
+        self.variables = {"d": d, "slack": slack, "threat_slack": threat_slack, "u": u, "T": T, "Z": Z, "L": Lv,
+                          "t": t}
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
     def set(self, values: dict) -> None:

@@ -40,8 +40,7 @@ CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is abo
 @dataclass(frozen=True)
 class ConvexOptions(HorizonOptions):
     model: str = option("qp", '"qp" (gradient + clipped Hessian) or "sdp" (information + Schur complement)')
-    objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal; '
-                            'model "qp" only)')
+    objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
     curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
@@ -58,8 +57,6 @@ class ConvexOptions(HorizonOptions):
             (self.model in ("qp", "sdp"), f"model must be 'qp' or 'sdp', got {self.model!r}"),
             (self.objective in ("mse", "logdet"), f"objective must be 'mse' or 'logdet', got {self.objective!r}"),
             (self.stage in ("sum", "terminal"), f"stage must be 'sum' or 'terminal', got {self.stage!r}"),
-            (self.model == "qp" or self.objective == "mse",
-             f"objective {self.objective!r} needs model 'qp' (the sdp model bounds the MSE)"),
             (self.curvature in ("exact", "first"), f"curvature must be 'exact' or 'first', got {self.curvature!r}"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
@@ -128,15 +125,20 @@ class ConvexPlanner(HorizonPlanner):
       Without process noise in the filter (a stationary target: paper-a, paper-b)
       this is the exact cost in the information, so only the information's
       dependence on the headings is linearised; with process noise (paper-c, -d)
-      it leaves out the Q added after the first step, an approximation.  The soft
-      threat term enters as in ``qp``.
+      it leaves out the Q added after the first step, an approximation.  With
+      ``objective="logdet"`` each stage's ``log det`` of the position block is
+      ``-log det`` of the Schur complement of the velocity block of ``Y_j`` in the
+      stage's own coordinates, concave in it: the model maximises ``sum log det
+      Z_j`` with ``Z_j`` below that complement (one PSD cone) by the standard
+      log-det cone (one PSD and two exponential cones).  The soft threat term
+      enters as in ``qp``.
 
     A step is accepted only if the exact cost (with the exact penalty of the
     clearance violation) decreases, the headings propagated through the exact
     kinematics; otherwise the trust region shrinks.  ``iterations=1`` is the
     real-time iteration (one subproblem per step); the trust region is carried
     from step to step.  ``objective`` and ``stage`` choose the exact cost as in
-    ``nlp`` (the ``qp`` model of any of them; the ``sdp`` model bounds the MSE).
+    ``nlp``, in either model.
     The subproblem is solved by Clarabel on data built here on a pattern fixed once
     per (scenario, options), one solver re-used through its ``update`` (``backend=
     "clarabel"``, the default), or by CVXPY, compiled once and re-solved with new

@@ -184,7 +184,7 @@ def test_another_conic_solver_by_name(paper_a, requests_a):
     ({"trust_region_rad": 0.0}, "trust_region_rad"), ({"backend": "cvxpy", "solver": "nosuchsolver"}, "not installed"),
     ({"slack_weight": -1.0}, "slack_weight"), ({"backend": "cvxpygen"}, "backend must be one of 'clarabel', 'cvxpy'"),
     ({"solver": "SCS"}, "backend 'clarabel' solves with Clarabel only"), ({"objective": "aopt"}, "objective"),
-    ({"stage": "last"}, "stage"), ({"model": "sdp", "objective": "logdet"}, "needs model 'qp'"),
+    ({"stage": "last"}, "stage"),
 ])
 def test_bad_options(bad, words):
     with pytest.raises(InputError, match=f"planner convex: .*{words}"):

@@ -15,7 +15,9 @@ from planners.convex_model import STAGE_CURVATURE_FROM
 CASES = [{"model": "qp", "horizon": 5}, {"model": "sdp", "horizon": 3},
          {"model": "qp", "horizon": 3, "hard_threats": True},
          {"model": "sdp", "horizon": 3, "stage": "terminal", "hard_threats": True},
-         {"model": "qp", "horizon": 4, "objective": "logdet", "stage": "terminal"}]
+         {"model": "qp", "horizon": 4, "objective": "logdet", "stage": "terminal"},
+         {"model": "sdp", "horizon": 3, "objective": "logdet"},
+         {"model": "sdp", "horizon": 3, "objective": "logdet", "stage": "terminal", "hard_threats": True}]
 
 
 def _subproblem_values(scenario, requests, **options):
@@ -82,13 +84,15 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
         keep = np.setdiff1d(np.arange(dims.zero), involved)
         assert keep.size == 0  # and nothing else is an equality
         kinds = ([("zero", 1)] * dims.zero + [("nonneg", 1)] * dims.nonneg + [("soc", k) for k in dims.soc]
-                 + [("psd", k * (k + 1) // 2) for k in dims.psd])
+                 + [("psd", k * (k + 1) // 2) for k in dims.psd] + [("exp", 3)] * dims.exp)
         theirs = _cone_blocks(theirs_A[:, columns], data["b"], kinds)
         theirs.pop("zero", None)
         P, q, A, b = form.data(raw, c)  # as the clarabel backend hands them to Clarabel
-        n_psd = len(layout.stages) if layout.model == "sdp" else 0
-        ours = _cone_blocks(form.A.matrix(A).toarray(), b, [("nonneg", 1)] * (form.m - 3 * layout.n - 21 * n_psd)
-                            + [("soc", 3)] * layout.n + [("psd", 21)] * n_psd)
+        m = len(layout.stages) if layout.model == "sdp" else 0
+        conic = [("psd", 10)] * 2 * m + [("exp", 3)] * 2 * m if layout.logdet else [("psd", 21)] * m
+        ours = _cone_blocks(form.A.matrix(A).toarray(), b,
+                            [("nonneg", 1)] * (form.m - 3 * layout.n - sum(size for _, size in conic))
+                            + [("soc", 3)] * layout.n + conic)
         assert sorted(ours) == sorted(theirs)
         for kind in ours:
             _same_blocks_up_to_order(ours[kind], theirs[kind], kind)
@@ -159,8 +163,9 @@ def test_the_backends_plan_alike(paper_a, requests_a, options):
 @pytest.mark.parametrize("options", CASES)
 def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
     """Each subproblem of 4 requests solved by both backends: the same status, the
-    model's optimal value within 1e-7, and the increments within 1e-6 rad for the qp
-    model.  The sdp model's optimum can be flat in some increments (its objective sees
+    model's optimal value within 1e-7 (the sdp-logdet model's, whose scaled values are
+    about 1e-5, within Clarabel's gap tolerance: ``_value_tolerance``), and the
+    increments within 1e-6 rad for the qp model.  The sdp model's optimum can be flat in some increments (its objective sees
     them only through the information of its stages; with ``stage="terminal"``, the
     last one's): there the two optimal points differ by 1e-5 to 2e-3 rad at the same
     optimal value, so only the value is compared."""
@@ -171,12 +176,82 @@ def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
     for values in seen:
         a, b = planner._problem.backend.solve(values), other.solve(values)
         assert a.status == b.status == "optimal"
-        assert a.value == pytest.approx(b.value, abs=1e-7)
+        assert a.value == pytest.approx(b.value, abs=_value_tolerance(planner._problem.layout, values))
         if options["model"] == "qp":
             np.testing.assert_allclose(a.d, b.d, rtol=0, atol=1e-6)
 
 
+def _value_tolerance(layout, values):
+    """1e-7, or for the sdp-logdet model twice Clarabel's default gap tolerance (1e-8
+    absolute plus relative, of the scaled objective) in unscaled units: its values are
+    the small changes of ``log det`` from the nominal plan's, and the objective scale
+    (``1 / slack_weight``) leaves them near 1e-5 in the solver."""
+    if not layout.logdet:
+        return 1e-7
+    return 2 * 2e-8 / objective_scale(layout, values)
+
+
+@pytest.mark.parametrize("options", [case for case in CASES if case["model"] == "sdp" and case.get("objective")])
+@pytest.mark.parametrize("backend", ["clarabel", "cvxpy"])
+def test_the_sdp_logdet_optimum_is_minus_log_det_of_the_schur_complement(paper_a, requests_a, options, backend):
+    """Each sdp-logdet subproblem's optimal value (either backend) is, within the solver's
+    tolerance, the weighted ``-log det`` of the Schur complement of each objective
+    stage's information ``Y~_j(d)`` (``C + B d`` of its values) at the solution ``d``,
+    computed here in NumPy, plus the exact L1 penalty of the half-planes with ``u = d^2``;
+    and that, less the nominal plan's, is the exact change of ``sum log det`` of the
+    stages' position covariances ``E G_j Y_j(d)^-1 G_j' E'`` (the unnormalised
+    information of ``convex_model.information``, a separate path)."""
+    from planners.convex_model import information
+
+    planner, seen = _subproblem_values(paper_a, requests_a[:3], **{**options, "backend": backend})
+    layout, backend_ = planner._problem.layout, planner._problem.backend
+    m = len(layout.stages)
+    schur = lambda Y: Y[:2, :2] - Y[:2, 2:] @ np.linalg.inv(Y[2:, 2:]) @ Y[2:, :2]
+    for values in seen:
+        answer = backend_.solve(values)
+        assert answer.status == "optimal"
+        d = answer.d
+        Y = values["C"].reshape(m, 4, 4) + (values["B"] @ d).reshape(m, 4, 4)
+        model = -values["stage_weight"] * sum(np.linalg.slogdet(schur(0.5 * (y + y.T)))[1] for y in Y)
+        u = d ** 2
+        margin = values["A_clear"] @ d + values["b_clear"] - layout.bend_clear() @ u
+        penalty = np.maximum(1.0 - margin, 0.0).sum()
+        if layout.K:
+            margin = values["A_threat"] @ d + values["b_threat"] - layout.bend_threat() @ u
+            penalty += np.maximum(1.0 - margin, 0.0).sum()
+        assert answer.value == pytest.approx(model + layout.slack_weight * penalty,
+                                             abs=_value_tolerance(layout, values))
+        Y0 = values["C"].reshape(m, 4, 4)
+        assert np.abs(Y0 - np.eye(4)).max() < 1e-12  # normalised at the nominal plan
+    # the normalisation only moves log det by a constant: the change from the nominal plan
+    # is the one of the position covariances of the unnormalised information
+    request = requests_a[2]
+    fresh = make_planner("convex", **{**options, "backend": backend})
+    fresh.reset(paper_a)
+    params, psi = fresh._parameters(request), fresh._nominal(request)[0]  # the first subproblem's nominal
+    values = _subproblem_values(paper_a, [request], **{**options, "backend": backend})[1][0]
+    H, n = layout.H, layout.n
+    out = [np.asarray(v) for v in fresh._problem.lin.linearise(psi.ravel(), params)]
+    _, C, B, G = information(request, params, H, out[0].reshape(H, 3), out[1].reshape(H, 3, n))
+    C, B, G = C[layout.stages], B[layout.stages], G[layout.stages]
+    E = np.eye(4)[[0, 2]]
+
+    def log_det_covariances(d):
+        Y = C + B @ d
+        return sum(np.linalg.slogdet(E @ g @ np.linalg.inv(y) @ g.T @ E.T)[1] for g, y in zip(G, Y))
+
+    def normalised(d):
+        Y = values["C"].reshape(m, 4, 4) + (values["B"] @ d).reshape(m, 4, 4)
+        return -sum(np.linalg.slogdet(schur(0.5 * (y + y.T)))[1] for y in Y)
+
+    rng = np.random.default_rng(1)
+    for d in [fresh._problem.backend.solve(values).d, 0.1 * rng.normal(size=n)]:
+        assert normalised(d) == pytest.approx(log_det_covariances(d) - log_det_covariances(np.zeros(n)),
+                                              rel=1e-9, abs=1e-12)
+
+
 def _exact(request, psi, options, params):
+
     """The exact scaled horizon cost of headings ``psi`` (H, N) in NumPy: the shared cost
     model's stages (objective, stage) over the positions flown, plus the eq. 26 excess
     (unless the threats are hard)."""
