@@ -160,6 +160,30 @@ def test_the_backends_plan_alike(paper_a, requests_a, options):
         np.testing.assert_allclose(a.headings_rad, b.headings_rad, rtol=0, atol=1e-6)
 
 
+def test_the_backends_plan_sdp_logdet_alike_at_tight_tolerances(paper_a, requests_a, monkeypatch):
+    """The sdp models' optimum is flat in some increments and the sdp-logdet model's
+    scaled values are about 1e-5, so at Clarabel's default tolerances (1e-8) the two
+    backends' plans differ by up to a few 1e-3 rad on these requests (measured;
+    ``docs/planners.md``); with the tolerances at 1e-11 on both they agree within 2e-5
+    rad (4.4e-6 measured), the same statuses: the difference is the solver's tolerance."""
+    from planners import conic
+
+    tight = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9}
+    for key, value in tight.items():
+        monkeypatch.setitem(conic.CLARABEL_SETTINGS, key, value)
+    options, plans = {"model": "sdp", "objective": "logdet", "horizon": 3}, {}
+    for backend in ("clarabel", "cvxpy"):
+        planner = make_planner("convex", backend=backend, **options)
+        planner.reset(paper_a)
+        solve = planner._problem.backend  # shared by the thread's planners: restored after the test
+        monkeypatch.setattr(solve, "solver" if backend == "clarabel" else "options",
+                            None if backend == "clarabel" else {**solve.options, **tight})
+        plans[backend] = [planner.plan(request) for request in requests_a[:12]]
+    for a, b in zip(plans["clarabel"], plans["cvxpy"]):
+        assert a.status == b.status and a.status in (OK, INACCURATE)
+        np.testing.assert_allclose(a.headings_rad, b.headings_rad, rtol=0, atol=2e-5)
+
+
 @pytest.mark.parametrize("options", CASES)
 def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
     """Each subproblem of 4 requests solved by both backends: the same status, the
@@ -324,7 +348,8 @@ def test_the_qp_model_is_the_exact_costs_value_and_gradient(paper_a, requests_a,
 
 @pytest.mark.parametrize("options", [{"objective": "logdet", "stage": "terminal", "horizon": 2},
                                      {"model": "sdp", "stage": "terminal", "horizon": 2, "iterations": 1},
-                                     {"backend": "cvxpy", "objective": "logdet", "horizon": 2, "iterations": 1}])
+                                     {"backend": "cvxpy", "objective": "logdet", "horizon": 2, "iterations": 1},
+                                     {"model": "sdp", "objective": "logdet", "horizon": 2, "iterations": 1}])
 def test_the_contract_for_the_new_options(options):
     check_planner(lambda: make_planner("convex", **options))
     check_threads(lambda: make_planner("convex", **options), steps=12)
