@@ -71,8 +71,8 @@ class ConicData:
     cone per objective stage, ``[[T_j, S_j], [S_j', C_j + B_j d]]`` by its upper
     triangle column by column (off-diagonal entries times sqrt 2, as Clarabel's
     ``PSDTriangleConeT``); with ``objective="logdet"`` two PSD cones per stage and then
-    two exponential cones per stage instead (``_logdet_entries``).  The pattern (every entry any request can fill) is fixed here
-    once; ``data(values, scale)`` fills it.
+    all the exponential cones instead (``_logdet_entries``).  The pattern (every entry
+    any request can fill) is fixed here once; ``data(values, scale)`` fills it.
     """
 
     def __init__(self, layout: Layout):

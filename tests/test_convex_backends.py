@@ -189,10 +189,10 @@ def test_the_backends_solve_a_subproblem_alike(paper_a, requests_a, options):
     """Each subproblem of 4 requests solved by both backends: the same status, the
     model's optimal value within 1e-7 (the sdp-logdet model's, whose scaled values are
     about 1e-5, within Clarabel's gap tolerance: ``_value_tolerance``), and the
-    increments within 1e-6 rad for the qp model.  The sdp model's optimum can be flat in some increments (its objective sees
-    them only through the information of its stages; with ``stage="terminal"``, the
-    last one's): there the two optimal points differ by 1e-5 to 2e-3 rad at the same
-    optimal value, so only the value is compared."""
+    increments within 1e-6 rad for the qp model.  The sdp model's optimum can be flat
+    in some increments (its objective sees them only through the information of its
+    stages; with ``stage="terminal"``, the last one's): there the two optimal points
+    differ by 1e-5 to 2e-3 rad at the same optimal value, so only the value is compared."""
     from planners.conic import CvxpySolve, Subproblem
 
     planner, seen = _subproblem_values(paper_a, requests_a[:4], **options)
