@@ -202,7 +202,7 @@ class ConicData:
         (Clarabel's order: ``y exp(x / y) <= z``), and their parts of b."""
         svec = [(r, c) for c in range(4) for r in range(c + 1)]
         scale = np.array([1.0 if r == c else SQRT2 for r, c in svec])
-        # [[Z, L], [L', diag L]]'s upper triangle: entry -> index into (l11, l21, l22), or None (a zero)
+        # [[Z, L], [L', diag L]]'s upper triangle right of Z: entry -> index into (l11, l21, l22); absent: 0
         of_L = {(0, 2): 0, (1, 2): 1, (1, 3): 2, (2, 2): 0, (3, 3): 2}
         L, entries = self.layout, []
         B_rows, B_cols = L.sparsity["B"]

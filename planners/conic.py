@@ -179,8 +179,9 @@ class Subproblem:
         if L.logdet:  # maximise sum log det Z_j, Z_j <= the Schur complement of Y_j's velocity block
             m = len(L.stages)
             Z, Lv, t = cp.Variable(3 * m, name="Z"), cp.Variable(3 * m, name="L"), cp.Variable(2 * m, name="t")
-            # Y_j = C_j + B_j d: the information in the coordinates where E Y_j^-1 E' is the
-            # stage's (unscaled) position covariance, (position, velocity) order
+            # Y_j = C_j + B_j d: the information in coordinates where E Y_j^-1 E' is the stage's
+            # position covariance up to a fixed linear map, I at the nominal plan
+            # (convex_model.position_coordinates), (position, velocity) order
             p["C"] = cp.Parameter((4 * m, 4), name="C")
             p["B"] = cp.Parameter((16 * m, n), sparsity=L.sparsity["B"], name="B")
             p["trace_weight"] = cp.Parameter(nonneg=True, name="trace_weight")

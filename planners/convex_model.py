@@ -262,7 +262,7 @@ def subproblem_values(lin: Linearisation, current: Nominal, params, request, opt
     else:
         m, dm, grad, hess = out[:4]
         S, C, B, G = information(request, params, H, m.reshape(H, 3), dm.reshape(H, 3, n))
-        S, C, B, G = S[layout.stages], C[layout.stages], B[layout.stages], G[layout.stages]  # the objective's
+        S, C, B, G = (x[layout.stages] for x in (S, C, B, G))  # the objective's stages
         m = len(layout.stages)
         if layout.logdet:
             scale = params[ParameterLayout(N).scale][0]
