@@ -289,8 +289,8 @@ class _NlpProblem:
         layout = self.stage.layout
         index = np.arange(layout.size)
 
-        def curved_state(j):
-            return np.concatenate([index[layout.positions(j)], index[layout.covariance(j)]])
+        def curved_state(j):  # whole: the real-time iteration's Riccati convexification adds to it
+            return index[layout.state(j)]
 
         return [np.concatenate([curved_state(j), index[layout.headings(j)]]) for j in range(self.H)] + \
             [curved_state(self.H)]

@@ -41,6 +41,7 @@ class RealTimeIteration:
     """
 
     EIGEN_FLOOR = 1e-6
+    SCALE_RANGE = (1e-4, 1e4)  # the QP's variable scaling (``_scale``)
     STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125)  # tried in this order; if none lowers the merit, no step
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
@@ -50,7 +51,7 @@ class RealTimeIteration:
                   # "robust" (to 1e-8) on the same QPs, at the same plans to 1e-7 in cost
                   # (docs/performance.md); each iteration is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "balance", "iter_max": 200, "res_g_max": 1e-6,
                                                   "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
@@ -85,9 +86,13 @@ class RealTimeIteration:
         self.blocks = [np.stack(group) for group in by_size.values()]
         self.flat_nz = dense[flat, flat].astype(int)
         self.h_sp = h_sp
+        jac = ca.jacobian(g, variables)
+        self.h_row, self.h_col = (np.array(v, dtype=int) for v in h_sp.get_triplet())
+        self.jac_col = np.array(jac.sparsity().get_triplet()[1], dtype=int)
+        self.h_diagonal = np.array([h_sp.get_nz(i, i) for i in range(n_x)], dtype=int)
+        self.stages = _StageRiccati(problem.stage, h_sp, jac.sparsity(), self.flat_nz) if problem.stage is not None else None
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
         lam_g = ca.SX.sym("lam_g", n_g)
-        jac = ca.jacobian(g, variables)
         hess = ca.project(ca.hessian(objective + ca.dot(lam_g, g), variables)[0], h_sp)
         self.evaluate = InPlace(ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
             objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
@@ -120,18 +125,35 @@ class RealTimeIteration:
             options.update(self.structure)
         with quiet_stdout():  # qpOASES's banner
             qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": self._jac_sparsity}, options)
-            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
+            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p, n_x]
             stacked = ca.MX.sym("qp_data", sum(sizes))
             cut = np.cumsum([0, *sizes])
-            h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]]
+            h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p, scale = (stacked[cut[i]:cut[i + 1]]
                                                                     for i in range(len(sizes)))
             sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(self._jac_sparsity, a), lba=lba, uba=uba, lbx=lbx,
                      ubx=ubx, x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
             headings = x[self.heading_index.tolist()]
-            step = sol["x"][self.heading_index.tolist()]
+            full_step = sol["x"] * scale  # the QP is in the scaled step d / scale
+            step = full_step[self.heading_index.tolist()]
             merit = self._merit
             return InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
-                sol["x"], sol["lam_x"], sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
+                full_step, sol["lam_x"] / scale, sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
+
+    def h_scale(self, scale: np.ndarray) -> np.ndarray:
+        """The factors ``scale_r * scale_c`` of the Hessian's nonzeros (r, c)."""
+        return scale[self.h_row] * scale[self.h_col]
+
+    def _scale(self, h: np.ndarray) -> np.ndarray:
+        """The QP's variable scaling (the step is ``scale * d~``): ones in single shooting; in
+        multiple shooting one over the square root of the convexified Hessian's diagonal
+        (Jacobi), within ``SCALE_RANGE``, one where the diagonal is zero.  The lifted states'
+        curvatures span about 1e-8 (positions, m) to 1e7 (covariance entries, in the
+        problem's unit); HPIPM's interior point stalled on such a QP."""
+        if self.stages is None:
+            return np.ones(self.n_x)
+        diagonal = np.abs(h[self.h_diagonal])
+        low, high = self.SCALE_RANGE
+        return np.where(diagonal > 0, np.clip(1.0 / np.sqrt(np.where(diagonal > 0, diagonal, 1.0)), low, high), 1.0)
 
     def stats(self) -> dict:
         return self._stats
@@ -190,13 +212,15 @@ class RealTimeIteration:
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
             try:
-                h = self._convexified(hess)
+                h = self._convexified(hess) if self.stages is None else self.stages.convexified(hess, jac)
             except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
                 self._stats["return_status"] = "Convexification_Failed"
                 break
+            scale = self._scale(h)
             tic = time.perf_counter()
-            qp = self.qp(np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
-                                         problem.ubx - x, lam_x, lam_g, x, p]))
+            qp = self.qp(np.concatenate([h * self.h_scale(scale), grad * scale, jac * scale[self.jac_col],
+                                         problem.lbg - g, problem.ubg - g, (problem.lbx - x) / scale,
+                                         (problem.ubx - x) / scale, lam_x * scale, lam_g, x, p, scale]))
             self._stats["t_wall_qp"] += time.perf_counter() - tic
             qp_stats = self.qp.stats()
             if not qp_stats.get("success", False):
@@ -218,3 +242,87 @@ class RealTimeIteration:
             self._stats["iter_count"] += 1
             self._stats["step_length"] = alpha
         return np.concatenate([x, [f], lam_x, lam_g])
+
+
+def _nonzero_map(sparsity) -> np.ndarray:
+    """The dense matrix of a CasADi sparsity's nonzero numbers, -1 at its structural zeros."""
+    import casadi as ca
+
+    where = ca.DM(sparsity, np.arange(1, sparsity.nnz() + 1, dtype=float))
+    return np.array(ca.densify(where)).astype(int) - 1
+
+
+def _gather(nz: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """The matrix of nonzeros ``nz`` at the numbers ``where`` (-1: zero)."""
+    return np.where(where >= 0, nz[np.maximum(where, 0)], 0.0)
+
+
+def _projected(m: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(M', M'^{-1})``: the symmetric ``m`` with its eigenvalues reflected and floored
+    (``|lambda|``, at least ``floor``; those above it unchanged), and its inverse."""
+    w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("dsyevd did not converge")
+    w = np.maximum(np.abs(w), floor)
+    return (V * w) @ V.T, (V / w) @ V.T
+
+
+class _StageRiccati:
+    """The convexification of a multiple-shooting Lagrangian's Hessian W that keeps its
+    stage structure and makes the reduced Hessian ``Z' W Z`` (the Hessian in the headings,
+    the states following them through the linearised gaps) positive definite, changing W
+    only in each stage's heading block, and not at all where Z' W Z already is.
+
+    The backward Riccati recursion of dynamic programming on the linearised gaps
+    ``ds_{j+1} = A_j ds_j + B_j du_j`` (the headings u_j; the slacks enter neither the
+    gaps nor the curvature): with ``P_H = Q_H`` and, for j = H-1 .. 0,
+    ``Rb = R_j + B'PB``, ``Sb = S_j + B'PA``, ``Qb = Q_j + A'PA``, the QP with s_0 fixed is
+    strictly convex iff every ``Rb`` is positive definite; each ``Rb``'s eigenvalues are
+    raised to the floor (the difference added to ``R_j``) and ``P_j = Qb - Sb' Rb^{-1} Sb``.
+    ``P_0`` is raised too (through ``Q_0``: s_0 is fixed by its equality rows, so this
+    changes no step) so that a solver that keeps s_0 as a variable sees a convex QP.
+    Reflecting each stage block's eigenvalues instead (``RealTimeIteration._convexified``)
+    changes the curvature of every state, metres and covariance entries whose exact
+    curvature is small and indefinite, and so Z' W Z by far more than it needs."""
+
+    def __init__(self, stage, h_sp, jac_sp, flat_nz: np.ndarray):
+        layout = stage.layout
+        H = layout.horizon
+        hmap, jmap = _nonzero_map(h_sp), _nonzero_map(jac_sp)
+        gap = stage.rows["gap"].reshape(H, layout.n_state) if H else np.zeros((0, layout.n_state), dtype=int)
+        index = np.arange(layout.size)
+        self.Q, self.S, self.R, self.A, self.B = [], [], [], [], []
+        for j in range(H + 1):
+            s = index[layout.state(j)]
+            self.Q.append(hmap[np.ix_(s, s)])
+            if j < H:
+                u = index[layout.headings(j)]
+                self.S.append(hmap[np.ix_(u, s)]), self.R.append(hmap[np.ix_(u, u)])
+                self.A.append(jmap[np.ix_(gap[j], s)]), self.B.append(jmap[np.ix_(gap[j], u)])
+        # every entry of a heading block is a nonzero of W (its stage's curved block)
+        # every entry of a heading block and of s_0's block is a nonzero of W (nlp's curvature blocks)
+        assert all(np.all(m >= 0) for m in self.R + self.Q)
+        self.H, self.flat_nz = H, flat_nz
+
+    def convexified(self, nz: np.ndarray, jac_nz: np.ndarray, floor: float | None = None) -> np.ndarray:
+        """W's nonzeros ``nz`` convexified as the class says; ``jac_nz`` the constraints'
+        Jacobian's nonzeros (the gaps' rows give A_j = -d gap/d s_j, B_j = -d gap/d u_j)."""
+        floor = RealTimeIteration.EIGEN_FLOOR if floor is None else floor
+        out = nz.copy()
+        out[self.flat_nz] = np.maximum(out[self.flat_nz], floor)  # the slacks (and diagonals off the blocks)
+        P = _gather(out, self.Q[self.H])
+        for j in range(self.H - 1, -1, -1):
+            A, B = -_gather(jac_nz, self.A[j]), -_gather(jac_nz, self.B[j])
+            PA, PB = P @ A, P @ B
+            Rb = _gather(out, self.R[j]) + B.T @ PB
+            Sb = _gather(out, self.S[j]) + B.T @ PA
+            Qb = _gather(out, self.Q[j]) + A.T @ PA
+            Rb = 0.5 * (Rb + Rb.T)
+            Rt, Rt_inv = _projected(Rb, floor)
+            out[self.R[j]] += Rt - Rb
+            P = Qb - Sb.T @ Rt_inv @ Sb
+            P = 0.5 * (P + P.T)
+            Pt, _ = _projected(P, floor)
+            out[self.Q[j]] += Pt - P
+            P = Pt
+        return out
