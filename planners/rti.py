@@ -20,9 +20,11 @@ class RealTimeIteration:
        the Lagrangian at the warm start (its diagonal blocks ``blocks``, index sets of the
        variables: the heading block in single shooting, one block a stage in multiple
        shooting; the slacks enter linearly);
-    2. each block made positive definite by reflecting its eigenvalues (``|lambda|``,
-       floored at ``EIGEN_FLOOR``; the objective is scaled to about 1), skipped when a
-       Cholesky test finds every eigenvalue above the floor;
+    2. in single shooting, each block made positive definite by reflecting its eigenvalues
+       (``|lambda|``, floored at ``EIGEN_FLOOR``; the objective is scaled to about 1),
+       skipped when a Cholesky test finds every eigenvalue above the floor; in multiple
+       shooting, the stage-structured convexification of the reduced Hessian
+       (``_StageRiccati``), and the QP's variables scaled (``_scale``);
     3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
        multiple-shooting problem, given their ``structure``), then a line search over
        ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
@@ -47,11 +49,11 @@ class RealTimeIteration:
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
                   # its interior point at the iteration cap), far beyond any step of a plan.  Its
-                  # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
-                  # "robust" (to 1e-8) on the same QPs, at the same plans to 1e-7 in cost
-                  # (docs/performance.md); each iteration is one Riccati pass over the stages
+                  # "balance" mode with residuals of 1e-6: "speed_abs" (no regularisation) failed
+                  # on about one QP in ten of the Riccati-convexified QPs (``_StageRiccati``) in
+                  # closed loop (docs/performance.md); each iteration is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "balance", "iter_max": 200, "res_g_max": 1e-6,
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "balance", "iter_max": 100, "res_g_max": 1e-6,
                                                   "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
 
@@ -257,33 +259,35 @@ def _gather(nz: np.ndarray, where: np.ndarray) -> np.ndarray:
     return np.where(where >= 0, nz[np.maximum(where, 0)], 0.0)
 
 
-def _projected(m: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+def _projected(m: np.ndarray, floor: float, reflect: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(M', M'^{-1})``: the symmetric ``m`` with its eigenvalues reflected and floored
     (``|lambda|``, at least ``floor``; those above it unchanged), and its inverse."""
     w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
     if info != 0:
         raise np.linalg.LinAlgError("dsyevd did not converge")
-    w = np.maximum(np.abs(w), floor)
+    w = np.maximum(np.abs(w) if reflect else w, floor)
     return (V * w) @ V.T, (V / w) @ V.T
 
 
 class _StageRiccati:
     """The convexification of a multiple-shooting Lagrangian's Hessian W that keeps its
-    stage structure and makes the reduced Hessian ``Z' W Z`` (the Hessian in the headings,
-    the states following them through the linearised gaps) positive definite, changing W
-    only in each stage's heading block, and not at all where Z' W Z already is.
+    stage structure and convexifies the reduced Hessian ``Z' W Z`` (the Hessian in the
+    headings, the states following them through the linearised gaps), leaving it unchanged
+    where the backward recursion below meets nothing indefinite.
 
-    The backward Riccati recursion of dynamic programming on the linearised gaps
-    ``ds_{j+1} = A_j ds_j + B_j du_j`` (the headings u_j; the slacks enter neither the
-    gaps nor the curvature): with ``P_H = Q_H`` and, for j = H-1 .. 0,
-    ``Rb = R_j + B'PB``, ``Sb = S_j + B'PA``, ``Qb = Q_j + A'PA``, the QP with s_0 fixed is
-    strictly convex iff every ``Rb`` is positive definite; each ``Rb``'s eigenvalues are
-    raised to the floor (the difference added to ``R_j``) and ``P_j = Qb - Sb' Rb^{-1} Sb``.
-    ``P_0`` is raised too (through ``Q_0``: s_0 is fixed by its equality rows, so this
-    changes no step) so that a solver that keeps s_0 as a variable sees a convex QP.
+    The Riccati recursion of dynamic programming on the linearised gaps
+    ``ds_{j+1} = A_j ds_j + B_j du_j`` (u_j the headings; the slacks enter neither the gaps
+    nor the curvature): ``P_H = Q_H`` and, for j = H-1 .. 0, ``Rb = R_j + B'PB``,
+    ``Sb = S_j + B'PA``, ``Qb = Q_j + A'PA``; ``Rb``'s eigenvalues reflected and floored
+    (``Rt``), ``P_j = Qb - Sb' Rt^{-1} Sb`` likewise.  The QP with s_0 fixed is then strictly
+    convex.  The Hessian handed to the QP solver is the convexified W shifted by the cost-to-go,
+    ``s_{j+1}' P_{j+1} s_{j+1} - (A s_j + B u_j)' P_{j+1} (A s_j + B u_j)`` (zero on the
+    gaps, so the same QP): stage j's block ``[[Sb' Rt^{-1} Sb, Sb'], [Sb, Rt]]`` (positive
+    semidefinite), s_H's zero.  The exact blocks hold curvatures from about 1e-8 (positions,
+    m) to 1e7 (covariance entries) that cancel to about 1e-5 in the headings; the shifted
+    blocks hold the result, so the solver's own Riccati pass cancels nothing.
     Reflecting each stage block's eigenvalues instead (``RealTimeIteration._convexified``)
-    changes the curvature of every state, metres and covariance entries whose exact
-    curvature is small and indefinite, and so Z' W Z by far more than it needs."""
+    changes those large indefinite state curvatures, and so Z' W Z, by orders of magnitude."""
 
     def __init__(self, stage, h_sp, jac_sp, flat_nz: np.ndarray):
         layout = stage.layout
@@ -299,8 +303,7 @@ class _StageRiccati:
                 u = index[layout.headings(j)]
                 self.S.append(hmap[np.ix_(u, s)]), self.R.append(hmap[np.ix_(u, u)])
                 self.A.append(jmap[np.ix_(gap[j], s)]), self.B.append(jmap[np.ix_(gap[j], u)])
-        # every entry of a heading block is a nonzero of W (its stage's curved block)
-        # every entry of a heading block and of s_0's block is a nonzero of W (nlp's curvature blocks)
+        # every entry of a state's and a heading's block is a nonzero of W (nlp's curvature blocks)
         assert all(np.all(m >= 0) for m in self.R + self.Q)
         self.H, self.flat_nz = H, flat_nz
 
@@ -311,18 +314,18 @@ class _StageRiccati:
         out = nz.copy()
         out[self.flat_nz] = np.maximum(out[self.flat_nz], floor)  # the slacks (and diagonals off the blocks)
         P = _gather(out, self.Q[self.H])
+        out[self.Q[self.H]] = 0.0  # shifted by -P_H: nothing left at s_H
         for j in range(self.H - 1, -1, -1):
             A, B = -_gather(jac_nz, self.A[j]), -_gather(jac_nz, self.B[j])
             PA, PB = P @ A, P @ B
             Rb = _gather(out, self.R[j]) + B.T @ PB
             Sb = _gather(out, self.S[j]) + B.T @ PA
             Qb = _gather(out, self.Q[j]) + A.T @ PA
-            Rb = 0.5 * (Rb + Rb.T)
-            Rt, Rt_inv = _projected(Rb, floor)
-            out[self.R[j]] += Rt - Rb
-            P = Qb - Sb.T @ Rt_inv @ Sb
+            Rt, Rt_inv = _projected(0.5 * (Rb + Rb.T), floor)
+            K = Sb.T @ Rt_inv @ Sb
+            P = Qb - K
             P = 0.5 * (P + P.T)
-            Pt, _ = _projected(P, floor)
-            out[self.Q[j]] += Pt - P
-            P = Pt
+            P, _ = _projected(P, floor)  # the cost-to-go carried back, convexified too
+            # stage j's block shifted by [A B]' P_{j+1} [A B] - P_j: [[Sb' Rt^-1 Sb, Sb'], [Sb, Rt]]
+            out[self.Q[j]], out[self.S[j]], out[self.S[j].T], out[self.R[j]] = 0.5 * (K + K.T), Sb, Sb.T, Rt
         return out

@@ -229,3 +229,23 @@ def test_the_first_step_of_a_long_lifted_horizon_converges():
     planner.reset(scenario)
     plan = planner.plan(request)
     assert plan.status == "ok" and plan.diagnostics["first_guess"] == "greedy heading held"
+
+
+
+def test_hpipm_real_time_iteration_flies_the_single_shooting_closed_loop_at_horizon_one():
+    # At H = 1 the multiple-shooting QP, the states eliminated, is the single-shooting QP
+    # in the headings: the stage-structured convexification (planners.rti._StageRiccati)
+    # reflects the eigenvalues of the reduced heading block R + B'Q_1 B as single shooting
+    # reflects those of its heading block, so the two real-time iterations take the same
+    # steps up to the QP solvers' tolerances, and fly the same closed loop.  The block-wise
+    # reflection of the lifted states' curvature it replaced flew off on this seed (its MSE
+    # at k = 60 was about 4,000 times the single-shooting one's over ten seeds; 15 km apart here).
+    from compare.simulate import simulate
+
+    scenario = load_scenario("single-platform-bot")
+    options = {"horizon": 1, "objective": "logdet", "stage": "terminal", "solver": "sqp"}
+    runs = [simulate(scenario, make_planner("nlp", **options, **extra), seed=1, steps=40)
+            for extra in ({"qp_solver": "hpipm", "transcription": "multiple"},
+                          {"qp_solver": "daqp", "transcription": "single"})]
+    error = [np.linalg.norm(run.positions - runs[1].positions, axis=-1).max() for run in runs]
+    assert error[0] <= 1.0  # m, over 40 steps of about 250 m
