@@ -49,13 +49,16 @@ class RealTimeIteration:
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
                   # its interior point at the iteration cap), far beyond any step of a plan.  Its
-                  # "balance" mode with residuals of 1e-6: "speed_abs" (no regularisation) failed
-                  # on about one QP in ten of the Riccati-convexified QPs (``_StageRiccati``) in
-                  # closed loop (docs/performance.md); each iteration is one Riccati pass over the stages
+                  # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
+                  # "robust" (to 1e-8); where it fails (on the Riccati-convexified QPs of
+                  # ``_StageRiccati``, up to about one in ten in closed loop at H = 1), the same
+                  # QP again in ``QP_RETRY``'s "balance" mode (docs/performance.md); each iteration
+                  # is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "balance", "iter_max": 100, "res_g_max": 1e-6,
+                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
                                                   "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
+    QP_RETRY = {"hpipm": {"mode": "balance"}}  # options changed for a second try of a failed QP
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
                  qp_solver: str = "qpoases", structure: dict | None = None):
@@ -112,9 +115,10 @@ class RealTimeIteration:
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
         self._jac_sparsity = jac.sparsity()
         self.qp = self._qp_function()
+        self.qp_retry = self._qp_function(retry=True) if qp_solver in self.QP_RETRY else None
         self._stats, self.solved_once = {}, False
 
-    def _qp_function(self) -> InPlace:
+    def _qp_function(self, retry: bool = False) -> InPlace:
         """The QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
         lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
         and the merit after the full step and at the warm start out."""
@@ -123,6 +127,9 @@ class RealTimeIteration:
         n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
         h_sp = self.h_sp
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
+        if retry:
+            inner = self.qp_solver
+            options[inner] = {**options.get(inner, {}), **self.QP_RETRY[inner]}
         if self.qp_solver == "hpipm":
             options.update(self.structure)
         with quiet_stdout():  # qpOASES's banner
@@ -168,6 +175,7 @@ class RealTimeIteration:
         copy = object.__new__(type(self))
         copy.__dict__.update(self.__dict__)
         copy.qp, copy._stats, copy.solved_once = self._qp_function(), {}, False
+        copy.qp_retry = self._qp_function(retry=True) if self.qp_retry is not None else None
         return copy
 
     def _convexified(self, nz: np.ndarray) -> np.ndarray:
@@ -220,11 +228,14 @@ class RealTimeIteration:
                 break
             scale = self._scale(h)
             tic = time.perf_counter()
-            qp = self.qp(np.concatenate([h * self.h_scale(scale), grad * scale, jac * scale[self.jac_col],
-                                         problem.lbg - g, problem.ubg - g, (problem.lbx - x) / scale,
-                                         (problem.ubx - x) / scale, lam_x * scale, lam_g, x, p, scale]))
+            data = np.concatenate([h * self.h_scale(scale), grad * scale, jac * scale[self.jac_col],
+                                   problem.lbg - g, problem.ubg - g, (problem.lbx - x) / scale,
+                                   (problem.ubx - x) / scale, lam_x * scale, lam_g, x, p, scale])
+            qp, qp_stats = self.qp(data), self.qp.stats()
+            if not qp_stats.get("success", False) and self.qp_retry is not None:
+                qp, qp_stats = self.qp_retry(data), self.qp_retry.stats()
+                self._stats["qp_retries"] = self._stats.get("qp_retries", 0) + 1
             self._stats["t_wall_qp"] += time.perf_counter() - tic
-            qp_stats = self.qp.stats()
             if not qp_stats.get("success", False):
                 self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
                 break
