@@ -24,7 +24,7 @@ class RealTimeIteration:
        (``|lambda|``, floored at ``EIGEN_FLOOR``; the objective is scaled to about 1),
        skipped when a Cholesky test finds every eigenvalue above the floor; in multiple
        shooting, the stage-structured convexification of the reduced Hessian
-       (``_StageRiccati``), and the QP's variables scaled (``_scale``);
+       (``_StageRiccati``);
     3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
        multiple-shooting problem, given their ``structure``), then a line search over
        ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
@@ -43,16 +43,15 @@ class RealTimeIteration:
     """
 
     EIGEN_FLOOR = 1e-6
-    SCALE_RANGE = (1e-4, 1e4)  # the QP's variable scaling (``_scale``)
     STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125)  # tried in this order; if none lowers the merit, no step
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
                   # its interior point at the iteration cap), far beyond any step of a plan.  Its
                   # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
-                  # "robust" (to 1e-8); where it fails (on the Riccati-convexified QPs of
-                  # ``_StageRiccati``, up to about one in ten in closed loop at H = 1), the same
-                  # QP again in ``QP_RETRY``'s "balance" mode (docs/performance.md); each iteration
+                  # "robust" (to 1e-8); where it fails (some of the Riccati-convexified QPs of
+                  # ``_StageRiccati`` in closed loop), the same QP again in ``QP_RETRY``'s
+                  # "balance" mode (docs/performance.md); each iteration
                   # is one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
                   "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
@@ -92,9 +91,6 @@ class RealTimeIteration:
         self.flat_nz = dense[flat, flat].astype(int)
         self.h_sp = h_sp
         jac = ca.jacobian(g, variables)
-        self.h_row, self.h_col = (np.array(v, dtype=int) for v in h_sp.get_triplet())
-        self.jac_col = np.array(jac.sparsity().get_triplet()[1], dtype=int)
-        self.h_diagonal = np.array([h_sp.get_nz(i, i) for i in range(n_x)], dtype=int)
         self.stages = _StageRiccati(problem.stage, h_sp, jac.sparsity(), self.flat_nz) if problem.stage is not None else None
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
         lam_g = ca.SX.sym("lam_g", n_g)
@@ -134,35 +130,18 @@ class RealTimeIteration:
             options.update(self.structure)
         with quiet_stdout():  # qpOASES's banner
             qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": self._jac_sparsity}, options)
-            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p, n_x]
+            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
             stacked = ca.MX.sym("qp_data", sum(sizes))
             cut = np.cumsum([0, *sizes])
-            h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p, scale = (stacked[cut[i]:cut[i + 1]]
+            h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]]
                                                                     for i in range(len(sizes)))
             sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(self._jac_sparsity, a), lba=lba, uba=uba, lbx=lbx,
                      ubx=ubx, x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
             headings = x[self.heading_index.tolist()]
-            full_step = sol["x"] * scale  # the QP is in the scaled step d / scale
-            step = full_step[self.heading_index.tolist()]
+            step = sol["x"][self.heading_index.tolist()]
             merit = self._merit
             return InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
-                full_step, sol["lam_x"] / scale, sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
-
-    def h_scale(self, scale: np.ndarray) -> np.ndarray:
-        """The factors ``scale_r * scale_c`` of the Hessian's nonzeros (r, c)."""
-        return scale[self.h_row] * scale[self.h_col]
-
-    def _scale(self, h: np.ndarray) -> np.ndarray:
-        """The QP's variable scaling (the step is ``scale * d~``): ones in single shooting; in
-        multiple shooting one over the square root of the convexified Hessian's diagonal
-        (Jacobi), within ``SCALE_RANGE``, one where the diagonal is zero.  The lifted states'
-        curvatures span about 1e-8 (positions, m) to 1e7 (covariance entries, in the
-        problem's unit); HPIPM's interior point stalled on such a QP."""
-        if self.stages is None:
-            return np.ones(self.n_x)
-        diagonal = np.abs(h[self.h_diagonal])
-        low, high = self.SCALE_RANGE
-        return np.where(diagonal > 0, np.clip(1.0 / np.sqrt(np.where(diagonal > 0, diagonal, 1.0)), low, high), 1.0)
+                sol["x"], sol["lam_x"], sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
 
     def stats(self) -> dict:
         return self._stats
@@ -226,11 +205,9 @@ class RealTimeIteration:
             except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
                 self._stats["return_status"] = "Convexification_Failed"
                 break
-            scale = self._scale(h)
             tic = time.perf_counter()
-            data = np.concatenate([h * self.h_scale(scale), grad * scale, jac * scale[self.jac_col],
-                                   problem.lbg - g, problem.ubg - g, (problem.lbx - x) / scale,
-                                   (problem.ubx - x) / scale, lam_x * scale, lam_g, x, p, scale])
+            data = np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
+                                   problem.ubx - x, lam_x, lam_g, x, p])
             qp, qp_stats = self.qp(data), self.qp.stats()
             if not qp_stats.get("success", False) and self.qp_retry is not None:
                 qp, qp_stats = self.qp_retry(data), self.qp_retry.stats()
