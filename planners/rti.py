@@ -51,8 +51,8 @@ class RealTimeIteration:
                   # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
                   # "robust" (to 1e-8); where it fails (some of the Riccati-convexified QPs of
                   # ``_StageRiccati`` in closed loop), the same QP again in ``QP_RETRY``'s
-                  # "balance" mode (docs/performance.md); each iteration
-                  # is one Riccati pass over the stages
+                  # "balance" mode (docs/performance.md); each iteration is one Riccati pass
+                  # over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
                   "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
                                                   "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
@@ -91,7 +91,8 @@ class RealTimeIteration:
         self.flat_nz = dense[flat, flat].astype(int)
         self.h_sp = h_sp
         jac = ca.jacobian(g, variables)
-        self.stages = _StageRiccati(problem.stage, h_sp, jac.sparsity(), self.flat_nz) if problem.stage is not None else None
+        self.stages = (_StageRiccati(problem.stage, h_sp, jac.sparsity(), self.flat_nz)
+                       if problem.stage is not None else None)  # multiple shooting's convexification
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
         lam_g = ca.SX.sym("lam_g", n_g)
         hess = ca.project(ca.hessian(objective + ca.dot(lam_g, g), variables)[0], h_sp)
@@ -247,13 +248,13 @@ def _gather(nz: np.ndarray, where: np.ndarray) -> np.ndarray:
     return np.where(where >= 0, nz[np.maximum(where, 0)], 0.0)
 
 
-def _projected(m: np.ndarray, floor: float, reflect: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def _projected(m: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
     """``(M', M'^{-1})``: the symmetric ``m`` with its eigenvalues reflected and floored
     (``|lambda|``, at least ``floor``; those above it unchanged), and its inverse."""
     w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
     if info != 0:
         raise np.linalg.LinAlgError("dsyevd did not converge")
-    w = np.maximum(np.abs(w) if reflect else w, floor)
+    w = np.maximum(np.abs(w), floor)
     return (V * w) @ V.T, (V / w) @ V.T
 
 
