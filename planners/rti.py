@@ -20,9 +20,11 @@ class RealTimeIteration:
        the Lagrangian at the warm start (its diagonal blocks ``blocks``, index sets of the
        variables: the heading block in single shooting, one block a stage in multiple
        shooting; the slacks enter linearly);
-    2. each block made positive definite by reflecting its eigenvalues (``|lambda|``,
-       floored at ``EIGEN_FLOOR``; the objective is scaled to about 1), skipped when a
-       Cholesky test finds every eigenvalue above the floor;
+    2. in single shooting, each block made positive definite by reflecting its eigenvalues
+       (``|lambda|``, floored at ``EIGEN_FLOOR``; the objective is scaled to about 1),
+       skipped when a Cholesky test finds every eigenvalue above the floor; in multiple
+       shooting, the stage-structured convexification of the reduced Hessian
+       (``_StageRiccati``);
     3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
        multiple-shooting problem, given their ``structure``), then a line search over
        ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
@@ -47,12 +49,15 @@ class RealTimeIteration:
                   # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
                   # its interior point at the iteration cap), far beyond any step of a plan.  Its
                   # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
-                  # "robust" (to 1e-8) on the same QPs, at the same plans to 1e-7 in cost
-                  # (docs/performance.md); each iteration is one Riccati pass over the stages
+                  # "robust" (to 1e-8); where it fails (some of the Riccati-convexified QPs of
+                  # ``_StageRiccati`` in closed loop), the same QP again in ``QP_RETRY``'s
+                  # "balance" mode (docs/performance.md); each iteration is one Riccati pass
+                  # over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
                   "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
                                                   "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
+    QP_RETRY = {"hpipm": {"mode": "balance"}}  # options changed for a second try of a failed QP
 
     def __init__(self, variables, params, objective, g, problem, max_iter: int, jit: dict, blocks: list,
                  qp_solver: str = "qpoases", structure: dict | None = None):
@@ -85,9 +90,11 @@ class RealTimeIteration:
         self.blocks = [np.stack(group) for group in by_size.values()]
         self.flat_nz = dense[flat, flat].astype(int)
         self.h_sp = h_sp
+        jac = ca.jacobian(g, variables)
+        self.stages = (_StageRiccati(problem.stage, h_sp, jac.sparsity(), self.flat_nz)
+                       if problem.stage is not None else None)  # multiple shooting's convexification
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)
         lam_g = ca.SX.sym("lam_g", n_g)
-        jac = ca.jacobian(g, variables)
         hess = ca.project(ca.hessian(objective + ca.dot(lam_g, g), variables)[0], h_sp)
         self.evaluate = InPlace(ca.Function("rti_derivatives", [ca.vertcat(variables, params, lam_g)], [ca.vertcat(
             objective, ca.gradient(objective, variables), g, ca.vertcat(*jac.nonzeros()),
@@ -105,9 +112,10 @@ class RealTimeIteration:
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
         self._jac_sparsity = jac.sparsity()
         self.qp = self._qp_function()
+        self.qp_retry = self._qp_function(retry=True) if qp_solver in self.QP_RETRY else None
         self._stats, self.solved_once = {}, False
 
-    def _qp_function(self) -> InPlace:
+    def _qp_function(self, retry: bool = False) -> InPlace:
         """The QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
         lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
         and the merit after the full step and at the warm start out."""
@@ -116,6 +124,9 @@ class RealTimeIteration:
         n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
         h_sp = self.h_sp
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
+        if retry:
+            inner = self.qp_solver
+            options[inner] = {**options.get(inner, {}), **self.QP_RETRY[inner]}
         if self.qp_solver == "hpipm":
             options.update(self.structure)
         with quiet_stdout():  # qpOASES's banner
@@ -144,6 +155,7 @@ class RealTimeIteration:
         copy = object.__new__(type(self))
         copy.__dict__.update(self.__dict__)
         copy.qp, copy._stats, copy.solved_once = self._qp_function(), {}, False
+        copy.qp_retry = self._qp_function(retry=True) if self.qp_retry is not None else None
         return copy
 
     def _convexified(self, nz: np.ndarray) -> np.ndarray:
@@ -190,15 +202,18 @@ class RealTimeIteration:
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
             try:
-                h = self._convexified(hess)
+                h = self._convexified(hess) if self.stages is None else self.stages.convexified(hess, jac)
             except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
                 self._stats["return_status"] = "Convexification_Failed"
                 break
             tic = time.perf_counter()
-            qp = self.qp(np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
-                                         problem.ubx - x, lam_x, lam_g, x, p]))
+            data = np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
+                                   problem.ubx - x, lam_x, lam_g, x, p])
+            qp, qp_stats = self.qp(data), self.qp.stats()
+            if not qp_stats.get("success", False) and self.qp_retry is not None:
+                qp, qp_stats = self.qp_retry(data), self.qp_retry.stats()
+                self._stats["qp_retries"] = self._stats.get("qp_retries", 0) + 1
             self._stats["t_wall_qp"] += time.perf_counter() - tic
-            qp_stats = self.qp.stats()
             if not qp_stats.get("success", False):
                 self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
                 break
@@ -218,3 +233,88 @@ class RealTimeIteration:
             self._stats["iter_count"] += 1
             self._stats["step_length"] = alpha
         return np.concatenate([x, [f], lam_x, lam_g])
+
+
+def _nonzero_map(sparsity) -> np.ndarray:
+    """The dense matrix of a CasADi sparsity's nonzero numbers, -1 at its structural zeros."""
+    import casadi as ca
+
+    where = ca.DM(sparsity, np.arange(1, sparsity.nnz() + 1, dtype=float))
+    return np.array(ca.densify(where)).astype(int) - 1
+
+
+def _gather(nz: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """The matrix of nonzeros ``nz`` at the numbers ``where`` (-1: zero)."""
+    return np.where(where >= 0, nz[np.maximum(where, 0)], 0.0)
+
+
+def _projected(m: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(M', M'^{-1})``: the symmetric ``m`` with its eigenvalues reflected and floored
+    (``|lambda|``, at least ``floor``; those above it unchanged), and its inverse."""
+    w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("dsyevd did not converge")
+    w = np.maximum(np.abs(w), floor)
+    return (V * w) @ V.T, (V / w) @ V.T
+
+
+class _StageRiccati:
+    """The convexification of a multiple-shooting Lagrangian's Hessian W that keeps its
+    stage structure and convexifies the reduced Hessian ``Z' W Z`` (the Hessian in the
+    headings, the states following them through the linearised gaps), leaving it unchanged
+    where the backward recursion below meets nothing indefinite.
+
+    The Riccati recursion of dynamic programming on the linearised gaps
+    ``ds_{j+1} = A_j ds_j + B_j du_j`` (u_j the headings; the slacks enter neither the gaps
+    nor the curvature): ``P_H = Q_H`` and, for j = H-1 .. 0, ``Rb = R_j + B'PB``,
+    ``Sb = S_j + B'PA``, ``Qb = Q_j + A'PA``; ``Rb``'s eigenvalues reflected and floored
+    (``Rt``), ``P_j = Qb - Sb' Rt^{-1} Sb`` likewise.  The QP with s_0 fixed is then strictly
+    convex.  The Hessian handed to the QP solver is the convexified W shifted by the cost-to-go,
+    ``s_{j+1}' P_{j+1} s_{j+1} - (A s_j + B u_j)' P_{j+1} (A s_j + B u_j)`` (zero on the
+    gaps, so the same QP): stage j's block ``[[Sb' Rt^{-1} Sb, Sb'], [Sb, Rt]]`` (positive
+    semidefinite), s_H's zero.  The exact blocks hold curvatures from about 1e-8 (positions,
+    m) to 1e7 (covariance entries) that cancel to about 1e-5 in the headings; the shifted
+    blocks hold the result, so the solver's own Riccati pass cancels nothing.
+    Reflecting each stage block's eigenvalues instead (``RealTimeIteration._convexified``)
+    changes those large indefinite state curvatures, and so Z' W Z, by orders of magnitude."""
+
+    def __init__(self, stage, h_sp, jac_sp, flat_nz: np.ndarray):
+        layout = stage.layout
+        H = layout.horizon
+        hmap, jmap = _nonzero_map(h_sp), _nonzero_map(jac_sp)
+        gap = stage.rows["gap"].reshape(H, layout.n_state) if H else np.zeros((0, layout.n_state), dtype=int)
+        index = np.arange(layout.size)
+        self.Q, self.S, self.R, self.A, self.B = [], [], [], [], []
+        for j in range(H + 1):
+            s = index[layout.state(j)]
+            self.Q.append(hmap[np.ix_(s, s)])
+            if j < H:
+                u = index[layout.headings(j)]
+                self.S.append(hmap[np.ix_(u, s)]), self.R.append(hmap[np.ix_(u, u)])
+                self.A.append(jmap[np.ix_(gap[j], s)]), self.B.append(jmap[np.ix_(gap[j], u)])
+        # every entry of a state's and a heading's block is a nonzero of W (nlp's curvature blocks)
+        assert all(np.all(m >= 0) for m in self.R + self.Q)
+        self.H, self.flat_nz = H, flat_nz
+
+    def convexified(self, nz: np.ndarray, jac_nz: np.ndarray, floor: float | None = None) -> np.ndarray:
+        """W's nonzeros ``nz`` convexified as the class says; ``jac_nz`` the constraints'
+        Jacobian's nonzeros (the gaps' rows give A_j = -d gap/d s_j, B_j = -d gap/d u_j)."""
+        floor = RealTimeIteration.EIGEN_FLOOR if floor is None else floor
+        out = nz.copy()
+        out[self.flat_nz] = np.maximum(out[self.flat_nz], floor)  # the slacks (and diagonals off the blocks)
+        P = _gather(out, self.Q[self.H])
+        out[self.Q[self.H]] = 0.0  # shifted by -P_H: nothing left at s_H
+        for j in range(self.H - 1, -1, -1):
+            A, B = -_gather(jac_nz, self.A[j]), -_gather(jac_nz, self.B[j])
+            PA, PB = P @ A, P @ B
+            Rb = _gather(out, self.R[j]) + B.T @ PB
+            Sb = _gather(out, self.S[j]) + B.T @ PA
+            Qb = _gather(out, self.Q[j]) + A.T @ PA
+            Rt, Rt_inv = _projected(0.5 * (Rb + Rb.T), floor)
+            K = Sb.T @ Rt_inv @ Sb
+            P = Qb - K
+            P = 0.5 * (P + P.T)
+            P, _ = _projected(P, floor)  # the cost-to-go carried back, convexified too
+            # stage j's block shifted by [A B]' P_{j+1} [A B] - P_j: [[Sb' Rt^-1 Sb, Sb'], [Sb, Rt]]
+            out[self.Q[j]], out[self.S[j]], out[self.S[j].T], out[self.R[j]] = 0.5 * (K + K.T), Sb, Sb.T, Rt
+        return out
