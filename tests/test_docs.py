@@ -63,6 +63,7 @@ SKIPPED = {
     ("docs/performance.md", "aoa-compare bench greedy"),
     ("docs/library.md", "aoa-compare run library --out DIR --jobs 2 \\"),
     ("docs/horizon.md", "aoa-compare run horizon --dry-run --workers 2      # the projection: 464 s on a quiet machine"),
+    ("docs/horizon.md", "aoa-compare run docs/scripts/horizon_rti.toml --out DIR --jobs 2"),
     ("docs/stonesoup.md", "pip install -e '.[stonesoup]'"),
     ("docs/stonesoup.md", "python docs/scripts/stonesoup_step.py --runs 4 --steps 200 --rounds 3"),
 }
@@ -265,6 +266,14 @@ def test_every_block_is_accounted_for():
     assert skipped == SKIPPED, f"skipped blocks changed: new {skipped - SKIPPED}, gone {SKIPPED - skipped}"
     assert counts["sh run"] == len(RUN_SH) and counts["python run"] == len(RUN_PY)
     print(counts)
+
+
+def test_the_docs_suite_files_load():
+    """Every suite file under docs/scripts (run by commands the docs show) is a valid suite."""
+    from compare.suite import load_suite
+
+    for path in sorted((ROOT / "docs" / "scripts").glob("*.toml")):
+        assert load_suite(str(path)).runs(), path.name
 
 
 def test_python_files_compile():
