@@ -266,7 +266,7 @@ class StoneSoupParticle(StoneSoupEstimator):
         resample_below: float = option(0.5, "resample when the effective sample size falls below this share")
         move: str = option("all-bearings", "the move after resampling: all-bearings (ours, every bearing so far), "
                                            "stonesoup (its MCMCRegulariser, the current bearings) or none")
-        move_steps: int = option(1, "Metropolis-Hastings moves per resampling with move = all-bearings, 1..100")
+        move_steps: int = option(2, "Metropolis-Hastings moves per resampling with move = all-bearings, 1..100")
         move_window: int = option(0, "steps of bearings the all-bearings move weighs, 0 (all: exact without "
                                      "process noise) or 1..100000 (the cloud's Gaussian before them)")
         max_stages: int = option(20, "stages of a progressive update (1: the plain update)")
