@@ -5,6 +5,7 @@ multipliers by one step.  It stands on ``planners.horizon``'s parameters."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,6 +138,11 @@ class StageProblem:
     ng: list
     rows: dict
     tracking: object  # the tracking term alone, unscaled (m^2, or the log-determinant)
+
+    @functools.cached_property
+    def shift_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """``_shift_index``, computed once a problem."""
+        return _shift_index(self)
 
 
 class _StageVariables:
@@ -316,16 +322,25 @@ def shift_stage_values(values: np.ndarray, index: np.ndarray, per_step: int) -> 
 def shift_stage_multipliers(problem: StageProblem, lam_x: np.ndarray, lam_g: np.ndarray):
     """The multipliers of a multiple-shooting solve shifted by one step (states, controls,
     gaps and path rows each by their own stage blocks; the initial rows kept)."""
+    x_index, g_index = problem.shift_index
+    return lam_x[x_index], lam_g[g_index]
+
+
+def _shift_index(problem: StageProblem) -> tuple[np.ndarray, np.ndarray]:
+    """``(of x, of g)``: the indices with which ``values[index]`` is ``shift_stage_multipliers``'s
+    shift of ``values`` (each block's ``shift_stage_values`` of the positions themselves)."""
     layout = problem.layout
-    lam_x = shift_stage_values(lam_x, np.concatenate([np.arange(layout.size)[layout.state(j)]
-                                                      for j in range(layout.horizon + 1)]), layout.n_state)
-    lam_x = shift_stage_values(lam_x, np.concatenate([np.arange(layout.size)[layout.control(j)]
-                                                      for j in range(layout.horizon)]), layout.n_control)
+    x_index = np.arange(layout.size)
+    x_index = shift_stage_values(x_index, np.concatenate([x_index[layout.state(j)]
+                                                          for j in range(layout.horizon + 1)]), layout.n_state)
+    x_index = shift_stage_values(x_index, np.concatenate([np.arange(layout.size)[layout.control(j)]
+                                                          for j in range(layout.horizon)]), layout.n_control)
+    g_index = np.arange(len(problem.lbg))
     for part in ("gap", "turn", "clearance", "keep_out"):
         index = problem.rows[part]
         if index.size:
-            lam_g = shift_stage_values(lam_g, index, index.size // layout.horizon)
-    return lam_x, lam_g
+            g_index = shift_stage_values(g_index, index, index.size // layout.horizon)
+    return x_index, g_index
 
 
 def costate_function(problem: StageProblem):
