@@ -249,3 +249,66 @@ def test_hpipm_real_time_iteration_flies_the_single_shooting_closed_loop_at_hori
                           {"qp_solver": "daqp", "transcription": "single"})]
     error = [np.linalg.norm(run.positions - runs[1].positions, axis=-1).max() for run in runs]
     assert error[0] <= 1.0  # m, over 40 steps of about 250 m
+
+
+def _reference_convexification(problem, h_sp, nz, jac_nz, floor):
+    """The stage blocks the Riccati convexification must hand the QP solver, from its
+    definition on the whole states (every state entry carried, every block's eigenvalues
+    reflected and floored by NumPy's eigh): ``(K_j, Sb_j, Rt_j)`` for j = 0..H-1."""
+    import casadi as ca
+
+    sp = problem.stage
+    layout, H = sp.layout, sp.layout.horizon
+    W = np.array(ca.DM(h_sp, nz))
+    J = np.array(ca.DM(ca.jacobian(sp.g, sp.x).sparsity(), jac_nz))
+    gap = sp.rows["gap"].reshape(H, layout.n_state)
+    index = np.arange(layout.size)
+
+    def reflected(m):
+        w, V = np.linalg.eigh(0.5 * (m + m.T))
+        return (V * np.maximum(np.abs(w), floor)) @ V.T
+
+    blocks = []
+    P = W[np.ix_(index[layout.state(H)], index[layout.state(H)])]
+    for j in range(H - 1, -1, -1):
+        s, u = index[layout.state(j)], index[layout.headings(j)]
+        A, B = -J[np.ix_(gap[j], s)], -J[np.ix_(gap[j], u)]
+        Rt = reflected(W[np.ix_(u, u)] + B.T @ P @ B)
+        Sb = W[np.ix_(u, s)] + B.T @ P @ A
+        K = Sb.T @ np.linalg.solve(Rt, Sb)
+        P = reflected(W[np.ix_(s, s)] + A.T @ P @ A - K)
+        blocks.append((K, Sb, Rt))
+    return blocks[::-1]
+
+
+@pytest.mark.parametrize("scenario_name, n_platforms", [("paper-a", 3), ("cluttered", 1)])
+def test_stage_riccati_convexification_follows_its_definition(scenario_name, n_platforms):
+    # the real-time iteration's convexification carries only the curved state entries and
+    # skips the decompositions a Cholesky test finds unneeded; the blocks it hands HPIPM must
+    # be those of the recursion on the whole states.  The backward pass amplifies rounding
+    # (eigh against LAPACK's dsyevd: up to 8e-6 relative at stage 0 over four stages, the
+    # same for the whole-state implementation this replaced); dropping the floor that the
+    # uncurved entries of P_{j+1} add to the heading blocks fails this by orders more
+    import casadi as ca
+    from compare.testing import bench_scenario, replayed_requests
+
+    scenario = bench_scenario(n_platforms, scenario_name)
+    planner = make_planner("nlp", horizon=4, solver="sqp", qp_solver="hpipm")
+    planner.reset(scenario)
+    stages, seen = planner._solve.stages, []
+    convexified = stages.convexified
+    stages.convexified = lambda nz, jac, floor=None: seen.append((nz, jac, convexified(nz, jac))) or seen[-1][2]
+    for request in replayed_requests("greedy", scenario, 3):
+        planner.plan(request)
+    assert len(seen) == 3
+    h_sp, problem = planner._solve.h_sp, planner._problem
+    layout, index = problem.stage.layout, np.arange(problem.stage.layout.size)
+    for nz, jac, out in seen:
+        W = np.array(ca.DM(h_sp, out))
+        expected = _reference_convexification(problem, h_sp, nz, jac, planner._solve.EIGEN_FLOOR)
+        for j, (K, Sb, Rt) in enumerate(expected):
+            s, u = index[layout.state(j)], index[layout.headings(j)]
+            for got, want in ((W[np.ix_(s, s)], K), (W[np.ix_(u, s)], Sb), (W[np.ix_(u, u)], Rt)):
+                assert np.abs(got - want).max() <= 1e-4 * np.abs(want).max()
+        s_H = index[layout.state(layout.horizon)]
+        assert not W[np.ix_(s_H, s_H)].any()  # shifted by -P_H: nothing left at s_H
