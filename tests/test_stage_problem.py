@@ -288,7 +288,7 @@ def test_stage_riccati_convexification_follows_its_definition(scenario_name, n_p
     # be those of the recursion on the whole states.  The backward pass amplifies rounding
     # (eigh against LAPACK's dsyevd: up to 8e-6 relative at stage 0 over four stages, the
     # same for the whole-state implementation this replaced); dropping the floor that the
-    # uncurved entries of P_{j+1} add to the heading blocks fails this by orders more
+    # uncurved entries of P_{j+1} add to the heading blocks fails it (paper-a, N = 3)
     import casadi as ca
     from compare.testing import bench_scenario, replayed_requests
 
