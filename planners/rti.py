@@ -248,39 +248,15 @@ def _symmetric_part(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + m.T)
 
 
-def _above_floor(m: np.ndarray, floor: float) -> np.ndarray | None:
-    """The lower Cholesky factor of ``m - floor I`` if it exists (every eigenvalue of the
-    symmetric ``m`` above ``floor``: reflecting and flooring them changes nothing), else None."""
-    factor, info = scipy.linalg.lapack.dpotrf(m - floor * np.eye(m.shape[0]), lower=1, clean=1)
-    return factor if info == 0 else None
-
-
-def _projected(m: np.ndarray, floor: float) -> np.ndarray:
-    """The symmetric ``m`` with its eigenvalues reflected and floored (``|lambda|``, at least
-    ``floor``; those above it unchanged): ``m`` itself when a Cholesky test finds every
-    eigenvalue above the floor, else by LAPACK's ``dsyevd``."""
-    if _above_floor(m, floor) is not None:
-        return m
-    w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
-    if info != 0:
-        raise np.linalg.LinAlgError("dsyevd did not converge")
-    return (V * np.maximum(np.abs(w), floor)) @ V.T
-
-
-def _projected_solve(m: np.ndarray, rhs: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(M', M'^{-1} rhs)``: ``M'`` the symmetric ``m`` projected as ``_projected`` says,
-    solved by its Cholesky factor where the test passes, else through its eigenvectors."""
-    factor = _above_floor(m, floor)
-    if factor is not None:
-        exact, info = scipy.linalg.lapack.dpotrf(m, lower=1, clean=1)
-        solved, info_solve = scipy.linalg.lapack.dpotrs(exact, rhs, lower=1)
-        if info == 0 and info_solve == 0:
-            return m, solved
+def _reflected(m: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(M', V, w)``: the symmetric ``m`` with its eigenvalues reflected and floored
+    (``|lambda|``, at least ``floor``; those above it unchanged) by LAPACK's dsyevd, and its
+    eigenvectors and new eigenvalues (``M' = V diag(w) V'``)."""
     w, V, info = scipy.linalg.lapack.dsyevd(m, compute_v=1)
     if info != 0:
         raise np.linalg.LinAlgError("dsyevd did not converge")
     w = np.maximum(np.abs(w), floor)
-    return (V * w) @ V.T, (V / w) @ (V.T @ rhs)
+    return (V * w) @ V.T, V, w
 
 
 class _StageRiccati:
@@ -308,75 +284,68 @@ class _StageRiccati:
     linear turn rows read, and which the gaps copy from the controls).  The rest of every
     P_j is exactly zero before its reflection and ``floor`` times the identity after it
     (zero in P_H, which is not reflected), so it is carried as that number: the same
-    recursion at the cost of the curved part's decompositions.  A decomposition is skipped
-    where a Cholesky test finds a block above the floor already."""
+    recursion at the cost of the curved part's decompositions.  Each stage's products are
+    taken at once on ``[A B]`` (one block ``[A B]' P [A B]``), its blocks gathered and
+    written for all stages in one indexing each."""
 
     def __init__(self, stage, h_sp, jac_sp, flat_nz: np.ndarray, exact_h_sp=None):
         layout = stage.layout
-        H, n_s = layout.horizon, layout.n_state
+        H, n_s, n_u = layout.horizon, layout.n_state, layout.n_platforms
         hmap, jmap = _nonzero_map(h_sp), _nonzero_map(jac_sp)
         gap = stage.rows["gap"].reshape(H, n_s) if H else np.zeros((0, n_s), dtype=int)
         index = np.arange(layout.size)
-        n_u = layout.n_platforms
-        Q, S, R, A, B = [], [], [], [], []
-        for j in range(H + 1):
-            s = index[layout.state(j)]
-            Q.append(hmap[np.ix_(s, s)])
-            if j < H:
-                u = index[layout.headings(j)]
-                S.append(hmap[np.ix_(u, s)]), R.append(hmap[np.ix_(u, u)])
-                A.append(jmap[np.ix_(gap[j], s)]), B.append(jmap[np.ix_(gap[j], u)])
-        # every entry of a state's and a heading's block is a nonzero of W (nlp's curvature blocks)
-        assert all(np.all(m >= 0) for m in R + Q)
         # the state entries the recursion carries: curved in the exact Hessian, or read by a gap
         exact = (_nonzero_map(exact_h_sp) if exact_h_sp is not None else hmap) >= 0
         curved = np.zeros(n_s, dtype=bool)
         for j in range(H + 1):
             curved |= exact[index[layout.state(j)]].any(axis=1)
-        for a in A:
-            curved |= (a >= 0).any(axis=0)
+        for j in range(H):
+            curved |= (jmap[np.ix_(gap[j], index[layout.state(j)])] >= 0).any(axis=0)
         c, rest = np.flatnonzero(curved), np.flatnonzero(~curved)
-        # the blocks' nonzero numbers stacked by stage, each gathered in one indexing per call;
-        # a structural zero of the Jacobian reads the zero appended after its nonzeros
         n_jac = jac_sp.nnz()
-        A = np.where(np.stack(A) >= 0, np.stack(A), n_jac) if H else np.zeros((0, n_s, n_s), dtype=int)
-        B = np.where(np.stack(B) >= 0, np.stack(B), n_jac) if H else np.zeros((0, n_s, n_u), dtype=int)
-        self.Q = np.stack(Q)[:, c[:, None], c[None, :]]  # (H + 1, n_c, n_c)
-        self.S = np.stack(S)[:, :, c] if H else np.zeros((0, n_u, c.size), dtype=int)
-        self.R = np.stack(R) if H else np.zeros((0, n_u, n_u), dtype=int)
-        self.A, self.A_rest = A[:, c[:, None], c[None, :]], A[:, rest[:, None], c[None, :]]
-        self.B, self.B_rest = B[:, c, :], B[:, rest, :]
-        # what a stage leaves in W's state blocks and heading-state blocks (zeros but these)
-        self.state_blocks, self.cross_blocks = np.stack(Q).ravel(), np.stack(S).ravel() if H else np.zeros(0, int)
-        self.H, self.flat_nz = H, flat_nz
+        # per stage, the nonzero numbers of W's block in (curved state entries, headings), of
+        # the gaps' [A B] (its rows: the curved entries of s_{j+1}, then the rest), and of s_H's
+        # block; a structural zero of the Jacobian reads the zero appended after its nonzeros
+        stage_blocks, gaps = [], []
+        for j in range(H):
+            cu = np.concatenate([index[layout.state(j)][c], index[layout.headings(j)]])
+            stage_blocks.append(hmap[np.ix_(cu, cu)])
+            gaps.append(jmap[np.ix_(gap[j], cu[:c.size].tolist() + cu[c.size:].tolist())])
+        s_H = index[layout.state(H)]
+        self.last = hmap[np.ix_(s_H[c], s_H[c])]
+        assert all(np.all(m >= 0) for m in stage_blocks + [self.last])  # nlp's curvature blocks are dense
+        self.blocks = np.stack(stage_blocks) if H else np.zeros((0, c.size + n_u, c.size + n_u), dtype=int)
+        gaps = np.stack(gaps) if H else np.zeros((0, n_s, c.size + n_u), dtype=int)
+        gaps = np.where(gaps >= 0, gaps, n_jac)
+        self.gaps, self.gaps_rest = gaps[:, c, :], gaps[:, rest, :]
+        # what a stage's convexified blocks overwrite: W's whole state and heading-state blocks
+        whole = [hmap[np.ix_(index[layout.state(j)], index[layout.state(j)])] for j in range(H + 1)]
+        whole += [hmap[np.ix_(index[layout.headings(j)], index[layout.state(j)])] for j in range(H)]
+        self.cleared = np.concatenate([m.ravel() for m in whole])
+        self.H, self.n_c, self.flat_nz = H, c.size, flat_nz
 
     def convexified(self, nz: np.ndarray, jac_nz: np.ndarray, floor: float | None = None) -> np.ndarray:
         """W's nonzeros ``nz`` convexified as the class says; ``jac_nz`` the constraints'
         Jacobian's nonzeros (the gaps' rows give A_j = -d gap/d s_j, B_j = -d gap/d u_j)."""
         floor = RealTimeIteration.EIGEN_FLOOR if floor is None else floor
-        H = self.H
+        H, n_c = self.H, self.n_c
         out = nz.copy()
         out[self.flat_nz] = np.maximum(out[self.flat_nz], floor)  # the slacks (and diagonals off the blocks)
         jac = -np.append(jac_nz, 0.0)
-        Q, S, R = out[self.Q], out[self.S], out[self.R]
-        A, B, A_rest, B_rest = jac[self.A], jac[self.B], jac[self.A_rest], jac[self.B_rest]
-        # the uncurved part of P_{j+1} (floor I, for j < H - 1) seen through the gaps, every stage at once
-        B_rest_T = np.swapaxes(B_rest, 1, 2)
-        rest_BB, rest_BA = B_rest_T @ B_rest, B_rest_T @ A_rest
-        rest_AA = np.swapaxes(A_rest, 1, 2) @ A_rest
-        K, Sb, Rt = np.empty_like(Q[:H]), np.empty_like(S), np.empty_like(R)
-        P, tail = Q[H], 0.0
+        W, AB, AB_rest = out[self.blocks], jac[self.gaps], jac[self.gaps_rest]
+        # the uncurved part of P_{j+1} (floor I for j < H - 1) seen through the gaps, all stages at once
+        rest = np.swapaxes(AB_rest, 1, 2) @ AB_rest
+        P, tail = out[self.last], 0.0
         for j in range(H - 1, -1, -1):
-            PA, BT = P @ A[j], B[j].T
-            Rb = BT @ (P @ B[j])
-            Rb += R[j] + tail * rest_BB[j]
-            Sb[j] = S[j] + BT @ PA + tail * rest_BA[j]
-            Rt[j], Rt_inv_Sb = _projected_solve(_symmetric_part(Rb), Sb[j], floor)
-            K[j] = _symmetric_part(Sb[j].T @ Rt_inv_Sb)
-            P = _symmetric_part(Q[j] + A[j].T @ PA + tail * rest_AA[j] - K[j])
-            P, tail = _projected(P, floor), floor  # the cost-to-go carried back, convexified too
-        # stage j's block shifted by [A B]' P_{j+1} [A B] - P_j: [[Sb' Rt^-1 Sb, Sb'], [Sb, Rt]], s_H's
-        # zero (HPIPM reads the heading rows of the heading-state block, S_j); the uncurved entries zero
-        out[self.state_blocks], out[self.cross_blocks] = 0.0, 0.0
-        out[self.Q[:H]], out[self.S], out[self.R] = K, Sb, Rt
+            M = AB[j].T @ (P @ AB[j])  # [[A'PA, A'PB], [B'PA, B'PB]]
+            M += W[j] + tail * rest[j]  # [[Qb, Sb'], [Sb, Rb]]
+            Sb = M[n_c:, :n_c]
+            Rt, V, w = _reflected(_symmetric_part(M[n_c:, n_c:]), floor)
+            K = _symmetric_part(Sb.T @ ((V / w) @ (V.T @ Sb)))
+            P, tail = _reflected(_symmetric_part(M[:n_c, :n_c] - K), floor)[0], floor  # the cost-to-go, convexified too
+            # stage j's block shifted by [A B]' P_{j+1} [A B] - P_j: [[Sb' Rt^-1 Sb, Sb'], [Sb, Rt]]
+            W[j, :n_c, :n_c], W[j, n_c:, :n_c], W[j, :n_c, n_c:], W[j, n_c:, n_c:] = K, Sb, Sb.T, Rt
+        # s_H's block shifted by -P_H: nothing left; the uncurved entries zero, the rest written
+        out[self.cleared] = 0.0
+        out[self.blocks] = W
         return out
