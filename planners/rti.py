@@ -114,33 +114,42 @@ class RealTimeIteration:
         self._jac_sparsity = jac.sparsity()
         self.qp = self._qp_function()
         self.qp_retry = self._qp_function(retry=True) if qp_solver in self.QP_RETRY else None
+        # HPIPM on the lifted problem: first the QP without the clearance and keep-out rows
+        self.screen = (_ScreenedQP(problem, h_sp, self._jac_sparsity, flat)
+                       if qp_solver == "hpipm" and problem.stage is not None else None)
+        self.qp_screened = self._qp_function(screen=self.screen) if self.screen is not None else None
         self._stats, self.solved_once = {}, False
 
-    def _qp_function(self, retry: bool = False) -> InPlace:
+    def _qp_function(self, retry: bool = False, screen: "_ScreenedQP | None" = None) -> InPlace:
         """The QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
         lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
-        and the merit after the full step and at the warm start out."""
+        and the merit after the full step and at the warm start out.  With ``screen``,
+        its QP without the dropped rows and variables (the data and the step theirs)."""
         import casadi as ca
 
         n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
-        h_sp = self.h_sp
+        h_sp, jac_sp, structure, in_step = self.h_sp, self._jac_sparsity, self.structure, self.heading_index
+        n_q, n_a = n_x, n_g  # the QP's variables and rows
+        if screen is not None:
+            h_sp, jac_sp, structure, in_step = screen.h_sp, screen.jac_sp, screen.structure, screen.heading_index
+            n_q, n_a = screen.keep.size, screen.rows.size
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
         if retry:
             inner = self.qp_solver
             options[inner] = {**options.get(inner, {}), **self.QP_RETRY[inner]}
         if self.qp_solver == "hpipm":
-            options.update(self.structure)
+            options.update(structure)
         with quiet_stdout():  # qpOASES's banner
-            qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": self._jac_sparsity}, options)
-            sizes = [h_sp.nnz(), n_x, self.n_jac, n_g, n_g, n_x, n_x, n_x, n_g, n_x, n_p]
+            qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": jac_sp}, options)
+            sizes = [h_sp.nnz(), n_q, jac_sp.nnz(), n_a, n_a, n_q, n_q, n_q, n_a, n_x, n_p]
             stacked = ca.MX.sym("qp_data", sum(sizes))
             cut = np.cumsum([0, *sizes])
             h, grad, a, lba, uba, lbx, ubx, lam_x0, lam_a0, x, p = (stacked[cut[i]:cut[i + 1]]
                                                                     for i in range(len(sizes)))
-            sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(self._jac_sparsity, a), lba=lba, uba=uba, lbx=lbx,
-                     ubx=ubx, x0=ca.MX.zeros(n_x), lam_x0=lam_x0, lam_a0=lam_a0)
+            sol = qp(h=ca.MX(h_sp, h), g=grad, a=ca.MX(jac_sp, a), lba=lba, uba=uba, lbx=lbx,
+                     ubx=ubx, x0=ca.MX.zeros(n_q), lam_x0=lam_x0, lam_a0=lam_a0)
             headings = x[self.heading_index.tolist()]
-            step = sol["x"][self.heading_index.tolist()]
+            step = sol["x"][in_step.tolist()]
             merit = self._merit
             return InPlace(ca.Function("rti_qp", [stacked], [ca.vertcat(
                 sol["x"], sol["lam_x"], sol["lam_a"], merit(headings + step, p), merit(headings, p))]))
@@ -157,6 +166,7 @@ class RealTimeIteration:
         copy.__dict__.update(self.__dict__)
         copy.qp, copy._stats, copy.solved_once = self._qp_function(), {}, False
         copy.qp_retry = self._qp_function(retry=True) if self.qp_retry is not None else None
+        copy.qp_screened = self._qp_function(screen=self.screen) if self.screen is not None else None
         return copy
 
     def _convexified(self, nz: np.ndarray) -> np.ndarray:
@@ -210,7 +220,12 @@ class RealTimeIteration:
             tic = time.perf_counter()
             data = np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
                                    problem.ubx - x, lam_x, lam_g, x, p])
-            qp, qp_stats = self.qp(data), self.qp.stats()
+            qp = self.screen.solve(self.qp_screened, data, h, grad, jac) if self.screen is not None else None
+            if qp is not None:
+                qp_stats = {"success": True}
+                self._stats["qp_screened"] = self._stats.get("qp_screened", 0) + 1
+            else:
+                qp, qp_stats = self.qp(data), self.qp.stats()
             if not qp_stats.get("success", False) and self.qp_retry is not None:
                 qp, qp_stats = self.qp_retry(data), self.qp_retry.stats()
                 self._stats["qp_retries"] = self._stats.get("qp_retries", 0) + 1
@@ -234,6 +249,70 @@ class RealTimeIteration:
             self._stats["iter_count"] += 1
             self._stats["step_length"] = alpha
         return np.concatenate([x, [f], lam_x, lam_g])
+
+
+class _ScreenedQP:
+    """The multiple-shooting QP without its clearance and keep-out rows and their slacks
+    (HPIPM's stages then have nu = N instead of N (2 + K) controls, and its Riccati passes
+    cost about a third less).  Where the reduced step meets the dropped rows with every
+    slack at its bound (zero), it is the full QP's solution: dropping rows can only lower
+    the optimum, and the slacks, in no other row and curved only on the diagonal with a
+    positive cost, are then best at their bound.  Otherwise the full QP is solved."""
+
+    def __init__(self, problem, h_sp, jac_sp, flat: np.ndarray):
+        import casadi as ca
+
+        stage, layout = problem.stage, problem.stage.layout
+        n_x, n_g = h_sp.size1(), jac_sp.size1()
+        slack = np.sort(problem.slack_index)
+        assert np.isin(slack, flat).all()  # the slacks: curved on the diagonal only
+        keep = np.setdiff1d(np.arange(n_x), slack)
+        dropped = np.sort(np.concatenate([stage.rows["clearance"], stage.rows["keep_out"]]))
+        rows = np.setdiff1d(np.arange(n_g), dropped)
+        numbered = lambda sp: ca.DM(sp, np.arange(sp.nnz(), dtype=float))  # noqa: E731
+        h_sub, jac_sub = numbered(h_sp)[keep.tolist(), keep.tolist()], numbered(jac_sp)[rows.tolist(), keep.tolist()]
+        self.h_sp, self.jac_sp = h_sub.sparsity(), jac_sub.sparsity()
+        self.h_nz = np.array(h_sub.nonzeros(), dtype=int)  # the full QP's nonzeros the reduced one takes
+        self.jac_nz = np.array(jac_sub.nonzeros(), dtype=int)
+        r, c = (np.array(v) for v in jac_sp.get_triplet())  # in nonzero order
+        in_dropped = np.isin(r, dropped)
+        assert not np.isin(c[~in_dropped], slack).any()  # the slacks enter their own rows only
+        self.dropped_row, self.dropped_col = np.searchsorted(dropped, r[in_dropped]), c[in_dropped]
+        self.dropped_nz = np.flatnonzero(in_dropped)
+        diagonal = _nonzero_map(h_sp)[slack, slack]
+        assert np.all(diagonal >= 0)
+        self.slack_diagonal = diagonal
+        N, H = layout.n_platforms, layout.horizon
+        per_stage = N * (1 + layout.n_threat_slacks)  # the clearance and keep-out rows of a stage
+        self.structure = {"N": H, "nx": layout.stage_sizes()[0], "nu": [N] * H + [0],
+                          "ng": [n - per_stage for n in stage.ng[:H]] + [0]}
+        self.heading_index = np.searchsorted(keep, problem.heading_index)
+        self.keep, self.rows, self.dropped, self.slack, self.n_x, self.n_g = keep, rows, dropped, slack, n_x, n_g
+
+    def solve(self, qp, data: np.ndarray, h: np.ndarray, grad: np.ndarray, jac: np.ndarray) -> np.ndarray | None:
+        """The full QP's output (step, multipliers, merits) from the reduced QP ``qp`` on
+        the full QP's ``data``, or None where it fails or its step breaks a dropped row."""
+        n_x, n_g, keep, rows = self.n_x, self.n_g, self.keep, self.rows
+        cut = np.cumsum([0, h.size, n_x, jac.size, n_g, n_g, n_x, n_x, n_x, n_g])
+        lba, lbx, ubx = data[cut[3]:cut[4]], data[cut[5]:cut[6]], data[cut[6]:cut[7]]
+        lam_x0, lam_a0 = data[cut[7]:cut[8]], data[cut[8]:cut[9]]
+        reduced = np.concatenate([h[self.h_nz], grad[keep], jac[self.jac_nz], lba[rows], data[cut[4]:cut[5]][rows],
+                                  lbx[keep], ubx[keep], lam_x0[keep], lam_a0[rows], data[cut[9]:]])
+        out = qp(reduced)
+        if not qp.stats().get("success", False):
+            return None
+        n_q, n_a = keep.size, rows.size
+        step = np.empty(n_x)
+        step[keep], step[self.slack] = out[:n_q], lbx[self.slack]  # every slack to zero
+        reach = np.bincount(self.dropped_row, jac[self.dropped_nz] * step[self.dropped_col],
+                            minlength=self.dropped.size)
+        if np.any(reach < lba[self.dropped]):
+            return None
+        lam_x, lam_a = np.zeros(n_x), np.zeros(n_g)
+        lam_x[keep], lam_a[rows] = out[n_q:2 * n_q], out[2 * n_q:2 * n_q + n_a]
+        # the slacks' bound multipliers from stationarity (the dropped rows' are zero)
+        lam_x[self.slack] = -(grad[self.slack] + h[self.slack_diagonal] * step[self.slack])
+        return np.concatenate([step, lam_x, lam_a, out[2 * n_q + n_a:]])
 
 
 def _nonzero_map(sparsity) -> np.ndarray:
