@@ -26,7 +26,9 @@ class RealTimeIteration:
        shooting, the stage-structured convexification of the reduced Hessian
        (``_StageRiccati``);
     3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
-       multiple-shooting problem, given their ``structure``), then a line search over
+       multiple-shooting problem, given their ``structure``, first without the clearance
+       and keep-out rows and their slacks where that step meets them: ``_ScreenedQP``),
+       then a line search over
        ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
        ``problem.complete(headings)``, the variables that follow the trial headings (the
        states rolled out, the least slacks their constraints need: the slack part of the
