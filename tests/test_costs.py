@@ -119,3 +119,17 @@ def test_a_damaged_run_file_is_left_out_of_the_timing(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", str(path), "--dry-run", "--out", str(out)]) == 0
     assert "6 cells: 6 probed" in capsys.readouterr().out
+
+
+def test_the_loop_is_probed_with_each_cells_estimator(tmp_path):
+    """A particle filter's loop costs some hundreds of times the batched EKF's a run-step;
+    probed with the EKF whatever the suite's estimator, a particle-filter suite would be
+    projected at the EKF's cost."""
+    pytest.importorskip("stonesoup")
+    path = tmp_path / "pf.toml"
+    path.write_text('name = "pf"\nseeds = "0:50"\nsteps = 30\nscenarios = ["paper-a"]\n'
+                    'estimators = ["ekf", "stonesoup-pf"]\n[[planners]]\nname = "straight"\n')
+    suite = load_suite(path)
+    cells = taskcost.cell_costs(suite, suite.runs())
+    loop = {estimator: c.loop_step_s for (_, _, _, estimator), c in cells.items()}
+    assert loop["stonesoup-pf"] > 10 * loop["ekf"]

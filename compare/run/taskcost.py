@@ -3,7 +3,9 @@
 A run's cost is its steps times the cost of a step: the planner's plan time (a
 short timed probe: the first steps of a closed-loop run, the first of which also
 builds whatever the planner caches) plus the closed loop's own share (a probe
-of the loop with the `straight` baseline, whose plans cost next to nothing).
+of the loop with the `straight` baseline, whose plans cost next to nothing,
+with the cell's estimator: a particle filter's loop costs hundreds of times
+the EKF's).
 A task (one lockstep batch) costs its runs plus the planner's build time once.
 Only built-in planners are probed (the probe runs in the driver, which a plugin
 that kills its process must not take down); a plugin's cells cost the loop alone.
@@ -23,10 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from models.estimators import DEFAULT_ESTIMATOR
 from planners import make_planner
 
 PROBE_STEPS = 24  # closed-loop steps timed per (scenario, planner, options)
 LOOP_PROBE_STEPS = 20
+LOOP_PROBE_BUDGET_S = 1.0  # the timed loop probe's runs are cut to fit this, by a small probe's cost
+SMALL_PROBE = 2  # runs and steps of the small probe
 
 
 @dataclass(frozen=True)
@@ -53,20 +58,36 @@ def probe_planner(scenario, name: str, options: tuple, steps: int) -> tuple[floa
     return step, max(float(times[0]) - step, 0.0)
 
 
-def probe_loop(scenario, runs: int, steps: int) -> float:
-    """The closed loop's own time a run-step on ``scenario`` in a lockstep batch of ``runs``
-    runs (the `straight` baseline), its CSV text included: a warm-up batch, then one timed."""
+def probe_loop(scenario, runs: int, steps: int, estimator: str = DEFAULT_ESTIMATOR,
+               estimator_options: tuple = ()) -> float:
+    """The closed loop's own time a run-step on ``scenario`` with ``estimator`` (and its
+    sorted ``estimator_options`` pairs) in a lockstep batch of up to ``runs`` runs (the
+    `straight` baseline), its CSV text included.  Two batches of ``SMALL_PROBE`` runs and
+    steps first (a warm-up, then a measure of the step's cost); then one timed batch of as
+    many runs as fit ``LOOP_PROBE_BUDGET_S`` by that measure, at least ``SMALL_PROBE``: an
+    estimator that costs milliseconds a run-step is probed in a small batch, the
+    batched EKF in a full one."""
+    k = min(steps, LOOP_PROBE_STEPS)
+    small = min(SMALL_PROBE, k)
+    for _ in range(2):
+        per_run_step = _loop_seconds(scenario, small, small, estimator, estimator_options) / (small * small)
+    fit = int(LOOP_PROBE_BUDGET_S / max(per_run_step * k, 1e-9))
+    runs = max(min(runs, fit), small)
+    return _loop_seconds(scenario, runs, k, estimator, estimator_options) / (runs * k)
+
+
+def _loop_seconds(scenario, runs: int, steps: int, estimator: str, estimator_options: tuple) -> float:
+    """Seconds of one lockstep batch of ``runs`` `straight` runs of ``steps`` steps with
+    ``estimator``, their CSV text included."""
     from ..results import runs_csv_text
     from ..simulate import simulate_batch
 
-    k = min(steps, LOOP_PROBE_STEPS)
-    for timed in (False, True):
-        start = time.perf_counter()
-        results = simulate_batch(scenario, [make_planner("straight") for _ in range(runs)], list(range(runs)), steps=k)
-        for run in results:
-            runs_csv_text([run])
-        if timed:
-            return (time.perf_counter() - start) / (runs * k)
+    start = time.perf_counter()
+    results = simulate_batch(scenario, [make_planner("straight") for _ in range(runs)], list(range(runs)),
+                             steps=steps, estimator=estimator, estimator_options=dict(estimator_options))
+    for run in results:
+        runs_csv_text([run])
+    return time.perf_counter() - start
 
 
 def probe_startup() -> float:
@@ -98,7 +119,8 @@ def recorded_plan_steps(runs) -> dict:
 def cell_costs(suite, specs, recorded: dict | None = None, batch_runs: int = 50) -> dict:
     """A ``CellCost`` for every cell of ``specs``, keyed by (scenario, planner, horizon,
     estimator) labels; probes where ``recorded`` (``recorded_plan_steps``) has no entry.
-    The loop is probed in batches of ``batch_runs`` runs (a task's lockstep size)."""
+    The loop is probed once per (scenario, estimator) in batches of up to ``batch_runs``
+    runs (a task's lockstep size)."""
     recorded = recorded or {}
     loops, probes, out = {}, {}, {}
     for spec in specs:
@@ -106,14 +128,15 @@ def cell_costs(suite, specs, recorded: dict | None = None, batch_runs: int = 50)
         if cell in out:
             continue
         scenario = suite.scenario(spec.scenario_label)
-        if spec.scenario_label not in loops:
-            loops[spec.scenario_label] = probe_loop(scenario, batch_runs, spec.steps)
+        loop = (spec.scenario_label, spec.estimator_name, spec.estimator_options)
+        if loop not in loops:
+            loops[loop] = probe_loop(scenario, batch_runs, spec.steps, spec.estimator_name, spec.estimator_options)
         key = (spec.scenario_label, spec.planner_name, spec.options)
         if key not in probes:
             probes[key] = _probe_if_builtin(scenario, spec)
         step, build = probes[key]
         measured = cell in recorded
-        out[cell] = CellCost(recorded[cell] if measured else step, build, loops[spec.scenario_label], measured)
+        out[cell] = CellCost(recorded[cell] if measured else step, build, loops[loop], measured)
     return out
 
 
