@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from models import InputError, load_scenario
 from models.estimators import make_estimator
-from models.limits import MAX_HORIZON, MAX_PLATFORMS, MAX_ROWS, count_problem
+from models.limits import MAX_HORIZON, MAX_JOBS, MAX_PLATFORMS, MAX_ROWS, count_problem
 from planners import make_planner
 
 from .arguments import check_steps, parse_list, parse_options, parse_seeds
@@ -168,8 +168,8 @@ def cmd_run(args) -> int:
     from .store import FolderBusy, create_folder
     from .suite import load_suite
 
-    if args.jobs < 1:
-        raise InputError(f"--jobs: must be at least 1, got {args.jobs}")
+    if count_problem(args.jobs, MAX_JOBS):
+        raise InputError(f"--jobs: {count_problem(args.jobs, MAX_JOBS)}")
     if args.batch < 1:
         raise InputError(f"--batch: must be at least 1, got {args.batch}")
     check_steps(args.steps)

@@ -16,6 +16,7 @@ MAX_ROWS = 5_000_000  # rows of runs.csv of one suite or simulate call: runs x (
 MAX_TOML_DEPTH = 16  # nesting of arrays and tables in a scenario or suite file
 MAX_TOML_BYTES = 4 * 2**20  # size of a scenario or suite file
 MAX_DISTANCE_M = 1e12  # any distance a run can reach (start positions, flown, the target's travel)
+MAX_JOBS = 1024  # local worker processes of `run --jobs` (each a Python process of some 100 MB)
 MAX_NOISE_SCALE = 1e6  # the bearing-noise multiplier of simulate --noise-scale and a suite's noise_scale
 
 

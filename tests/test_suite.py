@@ -491,6 +491,7 @@ def test_bad_suite_is_one_line_status_2_nothing_written(case, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, words", [
     (["--jobs", "0"], "--jobs"),
+    (["--jobs", "100000"], "--jobs: must be at most 1,024"),
     (["--planners", "lattice-nope"], "--planners"),
     (["--seeds", "3:1"], "empty seed range"),
     (["--steps", "0"], "--steps"),
