@@ -17,6 +17,7 @@ from models.motion import propagate, sample_process_noise, truth_transitions
 from models.ops import NUMPY
 from models.safety import apply_safety, step_positions
 from models.scenario import DRAWN, draw_prior_mean
+from models.streams import BEARINGS, PRIOR_MEAN, TRUTH, stream_seed
 from planners import FAILED, STATUSES, plan_request
 
 
@@ -108,12 +109,12 @@ class Run:
 
 
 def _noise_streams(seed: int):
-    """Separate streams for the truth, the bearings and the filter's initial mean:
-    every planner sees the same target truth, the same standard normals and the
-    same initial mean for a seed.  The prior's stream is the seed's third child, so
-    the first two are those of a seed with no such stream."""
-    truth_seq, meas_seq, prior_seq = np.random.SeedSequence(seed).spawn(3)
-    return np.random.default_rng(truth_seq), np.random.default_rng(meas_seq), np.random.default_rng(prior_seq)
+    """Separate streams for the truth, the bearings and the filter's initial mean
+    (``models.streams``): every planner sees the same target truth, the same standard
+    normals and the same initial mean for a seed.  The estimator's own stream (a particle
+    filter's) is another child, so a drawn initial mean and the particles never share
+    seed material."""
+    return tuple(np.random.default_rng(stream_seed(seed, child)) for child in (TRUTH, BEARINGS, PRIOR_MEAN))
 
 
 def _draws(scenario, seeds, K: int):

@@ -48,15 +48,16 @@ from .ekf import EKF, Belief
 from .errors import InputError
 from .options import option
 from .ops import NUMPY
+from .streams import ESTIMATOR, stream_seed
 
 EPOCH = datetime.datetime(2000, 1, 1)  # the time of step 0 in Stone Soup's states (its models need times)
 
 
 def estimator_stream(seed: int) -> np.random.RandomState:
-    """The random numbers of an estimator in run ``seed``: the third child of the run's
-    seed sequence (the truth's and the bearings' are the first two), as a
-    ``RandomState`` because Stone Soup and SciPy draw through its methods."""
-    return np.random.RandomState(np.random.MT19937(np.random.SeedSequence(int(seed), spawn_key=(2,))))
+    """The random numbers of an estimator in run ``seed``: the run's seed sequence's
+    ``ESTIMATOR`` child (``models.streams``), as a ``RandomState`` because Stone Soup and
+    SciPy draw through its methods."""
+    return np.random.RandomState(np.random.MT19937(stream_seed(seed, ESTIMATOR)))
 
 
 class BearingsModel(NonLinearGaussianMeasurement):

@@ -13,7 +13,8 @@ from compare.simulate import simulate_batch
 from models import Belief, CostModel, ScenarioError, load_scenario, shipped_scenarios
 from models.estimators import make_estimator
 from models.motion import propagate, sample_process_noise, truth_transitions
-from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, keep_out_threats
+from models.scenario import DRAWN, FIXED, KEEP_OUT, PENALTY, draw_prior_mean, keep_out_threats
+from models.streams import BEARINGS, ESTIMATOR, PRIOR_MEAN, TRUTH, stream_seed
 from models.scenario_files import scenario_from_dict
 from planners import make_planner
 from planners.greedy import KEEP_OUT_NOT_HONOURED
@@ -169,6 +170,17 @@ def test_drawn_is_reproducible_per_seed_common_to_planners_and_batched_as_alone(
     np.testing.assert_array_equal(other.truth, alone[0].truth)
     fixed = simulate(drawn_c.replace(prior_mean=FIXED), make_planner("greedy"), seed=3, steps=8)
     np.testing.assert_array_equal(fixed.truth, alone[0].truth)  # only the filter's start moves
+
+
+def test_drawn_mean_has_a_stream_of_its_own(drawn_c):
+    """The drawn mean is ``draw_prior_mean`` on the seed's PRIOR_MEAN child, rebuilt here
+    from NumPy's SeedSequence; that child's seed material is no other stream's (a particle
+    filter's ``ESTIMATOR`` stream once shared it)."""
+    run = simulate(drawn_c, make_planner("straight"), seed=7, steps=1)
+    rng = np.random.default_rng(np.random.SeedSequence(7).spawn(PRIOR_MEAN + 1)[PRIOR_MEAN])
+    np.testing.assert_array_equal(run.prior_mean[0], draw_prior_mean(drawn_c, rng))
+    words = {child: tuple(stream_seed(7, child).generate_state(4)) for child in (TRUTH, BEARINGS, ESTIMATOR, PRIOR_MEAN)}
+    assert len(set(words.values())) == 4
 
 
 def test_drawn_initial_error_is_distributed_as_the_prior():
