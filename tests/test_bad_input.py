@@ -7,15 +7,11 @@ import pytest
 
 from compare.cli import main
 from compare.store import run_name
+from cli_errors import one_error_line
 
 PAPER_A_PATH = Path(__file__).parents[1] / "models" / "scenarios" / "paper-a.toml"
 PAPER_A = PAPER_A_PATH.read_text()
 
-
-def one_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 def suite_file(folder: Path, body: str = "", scenarios='["paper-a"]', planners='[[planners]]\nname = "greedy"\n',
@@ -28,7 +24,7 @@ def suite_file(folder: Path, body: str = "", scenarios='["paper-a"]', planners='
 def refused(argv, capsys, *words, out=None):
     """``argv`` exits with status 2 and one line holding ``words``; ``out`` is not created."""
     assert main(argv) == 2
-    err = one_line(capsys)
+    err = one_error_line(capsys)
     for word in words:
         assert word in err, err
     if out is not None:
@@ -128,7 +124,7 @@ def test_finite_but_absurd_values_are_refused_naming_the_field(case, value, tmp_
         assert {r["status"] for r in rows} == {"ok", ""}
         return
     assert status == 2
-    err = one_line(capsys)
+    err = one_error_line(capsys)
     assert str(path) in err and field in err, err
     assert not out.exists()
 

@@ -15,6 +15,7 @@ import pytest
 
 from compare.run import cluster, executors
 from compare.cli import main
+from cli_errors import one_error_line
 
 TESTS = Path(__file__).parent
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
@@ -26,11 +27,6 @@ def small_suite(folder: Path, seeds="0:4", steps=4, planner="greedy") -> Path:
                     f'[[planners]]\nname = "{planner}"\n')
     return path
 
-
-def one_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 def test_jobs_are_capped_by_the_work_and_the_cpus(tmp_path, monkeypatch, capsys):
@@ -147,6 +143,6 @@ def test_a_scheduler_that_is_not_dasks_is_one_line(kind, tmp_path, capsys, short
                "silent socket": lambda: request.getfixturevalue("silent_socket")}[kind]()
     out = tmp_path / "out"
     assert main(["run", str(small_suite(tmp_path)), "--out", str(out), "--scheduler", address]) == 2
-    err = one_line(capsys)
+    err = one_error_line(capsys)
     assert f"--scheduler {address}" in err, err
     assert not out.exists()

@@ -5,6 +5,7 @@ family ranges, TOML keys bounded before parsing, scenario names as plain text in
 import pytest
 
 from compare.cli import main
+from cli_errors import one_error_line
 
 SUITE = """name = "t"
 scenarios = ["paper-a"]
@@ -18,13 +19,6 @@ name = "greedy"
 name = "straight"
 """
 
-
-def one_line_error(capsys, *words):
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith("aoa-compare: error:"), err
-    for word in words:
-        assert word in err, err
-    return err
 
 
 @pytest.fixture
@@ -51,13 +45,13 @@ def test_row4_bench_frameworks_out_a_file_is_refused_before_the_benchmark(tmp_pa
     (tmp_path / "f").write_text("a file")
     assert main(["bench", "frameworks", "--only", "sqp", "--platforms", "1", "--horizons", "1",
                  "--out", str(tmp_path / "f")]) == 2
-    one_line_error(capsys, "--out")
+    one_error_line(capsys, "--out")
 
 
 def test_row4_reproduce_where_a_figure_is_a_folder_is_refused_before_the_work(tmp_path, no_work, capsys):
     (tmp_path / "ro" / "fig1.png").mkdir(parents=True)
     assert main(["reproduce", "--out", str(tmp_path / "ro"), "--seeds", "0:2", "--steps", "2"]) == 2
-    one_line_error(capsys, "fig1.png")
+    one_error_line(capsys, "fig1.png")
 
 
 # ---------------------------------------------------------------- row 9: --dry-run --workers
@@ -85,7 +79,7 @@ def test_row10_a_family_range_whose_width_overflows_is_one_line(tmp_path, capsys
                     '[[families]]\nname = "fam"\nbase = "emitter-approach"\ngeometries = "0:2"\n'
                     + "".join(f"{k} = {v}\n" for k, v in ranges.items()))
     assert main(["run", str(path), "--dry-run"]) == 2
-    one_line_error(capsys, str(path), "fam", field)
+    one_error_line(capsys, str(path), "fam", field)
 
 
 # ---------------------------------------------------------------- row 11: estimator options
@@ -97,7 +91,7 @@ def test_row11_extreme_estimator_options_are_refused_before_anything_runs(tmp_pa
     out = tmp_path / "eo"
     assert main(["simulate", "paper-a", "--estimator", estimator, "--estimator-option", option,
                  "--steps", "3", "--out", str(out)]) == 2
-    one_line_error(capsys, option.split("=")[0])
+    one_error_line(capsys, option.split("=")[0])
     assert not out.exists()
 
 
@@ -105,7 +99,7 @@ def test_row11_in_a_suite_at_load(suite_file, capsys):
     text = SUITE.replace('steps = 3\n', 'steps = 3\nestimators = [{ name = "ukf", options = { alpha = 1e200 } }]\n')
     suite_file.write_text(text)
     assert main(["run", str(suite_file), "--dry-run"]) == 2
-    one_line_error(capsys, "alpha")
+    one_error_line(capsys, "alpha")
 
 
 # ---------------------------------------------------------------- row 12: the limits everywhere a count comes in
@@ -113,7 +107,7 @@ def test_row11_in_a_suite_at_load(suite_file, capsys):
 
 def test_row12_reproduce_steps_above_the_limit(tmp_path, no_work, capsys):
     assert main(["reproduce", "--out", str(tmp_path / "ro"), "--seeds", "0:2", "--steps", "100001"]) == 2
-    one_line_error(capsys, "--steps", "100,000")
+    one_error_line(capsys, "--steps", "100,000")
     assert not (tmp_path / "ro").exists()
 
 
@@ -123,7 +117,7 @@ def test_row12_bench_frameworks_counts_are_bounded(tmp_path, no_work, capsys, fl
     args = ["bench", "frameworks", "--only", "sqp", "--platforms", "1", "--horizons", "1",
             "--out", str(tmp_path / "b")]
     assert main(args + flags) == 2
-    one_line_error(capsys, flag)
+    one_error_line(capsys, flag)
     assert not (tmp_path / "b").exists()
 
 
@@ -142,7 +136,7 @@ def test_row13_deep_dotted_keys_are_refused_before_parsing(tmp_path, monkeypatch
     path = tmp_path / "k.toml"
     path.write_text(text)
     assert main(["simulate", str(path)]) == 2
-    one_line_error(capsys, "dotted key")
+    one_error_line(capsys, "dotted key")
 
 
 def test_row13_dots_in_strings_and_numbers_are_not_keys():

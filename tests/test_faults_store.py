@@ -17,6 +17,7 @@ from compare.cli import main
 from compare.store import Store
 from compare.storefiles import read_manifest
 from compare.suite import load_suite
+from cli_errors import one_error_line
 
 SUITE = """name = "t"
 scenarios = ["paper-a"]
@@ -46,13 +47,6 @@ def store(tiny, tmp_path):
     """A copy of the finished store, to damage."""
     return Path(shutil.copytree(tiny[1], tmp_path / "s", symlinks=True))
 
-
-def one_line_error(capsys, *words):
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith("aoa-compare: error:"), err
-    for word in words:
-        assert word in err, err
-    return err
 
 
 def aoa(*args, cwd=None, timeout=30, limit_as=None):
@@ -115,7 +109,7 @@ def test_row1_a_run_that_loses_the_race_for_a_new_folder_leaves_it_alone(tiny, t
     monkeypatch.setattr(Store, "open", open_after_the_other)
     try:
         assert main(["run", str(tiny[0]), "--out", str(out)]) == 2
-        one_line_error(capsys, "another aoa-compare run is using this folder")
+        one_error_line(capsys, "another aoa-compare run is using this folder")
         assert (out / ".lock").is_file()  # the other's folder and lock are left to it
     finally:
         for h in holders:
@@ -134,7 +128,7 @@ def test_row1_the_writability_probe_is_the_process_own(tiny, tmp_path, capsys):
 def test_row2_report_out_onto_the_lock_is_refused(store, capsys):
     before = (store / ".lock").stat()
     assert main(["report", str(store), "--no-trajectories", "--out", str(store / ".lock")]) == 2
-    one_line_error(capsys, ".lock")
+    one_error_line(capsys, ".lock")
     assert (store / ".lock").stat().st_ino == before.st_ino
 
 
@@ -149,7 +143,7 @@ def test_row3_report_out_onto_a_special_file_is_refused(store, tmp_path, capsys,
     else:
         target.symlink_to("/dev/null")
     assert main(["report", str(store), "--no-trajectories", "--out", str(target)]) == 2
-    one_line_error(capsys, str(target))
+    one_error_line(capsys, str(target))
     assert target.is_symlink() if kind != "fifo" else target.is_fifo()
     if kind == "symlink":
         assert (tmp_path / "elsewhere.html").read_text() == "keep"
@@ -158,7 +152,7 @@ def test_row3_report_out_onto_a_special_file_is_refused(store, tmp_path, capsys,
 def test_row4_report_html_a_folder_is_one_line(store, capsys):
     (store / "report.html").mkdir()
     assert main(["report", str(store), "--no-trajectories"]) == 2
-    one_line_error(capsys, "report.html")
+    one_error_line(capsys, "report.html")
 
 
 def test_row4_a_failed_write_of_the_report_is_one_line_status_1(store, capsys):
@@ -171,7 +165,7 @@ def test_row4_a_failed_write_of_the_report_is_one_line_status_1(store, capsys):
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
     assert status == 1
-    one_line_error(capsys, "cannot write", "report.html")
+    one_error_line(capsys, "cannot write", "report.html")
     assert not (store / "report.html").exists() and not list(store.glob(".report.html.*"))
 
 
@@ -227,7 +221,7 @@ def test_row5_suite_json_that_is_not_a_regular_file_is_refused(store, tiny, tmp_
         manifest.symlink_to(tmp_path / "real.json")
     for command in (["run", str(tiny[0]), "--out", str(store)], ["table", str(store)]):
         assert main_unless_it_hangs(command, manifest) == 2
-        one_line_error(capsys, "suite.json")
+        one_error_line(capsys, "suite.json")
 
 
 # ---------------------------------------------------------------- rows 6-7: suite.json's values re-checked
@@ -246,7 +240,7 @@ def test_row6_a_label_that_is_a_path_is_refused(store, tmp_path, capsys):
     _damage(store, escape)
     (store / "figures" / "mse__a").mkdir(parents=True)
     assert main(["plot", str(store), "--no-trajectories"]) == 2
-    one_line_error(capsys, "suite.json: damaged", "label")
+    one_error_line(capsys, "suite.json: damaged", "label")
     assert not list(tmp_path.rglob("ESCAPED*"))
 
 
@@ -267,7 +261,7 @@ def test_row7_suite_json_values_are_checked_as_run_checks_them(store, capsys, fi
     _damage(store, DAMAGE[field])
     for command in (["table"], ["plot", "--no-trajectories"], ["report", "--no-trajectories"]):
         assert main([command[0], str(store), *command[1:]]) == 2, command
-        one_line_error(capsys, "suite.json: damaged", field)
+        one_error_line(capsys, "suite.json: damaged", field)
     assert not (store / "figures").exists() and not (store / "report.html").exists()
 
 
@@ -281,7 +275,7 @@ def test_row8_a_runs_csv_cut_short_is_damaged(store, capsys, cut):
     (store / "runs.csv").write_text(text[:last + 28] if cut == "inside a number" else text[:last])
     for command in ("table", "plot"):
         assert main([command, str(store), "--steps", "1", *(["--no-trajectories"] if command == "plot" else [])]) == 2
-        one_line_error(capsys, "runs.csv", "damaged")
+        one_error_line(capsys, "runs.csv", "damaged")
 
 
 # ---------------------------------------------------------------- also: a store carries no code
@@ -341,14 +335,14 @@ def test_also_a_store_with_a_linked_runs_or_lock_is_refused(store, tiny, tmp_pat
     (store / name).symlink_to(other)
     run_files(store)[0].unlink() if name == "runs" else None
     assert main(["run", str(tiny[0]), "--out", str(store)]) == 2
-    one_line_error(capsys, name, "symbolic link")
+    one_error_line(capsys, name, "symbolic link")
 
 
 def test_also_plot_into_a_linked_figures_is_refused(store, tmp_path, capsys):
     (tmp_path / "elsewhere").mkdir()
     (store / "figures").symlink_to(tmp_path / "elsewhere")
     assert main(["plot", str(store), "--no-trajectories"]) == 2
-    one_line_error(capsys, "figures", "symbolic link")
+    one_error_line(capsys, "figures", "symbolic link")
     assert not list((tmp_path / "elsewhere").iterdir())
 
 

@@ -21,6 +21,7 @@ from compare.storefiles import read_run_csv
 from compare.suite import load_suite
 from compare.report.render import CELL_DIGITS, number_text
 from compare.report.tables import EXPOSED_MARK
+from cli_errors import one_error_line
 
 
 class Page(HTMLParser):
@@ -55,11 +56,6 @@ def shown(v: float) -> str:
     """A number as a table cell shows it."""
     return number_text(v, digits=CELL_DIGITS)
 
-
-def one_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 def copy_store(out: Path, dest: Path) -> Path:
@@ -187,7 +183,7 @@ def test_a_store_without_finished_runs_is_refused(report_store, tmp_path, capsys
         (store / "runs.csv").write_text((out / "runs.csv").read_text().splitlines(keepends=True)[0])
     before = sorted(p.name for p in store.iterdir())
     assert main(["report", str(store)]) == 2
-    assert "no finished runs in this store" in one_line(capsys)
+    assert "no finished runs in this store" in one_error_line(capsys)
     assert sorted(p.name for p in store.iterdir()) == before
 
 
@@ -195,7 +191,7 @@ def test_a_folder_that_is_not_a_store_is_refused(tmp_path, capsys):
     (tmp_path / "runs.csv").write_text("written by aoa-compare simulate\n")
     for folder in (tmp_path, tmp_path / "none"):
         assert main(["report", str(folder)]) == 2
-        assert "no suite.json" in one_line(capsys)
+        assert "no suite.json" in one_error_line(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.csv"]
 
 
@@ -204,7 +200,7 @@ def test_a_damaged_suite_json_is_one_line(report_store, tmp_path, capsys):
     store = copy_store(out, tmp_path / "store")
     (store / "suite.json").write_text('{"suite": ')
     assert main(["report", str(store)]) == 2
-    assert "suite.json: damaged" in one_line(capsys)
+    assert "suite.json: damaged" in one_error_line(capsys)
     assert not (store / "report.html").exists()
 
 
@@ -213,7 +209,7 @@ def test_bad_steps_and_out_are_one_line(report_store, tmp_path, capsys):
     store = copy_store(out, tmp_path / "store")
     for options, said in ((["--steps", "9"], "--steps"), (["--out", str(tmp_path / "no" / "r.html")], "--out")):
         assert main(["report", str(store), *options]) == 2
-        assert said in one_line(capsys)
+        assert said in one_error_line(capsys)
     assert not (store / "report.html").exists() and not (tmp_path / "no").exists()
 
 
@@ -224,7 +220,7 @@ def test_an_out_that_is_a_folder_or_a_file_of_the_store_is_one_line(report_store
     for target, said in ((store, "a folder"), (store / "runs.csv", "own files"), (store / "suite.json", "own files"),
                          (store / "runs" / "x.html", "own files")):
         assert main(["report", str(store), "--out", str(target)]) == 2
-        assert said in one_line(capsys)
+        assert said in one_error_line(capsys)
     assert {p: p.read_bytes() for p in store.rglob("*") if p.is_file()} == before
 
 
@@ -236,7 +232,7 @@ def test_a_baseline_that_is_none_of_the_planners_is_a_damaged_suite_json(report_
     (store / "suite.json").write_text(json.dumps(manifest))
     for command in ("report", "table", "plot"):
         assert main([command, str(store)]) == 2
-        assert "suite.json: damaged" in one_line(capsys), command
+        assert "suite.json: damaged" in one_error_line(capsys), command
     assert not (store / "report.html").exists() and not (store / "figures").exists()
 
 

@@ -15,6 +15,7 @@ import pytest
 from compare.cli import main
 from compare.store import Store
 from compare.suite import load_suite
+from cli_errors import one_error_line
 
 TESTS = Path(__file__).parent
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
@@ -31,11 +32,6 @@ def write_suite(folder: Path, seeds="0:8", steps=5) -> Path:
 def without_time(path: Path) -> list:
     return [{k: v for k, v in r.items() if k != "plan_time_s"} for r in csv.DictReader(path.open())]
 
-
-def one_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +103,7 @@ def test_a_damaged_suite_json_is_one_line(whole, text, command, tmp_path, capsys
     (out / "suite.json").write_text(text)
     argv = ["run", str(suite), "--out", str(out)] if command == "run" else [command, str(out)]
     assert main(argv) == 2
-    err = one_line(capsys)
+    err = one_error_line(capsys)
     assert "suite.json" in err and "damaged" in err, err
     assert sorted(p.name for p in out.iterdir()) == ["runs.csv", "suite.json"]
 
@@ -122,7 +118,7 @@ def test_a_suite_json_whose_scenario_is_damaged_is_one_line(whole, tmp_path, cap
     (out / "suite.json").write_text(json.dumps(data))
     for argv in (["table", str(out)], ["plot", str(out)], ["run", str(suite), "--out", str(out)]):
         assert main(argv) == 2
-        err = one_line(capsys)
+        err = one_error_line(capsys)
         assert "suite.json" in err and "scenarios[0]" in err, err
 
 
@@ -133,7 +129,7 @@ def test_a_damaged_runs_csv_is_one_line(whole, tmp_path, capsys):
     (out / "suite.json").write_bytes((reference / "suite.json").read_bytes())
     (out / "runs.csv").write_bytes(b"\xff\xfe garbage\n1,2,3\n")
     assert main(["table", str(out)]) == 2
-    assert "runs.csv" in one_line(capsys)
+    assert "runs.csv" in one_error_line(capsys)
 
 
 def test_a_folder_interrupted_at_its_start_resumes(whole, tmp_path, capsys):
@@ -175,7 +171,7 @@ def test_simulate_refuses_a_suites_folder(whole, tmp_path, capsys):
     before = sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*"))
     capsys.readouterr()
     assert main(["simulate", "paper-b", "--steps", "3", "--out", str(out)]) == 2
-    assert "suite's results folder" in one_line(capsys)
+    assert "suite's results folder" in one_error_line(capsys)
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*")) == before
     assert main(["table", str(out)]) == 0
 
@@ -188,4 +184,4 @@ def test_the_manifest_checks_its_format(whole, tmp_path, capsys):
     data["suite"]["format"] = 1
     (out / "suite.json").write_text(json.dumps(data))
     assert main(["run", str(suite), "--out", str(out)]) == 2
-    assert "format 1" in one_line(capsys)
+    assert "format 1" in one_error_line(capsys)

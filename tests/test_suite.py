@@ -23,6 +23,7 @@ from compare.cli import main
 from compare.store import Store
 from compare.suite import SuiteError, load_suite, shipped_suites
 from compare.report.render import number_text
+from cli_errors import one_error_line
 
 TESTS = Path(__file__).parent
 TOY = "suite_toys:LookaheadToy"  # a planner with a horizon, whatever is registered
@@ -45,12 +46,6 @@ def read_rows(path: Path) -> list[dict]:
 def without_time(rows: list[dict]) -> list[dict]:
     """plan_time_s is wall time: everything else must agree to the bit."""
     return [{k: v for k, v in r.items() if k != "plan_time_s"} for r in rows]
-
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
 
 
 @pytest.fixture(scope="module")
