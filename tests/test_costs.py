@@ -28,16 +28,27 @@ def test_recorded_plan_steps_are_means_per_cell():
     assert taskcost.recorded_plan_steps(runs) == {("a", "p", 1, "ekf"): 3.0, ("a", "p", None, "ekf"): 4.0}
 
 
-def test_dry_run_counts_the_runs_and_tasks_and_writes_nothing(tmp_path, capsys):
+def test_dry_run_counts_the_runs_and_tasks_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    """The tasks are cut by the cost model as ``run`` cuts them; the probes are fixed here
+    (nlp at H = 2 dear enough to be cut, greedy and the loop cheap), since a cut by
+    measured costs depends on the machine's load."""
+    def probe(scenario, name, options, steps):
+        return (0.05 * dict(options)["horizon"] ** 3, 0.5) if name == "nlp" else (1e-4, 0.0)
+
+    monkeypatch.setattr(taskcost, "probe_planner", probe)
+    monkeypatch.setattr(taskcost, "probe_loop", lambda *args, **kwargs: 1e-4)
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
     out = tmp_path / "never"
     assert main(["run", str(path), "--dry-run", "--workers", "3", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     suite = load_suite(path)
+    specs = suite.runs()
     scenarios = {e.label: e.scenario for e in suite.scenarios}
-    tasks = executors.batches(suite.runs(), executors.BATCH, 3, scenarios)
-    assert f"{len(suite.runs())} runs in {len(tasks)} tasks" in text
+    model = taskcost.TaskCosts(suite, specs, min(executors.BATCH, len(suite.seeds)))
+    tasks = executors.batches(specs, executors.BATCH, 3, scenarios, model.task, suite.baseline)
+    assert len(tasks) > len(executors.batches(specs, executors.BATCH, 3, scenarios))  # the dear cells cut
+    assert f"{len(specs)} runs in {len(tasks)} tasks" in text
     assert re.search(r"projected wall on 3 workers: [0-9.]+ s", text)
     assert not out.exists()
 
