@@ -4,7 +4,9 @@ built here from the linearisation's values, on a sparsity pattern fixed once per
 
 from __future__ import annotations
 
+import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,11 +27,21 @@ STATUS = {
 SQRT2 = np.sqrt(2.0)
 
 
+class Take(NamedTuple):
+    """Entries of the conic data taken from the subproblem's value ``name`` (a flat index
+    ``index`` into its ``ravel()``), each times ``factor``, plus ``offset``."""
+
+    name: str
+    index: np.ndarray
+    factor: float = 1.0
+    offset: float = 0.0
+
+
 class _Pattern:
     """A sparse matrix assembled from blocks of entries on a fixed pattern: ``add(rows,
-    cols, values)`` (``values`` an array, or a function of the subproblem's values giving
-    one), ``freeze()`` once, then ``data(values)`` is the CSC ``data`` vector, in the
-    order of ``indices`` and ``indptr``, each entry stored (a zero too)."""
+    cols, values)`` (``values`` constants, or a ``Take``), ``freeze()`` once; then
+    ``positions`` says where each added entry lands in the CSC ``data`` vector (in the
+    order of ``indices`` and ``indptr``, each entry stored, a zero too)."""
 
     def __init__(self, shape):
         self.shape, self.rows, self.cols, self.parts = shape, [], [], []
@@ -38,7 +50,10 @@ class _Pattern:
         rows, cols = np.broadcast_arrays(np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64))
         self.rows.append(rows.ravel())
         self.cols.append(cols.ravel())
-        self.parts.append(values if callable(values) else np.broadcast_to(values, rows.shape).ravel().astype(float))
+        if isinstance(values, Take):
+            self.parts.append(values._replace(index=np.broadcast_to(values.index, rows.shape).ravel()))
+        else:
+            self.parts.append(np.broadcast_to(values, rows.shape).ravel().astype(float))
 
     def freeze(self) -> None:
         import scipy.sparse as sp
@@ -48,17 +63,79 @@ class _Pattern:
         order.sort_indices()
         if order.nnz != rows.size:
             raise ValueError("two blocks of the conic data write the same entry")
-        self.permutation = order.data.astype(np.int64) - 1
+        self.nnz = rows.size
+        self.positions = np.empty(rows.size, dtype=np.int64)
+        self.positions[order.data.astype(np.int64) - 1] = np.arange(rows.size)
         self.indices, self.indptr = order.indices.astype(np.int64), order.indptr.astype(np.int64)
 
-    def data(self, values: dict) -> np.ndarray:
-        parts = [part(values) if callable(part) else part for part in self.parts]
-        return np.concatenate(parts or [np.zeros(0)])[self.permutation]
+    def blocks(self):
+        """``(positions in the CSC data, part)`` of each block added."""
+        sizes = np.cumsum([0] + [rows.size for rows in self.rows])
+        return [(self.positions[a:b], part) for a, b, part in zip(sizes[:-1], sizes[1:], self.parts)]
 
     def matrix(self, data: np.ndarray):
         import scipy.sparse as sp
 
         return sp.csc_array((data, self.indices, self.indptr), shape=self.shape)
+
+
+class _Gather:
+    """One vector filled from the subproblem's values on a map fixed once: each entry a
+    constant, or an element of a named value times a factor plus an offset.  ``put``
+    the parts, ``freeze()``, then ``fill(values)`` is a concatenation, a ``take``, a
+    product and a sum, whatever the parts: ``value * factor + offset`` gives the bits of
+    ``offset + factor * value`` and ``factor * value`` (a zero offset is not added)."""
+
+    def __init__(self, size: int, shapes: dict):
+        self.size, self.shapes, self.parts = size, shapes, []
+
+    def put(self, positions, part) -> None:
+        """Entries ``positions`` are ``part``: constants (broadcast), or a ``Take``."""
+        positions = np.asarray(positions, dtype=np.int64).ravel()
+        if isinstance(part, Take):
+            part = part._replace(index=np.broadcast_to(part.index, positions.shape).ravel())
+        else:
+            part = np.broadcast_to(np.asarray(part, dtype=float), positions.shape).ravel()
+        self.parts.append((positions, part))
+
+    def freeze(self) -> None:
+        """The map: unset entries are zeros; an entry set twice is an error."""
+        constants = [np.zeros(1)] + [part for _, part in self.parts if not isinstance(part, Take)]
+        self.names = sorted({part.name for _, part in self.parts if isinstance(part, Take)})
+        size_of = {name: int(np.prod(self.shapes[name], dtype=np.int64)) for name in self.names}
+        start, offset = {}, sum(map(len, constants))
+        for name in self.names:
+            start[name], offset = offset, offset + size_of[name]
+        self.constants, self.buffer_size = np.concatenate(constants), offset
+        self.sources = [(name, self.shapes[name] == ()) for name in self.names]
+        self.index, self.factor = np.zeros(self.size, dtype=np.int64), np.ones(self.size)
+        offsets, count, next_constant = np.zeros(self.size), np.zeros(self.size, dtype=np.int64), 1
+        for positions, part in self.parts:
+            np.add.at(count, positions, 1)
+            if isinstance(part, Take):
+                if part.index.size and not 0 <= part.index.min() <= part.index.max() < size_of[part.name]:
+                    raise ValueError(f"an entry of the conic data indexes outside {part.name!r}")
+                self.index[positions] = start[part.name] + part.index
+                self.factor[positions], offsets[positions] = part.factor, part.offset
+            else:
+                self.index[positions] = next_constant + np.arange(positions.size)
+                next_constant += positions.size
+        if count.max(initial=0) > 1:
+            raise ValueError("two parts of the conic data write the same entry")
+        self.offset_at = np.flatnonzero(offsets)
+        self.offset = offsets[self.offset_at]
+        self.variable = self.index >= self.constants.size  # the entries that depend on the values
+
+    def fill(self, values: dict) -> np.ndarray:
+        """The vector for the subproblem's ``values`` (a new array)."""
+        buffer = np.concatenate([self.constants, *[(values[name],) if scalar else values[name].ravel()
+                                                   for name, scalar in self.sources]])
+        if buffer.size != self.buffer_size:
+            raise ValueError("the subproblem's values do not have the layout's shapes")
+        out = buffer.take(self.index)
+        out *= self.factor
+        out[self.offset_at] += self.offset
+        return out
 
 
 class ConicData:
@@ -72,7 +149,9 @@ class ConicData:
     triangle column by column (off-diagonal entries times sqrt 2, as Clarabel's
     ``PSDTriangleConeT``); with ``objective="logdet"`` two PSD cones per stage and then
     all the exponential cones instead (``_logdet_entries``).  The pattern (every entry
-    any request can fill) is fixed here once; ``data(values, scale)`` fills it.
+    any request can fill) and where each entry comes from are fixed here once;
+    ``vector(values, scale)`` fills them all, ``[P data, q, A data, b]`` in one vector,
+    and ``data`` splits it.
     """
 
     def __init__(self, layout: Layout):
@@ -80,9 +159,14 @@ class ConicData:
 
         L = self.layout = layout
         n, col = L.n, L.columns
+        m_stages = len(L.stages)
+        # the shapes of the subproblem's values (convex_model.subproblem_values) read here
+        self.shapes = {"turn0": (n,), "radius": (), "A_clear": (n, n), "b_clear": (n,), "A_threat": (n * L.K, n),
+                       "b_threat": (n * L.K,), "grad": (n,), "hess": (n, n), "S": (2 * m_stages, 4),
+                       "C": (4 * m_stages, 4), "B": (16 * m_stages, n), "stage_weight": ()}
         d, slack, u = (np.arange(L.n_x)[col[name]] for name in ("d", "slack", "u"))
         threat_slack = np.arange(L.n_x)[col["threat_slack"]]
-        self._b, row = [], 0
+        self._b, row = [], 0  # b's parts, in row order
 
         def rows_of(count):
             nonlocal row
@@ -117,6 +201,14 @@ class ConicData:
         self.cones = cones
 
         self._objective_pattern(d)
+        self._freeze_gather()
+
+    def _take(self, name, rows, cols=None, factor=1.0, offset=0.0) -> Take:
+        """Entries ``name[rows]`` or ``name[rows, cols]`` of the subproblem's values."""
+        rows = np.asarray(rows, dtype=np.int64)
+        index = rows if cols is None else np.ravel_multi_index((rows, np.asarray(cols, dtype=np.int64)),
+                                                               self.shapes[name])
+        return Take(name, index, float(factor), float(offset))
 
     def _nonnegative_entries(self, rows_of, d, slack, u, threat_slack) -> list:
         """The entries ``(rows, cols, values)`` of A of the nonnegative rows (turn rate,
@@ -129,11 +221,11 @@ class ConicData:
         for sign in (1.0, -1.0):  # sign * (turn0 + turn_of d) <= phi
             r = rows_of(n)
             entries.append((r[turn_r], d[turn_c], sign * L.turn_of[turn_r, turn_c]))
-            self._b.append(lambda v, s=sign: L.phi - s * v["turn0"])
+            self._b.append(self._take("turn0", np.arange(n), factor=-sign, offset=L.phi))  # phi - sign * turn0
         for sign in (1.0, -1.0):  # sign * d <= radius
             r = rows_of(n)
             entries.append((r, d, sign))
-            self._b.append(lambda v: np.full(n, float(v["radius"])))
+            self._b.append(self._take("radius", np.zeros(n, dtype=np.int64)))
         for columns in (slack, threat_slack):  # -slack <= 0
             r = rows_of(columns.size)
             entries.append((r, columns, -1.0))
@@ -141,34 +233,59 @@ class ConicData:
         # -A_clear d - slack + bend u <= b_clear - 1
         rc, cc = L.sparsity["A_clear"]
         r = rows_of(n)
-        entries += [(r[rc], d[cc], lambda v: -v["A_clear"][rc, cc]), (r, slack, -1.0)]
+        entries += [(r[rc], d[cc], self._take("A_clear", rc, cc, factor=-1.0)), (r, slack, -1.0)]
         bend_r, bend_c = np.nonzero(L.cumulative)
         entries.append((r[bend_r], u[bend_c], L.bend_clear()[bend_r, bend_c]))
-        self._b.append(lambda v: v["b_clear"] - 1.0)
+        self._b.append(self._take("b_clear", np.arange(n), offset=-1.0))
         if K:
             rt, ct = L.sparsity["A_threat"]
             r = rows_of(n * K)
-            entries += [(r[rt], d[ct], lambda v: -v["A_threat"][rt, ct]), (r, threat_slack, -1.0),
+            entries += [(r[rt], d[ct], self._take("A_threat", rt, ct, factor=-1.0)), (r, threat_slack, -1.0),
                         (r[rt], u[ct], L.bend_threat()[rt, ct])]
-            self._b.append(lambda v: v["b_threat"] - 1.0)
+            self._b.append(self._take("b_threat", np.arange(n * K), offset=-1.0))
         return entries
 
     def _objective_pattern(self, d) -> None:
-        """The objective ``x' P x / 2 + q' x``'s fixed part: the pattern of P (the clipped
-        Hessian's upper triangle on ``d``) and the columns that q weighs."""
+        """The objective ``x' P x / 2 + q' x`` on its fixed pattern: P (the clipped
+        Hessian's upper triangle on ``d``) and q's parts ``(columns, part)``: the slacks'
+        weight, the traces' (``sdp``, 1) or the ``-t``'s (``logdet``, ``-stage_weight``)
+        and the gradient on ``d``; all of it times the objective's scale."""
         L = self.layout
         n, col = L.n, L.columns
         self.P = _Pattern((L.n_x, L.n_x))
         if L.quadratic:  # the upper triangle of the clipped Hessian on d
             upper_r, upper_c = np.triu_indices(n)
-            flat = upper_r * n + upper_c
-            self.P.add(d[upper_r], d[upper_c], lambda v: np.take(v["hess"], flat))
+            self.P.add(d[upper_r], d[upper_c], self._take("hess", upper_r, upper_c))
         self.P.freeze()
-        self.weighted = {"slack_weight": np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])}
-        if L.logdet:
-            self.weighted["trace_weight"] = np.arange(L.n_x)[col["t"]]  # -sum t, weighted below
-        elif L.model == "sdp":
-            self.weighted["trace_weight"] = np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]].ravel()  # tr T_j
+        slacks = np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])
+        self._q = [(slacks, L.slack_weight)]
+        if L.logdet:  # -sum t, weighted by the tracking term's 1 / scale
+            t = np.arange(L.n_x)[col["t"]]
+            self._q.append((t, self._take("stage_weight", np.zeros(t.size, dtype=np.int64), factor=-1.0)))
+        elif L.model == "sdp":  # tr T_j
+            self._q.append((np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]].ravel(), 1.0))
+        if L.quadratic:
+            self._q.append((d, self._take("grad", np.arange(n))))
+
+    def _freeze_gather(self) -> None:
+        """The map from the subproblem's values to ``[P data, q, A data, b]``."""
+        ends = np.cumsum([self.P.nnz, self.layout.n_x, self.A.nnz, self.m])
+        self.segments = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
+        self.objective_end = int(ends[1])  # P and q: times the objective's scale
+        self.gather = _Gather(int(ends[-1]), self.shapes)
+        for segment, pattern in ((self.segments[0], self.P), (self.segments[2], self.A)):
+            for positions, part in pattern.blocks():
+                self.gather.put(segment.start + positions, part)
+        for columns, part in self._q:
+            self.gather.put(self.segments[1].start + columns, part)
+        row = self.segments[3].start
+        for part in self._b:
+            size = part.index.size if isinstance(part, Take) else np.size(part)
+            self.gather.put(np.arange(row, row + size), part)
+            row += size
+        if row != self.segments[3].stop:
+            raise ValueError("b's parts do not cover its rows")
+        self.gather.freeze()
 
     def _psd_entries(self, rows_of, d, T):
         """The entries of A of each stage's PSD cone, and its part of b."""
@@ -184,15 +301,14 @@ class ConicData:
                 elif a >= 2:  # Y_j = C_j + B_j d: row 16 j + 4 a' + c' of B
                     chosen = B_rows == 16 * j + 4 * (a - 2) + (c - 2)
                     rows, cols = B_rows[chosen], B_cols[chosen]
-                    entries.append((np.full(rows.size, r[k]), d[cols],
-                                    lambda v, rows=rows, cols=cols, s=scale[k]: -s * v["B"][rows, cols]))
-
-            def b_psd(v, j=j):
-                M = np.zeros((6, 6))
-                M[:2, 2:] = v["S"][2 * j:2 * j + 2]
-                M[2:, 2:] = v["C"][4 * j:4 * j + 4]
-                return np.array([M[a, c] for a, c in svec]) * scale
-            self._b.append(b_psd)
+                    entries.append((np.full(rows.size, r[k]), d[cols], self._take("B", rows, cols, factor=-scale[k])))
+            for k, (a, c) in enumerate(svec):  # b: [[0, S_j], [S_j', C_j]], by the same triangle
+                if c < 2:
+                    self._b.append(np.zeros(1))
+                elif a < 2:
+                    self._b.append(self._take("S", [2 * j + a], [c - 2], factor=scale[k]))
+                else:
+                    self._b.append(self._take("C", [4 * j + a - 2], [c - 2], factor=scale[k]))
         return entries
 
     def _logdet_entries(self, rows_of, d, Z, Lv, t):
@@ -211,11 +327,10 @@ class ConicData:
             for k, (a, c) in enumerate(svec):
                 chosen = B_rows == 16 * j + 4 * a + c
                 rows, cols = B_rows[chosen], B_cols[chosen]
-                entries.append((np.full(rows.size, r[k]), d[cols],
-                                lambda v, rows=rows, cols=cols, s=scale[k]: -s * v["B"][rows, cols]))
+                entries.append((np.full(rows.size, r[k]), d[cols], self._take("B", rows, cols, factor=-scale[k])))
                 if c < 2:
                     entries.append(([r[k]], [Z[3 * j + a + c]], scale[k]))
-            self._b.append(lambda v, j=j: np.array([v["C"][4 * j + a, c] for a, c in svec]) * scale)
+                self._b.append(self._take("C", [4 * j + a], [c], factor=scale[k]))
             r = rows_of(len(svec))  # [[Z_j, L_j], [L_j', diag L_j]]
             for k, (a, c) in enumerate(svec):
                 if c < 2:
@@ -230,31 +345,19 @@ class ConicData:
                 self._b.append(np.array([0.0, 1.0, 0.0]))
         return entries
 
-    def data(self, values: dict, scale: float = 1.0):
-        """``(P data, q, A data, b)`` for the subproblem's ``values`` (P, A on the fixed
-        pattern), the objective times ``scale`` (``conic.scale_objective``'s factor:
-        ``data(values, c)`` is ``data(scale_objective(layout, values)[0])``, bit for bit)."""
-        q = np.zeros(self.layout.n_x)
-        q[self.weighted["slack_weight"]] = scale * self.layout.slack_weight
-        if self.layout.logdet:
-            q[self.weighted["trace_weight"]] = -scale * values["stage_weight"]
-        elif "trace_weight" in self.weighted:
-            q[self.weighted["trace_weight"]] = scale
-        P = self.P.data(values)
-        if self.layout.quadratic:
-            q[self.layout.columns["d"]] = scale * values["grad"]
-            P *= scale
-        b = np.concatenate([part(values) if callable(part) else part for part in self._b])
-        return P, q, self.A.data(values), b
+    def vector(self, values: dict, scale: float = 1.0) -> np.ndarray:
+        """``[P data, q, A data, b]`` in one vector (``segments`` splits it) for the
+        subproblem's ``values`` (P, A on the fixed pattern), the objective (P and q)
+        times ``scale`` (``conic.objective_scale``'s factor, as the cvxpy backend's
+        ``scale_objective``)."""
+        out = self.gather.fill(values)
+        out[:self.objective_end] *= scale
+        return out
 
-    def objective(self, values: dict, q, x, scale: float = 1.0) -> float:
-        """``x' P x / 2 + q' x`` at ``x`` (``P``: the clipped Hessian ``values["hess"]`` on
-        ``d``, times ``scale``)."""
-        value = float(q @ x)
-        if self.layout.quadratic:
-            d = x[self.layout.columns["d"]]
-            value += 0.5 * scale * float(d @ (values["hess"] @ d))
-        return value
+    def data(self, values: dict, scale: float = 1.0):
+        """``(P data, q, A data, b)``: ``vector(values, scale)`` split."""
+        out = self.vector(values, scale)
+        return tuple(out[segment] for segment in self.segments)
 
 
 class ClarabelSolve:
@@ -262,17 +365,33 @@ class ClarabelSolve:
 
     The first solve builds a ``clarabel.DefaultSolver``; later ones hand it the new data
     through ``update()`` (it keeps the data's sparsity pattern, the KKT pattern, the
-    ordering and the symbolic factorisation).  With ``conic.CLARABEL_SETTINGS`` an
-    updated solver gives the bits of a fresh one on the same data, so a plan depends on
-    its own request only.  Should an update be refused, or a solve fail, the next solve
-    builds a fresh solver.
+    ordering and the symbolic factorisation): of ``P, q, A, b`` only those whose bits
+    differ from what the solver holds (under ``curvature="first"`` a step's later
+    subproblems have its first one's P), and of A (b) only the entries that depend on the
+    subproblem's values if they are under a third of it (the rest are the pattern's
+    constants, which the solver has held since it was built).  With
+    ``conic.CLARABEL_SETTINGS`` an updated solver gives the bits of a fresh one on the
+    same data, so a plan depends on its own request only.  Should an update be refused,
+    or a solve fail, the next solve builds a fresh solver.
     """
 
     def __init__(self, layout: Layout):
         start = time.perf_counter()
-        self.form = ConicData(layout)
+        self.form = form = ConicData(layout)
+        # what update() is handed of each of P, q, A, b: the whole (a slice of the
+        # vector), or the positions of its entries that vary (an index into the vector,
+        # and the same positions in the part, a list, for Clarabel)
+        self._sent = []
+        for key, segment in zip("PqAb", form.segments):
+            varying = np.flatnonzero(form.gather.variable[segment])
+            if key in "Pq" or 3 * varying.size >= segment.stop - segment.start:  # the objective's scale: all of P, q
+                self._sent.append((segment, None))
+            else:
+                self._sent.append((segment.start + varying, varying.tolist()))
         self.compile_s = time.perf_counter() - start  # the pattern, built once
         self.solver = None
+        self._held = (None, ())  # (the solver, the bytes of what it was last handed of each part)
+        self._d = layout.columns["d"]
 
     def settings(self):
         import clarabel
@@ -291,22 +410,42 @@ class ClarabelSolve:
         return clarabel.DefaultSolver(form.P.matrix(P_data), q, form.A.matrix(A_data), b, form.cones,
                                       self.settings())
 
+    def _hand_over(self, data: np.ndarray) -> None:
+        """Give the solver ``data`` (``ConicData.vector``) through ``update()``: the parts
+        that changed, as lists (the wrapper reads a list many times faster than an array);
+        or to a fresh solver if there is none or the update is refused."""
+        parts = [data[sent] for sent, _ in self._sent]
+        held = [part.tobytes() for part in parts]
+        if self.solver is not None:
+            solver, before = self._held
+            known = solver is self.solver  # else: a solver set from outside, handed everything
+            update = {}
+            for k, key in enumerate("PqAb"):
+                if not known or held[k] != before[k]:
+                    positions = self._sent[k][1]
+                    if known and positions is not None:
+                        update[key] = (positions, parts[k].tolist())
+                    else:
+                        update[key] = data[self.form.segments[k]].tolist()
+            try:
+                if update:
+                    self.solver.update(**update)
+            except Exception:  # refused: a fresh solver on the same data gives the same answer
+                self.solver = None
+        if self.solver is None:
+            self.solver = self.fresh(*(data[segment] for segment in self.form.segments))
+        self._held = (self.solver, held)
+
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
         start = time.perf_counter()
         c = objective_scale(self.form.layout, values)
-        P, q, A, b = self.form.data(values, c)
-        if not np.isfinite(P.sum() + q.sum() + A.sum() + b.sum()):  # a NaN or an infinity anywhere
+        data = self.form.vector(values, c)
+        if not math.isfinite(np.add.reduce(data)):  # a NaN or an infinity anywhere
             return Result("error: non-finite subproblem data", None, float("nan"), time.perf_counter() - start, 0.0)
         tic = start
         try:
-            if self.solver is not None:
-                try:  # as lists: the wrapper reads a list many times faster than an array
-                    self.solver.update(P=P.tolist(), q=q.tolist(), A=A.tolist(), b=b.tolist())
-                except Exception:  # refused: a fresh solver on the same data gives the same answer
-                    self.solver = None
-            if self.solver is None:
-                self.solver = self.fresh(P, q, A, b)
+            self._hand_over(data)
             tic = time.perf_counter()
             solution = self.solver.solve()
         except (ArithmeticError, ValueError, RuntimeError) as exc:
@@ -321,6 +460,6 @@ class ClarabelSolve:
                           time.perf_counter() - start - solver_s, solver_s)
         d, value = None, float("nan")
         if status in ("optimal", "optimal_inaccurate"):
-            x = np.asarray(solution.x)
-            d, value = x[self.form.layout.columns["d"]].copy(), self.form.objective(values, q, x, c) / c
+            # Clarabel's x' P x / 2 + q' x at its solution (the data have no constant term)
+            d, value = np.array(solution.x[self._d]), solution.obj_val / c
         return Result(status, d, value, time.perf_counter() - start - solver_s, solver_s)

@@ -61,10 +61,11 @@ def objective_scale(layout, values: dict) -> float:
     more often; Clarabel's own equilibration would do this (and more), but ``update()``
     keeps the first data's."""
     q_inf, column_norms = max(layout.slack_weight, 1.0 if layout.model == "sdp" else 0.0), 0.0
-    if layout.quadratic:
-        q_inf = max(q_inf, float(np.abs(values["grad"]).max()))
-        column_norms = float(np.abs(values["hess"]).max(axis=0).sum()) / layout.n_x
-    return float(np.clip(1.0 / max(q_inf, column_norms, 1e-300), *SCALE_RANGE))
+    if layout.quadratic:  # the ufuncs' own reductions: ndarray.max and .sum call them, at more cost
+        q_inf = max(q_inf, float(np.maximum.reduce(np.abs(values["grad"]), axis=None)))
+        column_norms = float(np.add.reduce(np.maximum.reduce(np.abs(values["hess"]), axis=0))) / layout.n_x
+    low, high = SCALE_RANGE
+    return min(max(1.0 / max(q_inf, column_norms, 1e-300), low), high)  # a NaN stays NaN
 
 
 def scale_objective(layout, values: dict):

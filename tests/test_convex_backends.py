@@ -101,7 +101,13 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
             for name, column in layout.columns.items():
                 if sub.variables[name] is not None:
                     sub.variables[name].value = x[column]
-            assert form.objective(raw, q, x, c) == pytest.approx(sub.problem.objective.value, rel=1e-12, abs=1e-12)
+            assert _objective_of(form, P, q, x) == pytest.approx(sub.problem.objective.value, rel=1e-12, abs=1e-12)
+
+
+def _objective_of(form, P, q, x):
+    """``x' P x / 2 + q' x`` of the data handed to Clarabel (P by its upper triangle)."""
+    upper = form.P.matrix(P).toarray()
+    return 0.5 * x @ (upper + upper.T - np.diag(np.diag(upper))) @ x + q @ x
 
 
 @pytest.mark.parametrize("options", CASES[:3] + CASES[4:])
@@ -128,6 +134,47 @@ def test_a_reused_solver_answers_as_a_fresh_one_whatever_came_before(paper_a, re
     reference = alone.plan(requests_a[3])
     for plan in (plans[0], plans[2]):
         assert np.array_equal(plan.headings_rad, reference.headings_rad) and plan.objective == reference.objective
+
+
+def test_a_solver_handed_only_what_changed_answers_as_a_fresh_one(paper_a, requests_a):
+    """The subproblems of four steps in order through one re-used solver: it is handed
+    only the parts of the data that changed (a step's later subproblems keep its first
+    one's P under ``curvature="first"``) and of A only the entries that depend on the
+    values; yet every answer is the bits of a fresh Clarabel solver on the whole data,
+    and its value (Clarabel's ``obj_val``) is ``x' P x / 2 + q' x`` of that data at the
+    answer, unscaled."""
+    planner, seen = _subproblem_values(paper_a, requests_a[:4], horizon=10)
+    backend, layout = planner._problem.backend, planner._problem.layout
+
+    class Spy:  # the kept solver, recording what update() is handed
+        def __init__(self, solver):
+            self.solver, self.handed = solver, []
+
+        def update(self, **data):
+            self.handed.append({key: len(value[0]) if isinstance(value, tuple) else len(value)
+                                for key, value in data.items()})
+            self.solver.update(**data)
+
+        def solve(self):
+            return self.solver.solve()
+
+    spy = Spy(backend.solver)
+    backend.solver, backend._held = spy, (spy, backend._held[1])
+    try:
+        for values in seen:
+            answer = backend.solve(values)
+            c = objective_scale(layout, values)
+            P, q, A, b = backend.form.data(values, c)
+            fresh = backend.fresh(P, q, A, b).solve()
+            x = np.asarray(fresh.x)
+            assert answer.status == "optimal"
+            assert np.array_equal(answer.d, x[layout.columns["d"]]) and answer.value == fresh.obj_val / c
+            assert answer.value == pytest.approx(_objective_of(backend.form, P, q, x) / c, rel=1e-12, abs=1e-12)
+    finally:
+        backend.solver = None  # the problem is this thread's: its next solve builds a fresh solver
+    assert backend.form.P.nnz in [h.get("P") for h in spy.handed] and any("P" not in h for h in spy.handed)
+    varying = int(backend.form.gather.variable[backend.form.segments[2]].sum())
+    assert varying < backend.form.A.nnz and all(h["A"] == varying for h in spy.handed)
 
 
 def test_a_refused_update_builds_a_fresh_solver_with_the_same_answer(paper_a, requests_a):
