@@ -365,32 +365,26 @@ class ClarabelSolve:
 
     The first solve builds a ``clarabel.DefaultSolver``; later ones hand it the new data
     through ``update()`` (it keeps the data's sparsity pattern, the KKT pattern, the
-    ordering and the symbolic factorisation): of ``P, q, A, b`` only those whose bits
-    differ from what the solver holds (under ``curvature="first"`` a step's later
-    subproblems have its first one's P), and of A (b) only the entries that depend on the
-    subproblem's values if they are under a third of it (the rest are the pattern's
-    constants, which the solver has held since it was built).  With
-    ``conic.CLARABEL_SETTINGS`` an updated solver gives the bits of a fresh one on the
-    same data, so a plan depends on its own request only.  Should an update be refused,
-    or a solve fail, the next solve builds a fresh solver.
+    ordering and the symbolic factorisation): q and b, P only if its bits differ from the
+    solver's (under ``curvature="first"`` a step's later subproblems have its first one's
+    P), and of A only the entries that depend on the subproblem's values when they are
+    under a third of it.  With ``conic.CLARABEL_SETTINGS`` an updated solver gives the
+    bits of a fresh one on the same data, so a plan depends on its own request only.
+    Should an update be refused, or a solve fail, the next solve builds a fresh solver.
     """
 
     def __init__(self, layout: Layout):
         start = time.perf_counter()
         self.form = form = ConicData(layout)
-        # what update() is handed of each of P, q, A, b: the whole (a slice of the
-        # vector), or the positions of its entries that vary (an index into the vector,
-        # and the same positions in the part, a list, for Clarabel)
-        self._sent = []
-        for key, segment in zip("PqAb", form.segments):
-            varying = np.flatnonzero(form.gather.variable[segment])
-            if key in "Pq" or 3 * varying.size >= segment.stop - segment.start:  # the objective's scale: all of P, q
-                self._sent.append((segment, None))
-            else:
-                self._sent.append((segment.start + varying, varying.tolist()))
+        # A's entries that depend on the values (the rest are the pattern's constants,
+        # which a solver holds from when it was built): their positions in the vector, and
+        # in A's data as a list for update(); None if they are a third of A or more
+        A = form.segments[2]
+        varying = np.flatnonzero(form.gather.variable[A])
+        self._A_varying = (A.start + varying, varying.tolist()) if 3 * varying.size < A.stop - A.start else None
         self.compile_s = time.perf_counter() - start  # the pattern, built once
         self.solver = None
-        self._held = (None, ())  # (the solver, the bytes of what it was last handed of each part)
+        self._held = (None, b"")  # (the solver, the bytes of the P it holds)
         self._d = layout.columns["d"]
 
     def settings(self):
@@ -411,30 +405,30 @@ class ClarabelSolve:
                                       self.settings())
 
     def _hand_over(self, data: np.ndarray) -> None:
-        """Give the solver ``data`` (``ConicData.vector``) through ``update()``: the parts
-        that changed, as lists (the wrapper reads a list many times faster than an array);
-        or to a fresh solver if there is none or the update is refused."""
-        parts = [data[sent] for sent, _ in self._sent]
-        held = [part.tobytes() for part in parts]
+        """Give the solver ``data`` (``ConicData.vector``) through ``update()``, as lists
+        (the wrapper reads a list many times faster than an array): P only if its bits
+        differ from the solver's, q and b whole, A's varying entries (``_A_varying``); or to a
+        fresh solver if there is none or the update is refused."""
+        segments = self.form.segments
+        P = data[segments[0]].tobytes()
         if self.solver is not None:
-            solver, before = self._held
+            solver, held = self._held
             known = solver is self.solver  # else: a solver set from outside, handed everything
-            update = {}
-            for k, key in enumerate("PqAb"):
-                if not known or held[k] != before[k]:
-                    positions = self._sent[k][1]
-                    if known and positions is not None:
-                        update[key] = (positions, parts[k].tolist())
-                    else:
-                        update[key] = data[self.form.segments[k]].tolist()
+            update = {"q": data[segments[1]].tolist(), "b": data[segments[3]].tolist()}
+            if not known or P != held:
+                update["P"] = data[segments[0]].tolist()
+            if known and self._A_varying is not None:
+                positions, listed = self._A_varying
+                update["A"] = (listed, data[positions].tolist())
+            else:
+                update["A"] = data[segments[2]].tolist()
             try:
-                if update:
-                    self.solver.update(**update)
+                self.solver.update(**update)
             except Exception:  # refused: a fresh solver on the same data gives the same answer
                 self.solver = None
         if self.solver is None:
-            self.solver = self.fresh(*(data[segment] for segment in self.form.segments))
-        self._held = (self.solver, held)
+            self.solver = self.fresh(*(data[segment] for segment in segments))
+        self._held = (self.solver, P)
 
     def solve(self, values: dict) -> Result:
         """Solve the subproblem with ``values`` as its parameters."""
