@@ -84,7 +84,7 @@ class _Gather:
     constant, or an element of a named value times a factor plus an offset.  ``put``
     the parts, ``freeze()``, then ``fill(values)`` is a concatenation, a ``take``, a
     product and a sum, whatever the parts: ``value * factor + offset`` gives the bits of
-    ``offset + factor * value`` and ``factor * value`` (a zero offset is not added)."""
+    ``offset + factor * value``, and with the offset -0.0 those of ``factor * value``."""
 
     def __init__(self, size: int, shapes: dict):
         self.size, self.shapes, self.parts = size, shapes, []
@@ -109,22 +109,23 @@ class _Gather:
         self.constants, self.buffer_size = np.concatenate(constants), offset
         self.sources = [(name, self.shapes[name] == ()) for name in self.names]
         self.index, self.factor = np.zeros(self.size, dtype=np.int64), np.ones(self.size)
-        offsets, count, next_constant = np.zeros(self.size), np.zeros(self.size, dtype=np.int64), 1
+        # -0.0 where there is no offset: x + (-0.0) is x, bit for bit, a -0.0 too
+        offsets, count, next_constant = np.full(self.size, -0.0), np.zeros(self.size, dtype=np.int64), 1
         for positions, part in self.parts:
             np.add.at(count, positions, 1)
             if isinstance(part, Take):
                 if part.index.size and not 0 <= part.index.min() <= part.index.max() < size_of[part.name]:
                     raise ValueError(f"an entry of the conic data indexes outside {part.name!r}")
                 self.index[positions] = start[part.name] + part.index
-                self.factor[positions], offsets[positions] = part.factor, part.offset
+                self.factor[positions] = part.factor
+                if part.offset != 0.0:
+                    offsets[positions] = part.offset
             else:
                 self.index[positions] = next_constant + np.arange(positions.size)
                 next_constant += positions.size
         if count.max(initial=0) > 1:
             raise ValueError("two parts of the conic data write the same entry")
-        self.offset_at = np.flatnonzero(offsets)
-        self.offset = offsets[self.offset_at]
-        self.variable = self.index >= self.constants.size  # the entries that depend on the values
+        self.offset = offsets
 
     def fill(self, values: dict) -> np.ndarray:
         """The vector for the subproblem's ``values`` (a new array)."""
@@ -134,7 +135,7 @@ class _Gather:
             raise ValueError("the subproblem's values do not have the layout's shapes")
         out = buffer.take(self.index)
         out *= self.factor
-        out[self.offset_at] += self.offset
+        out += self.offset
         return out
 
 
@@ -268,22 +269,34 @@ class ConicData:
             self._q.append((d, self._take("grad", np.arange(n))))
 
     def _freeze_gather(self) -> None:
-        """The map from the subproblem's values to ``[P data, q, A data, b]``."""
-        ends = np.cumsum([self.P.nnz, self.layout.n_x, self.A.nnz, self.m])
-        self.segments = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
-        self.objective_end = int(ends[1])  # P and q: times the objective's scale
-        self.gather = _Gather(int(ends[-1]), self.shapes)
-        for segment, pattern in ((self.segments[0], self.P), (self.segments[2], self.A)):
-            for positions, part in pattern.blocks():
-                self.gather.put(segment.start + positions, part)
+        """The map from the subproblem's values to the one vector ``[P data, q, b, A data]``,
+        A's entries that depend on the values first (``A_varying``, in A's order), then its
+        constants; ``A_order``: where A's data, in its CSC order, is in the vector."""
+        L = self.layout
+        n_P, n_A = self.P.nnz, self.A.nnz
+        self.P_at, self.q_at, self.b_at = (slice(a, b) for a, b in
+                                           [(0, n_P), (n_P, n_P + L.n_x), (n_P + L.n_x, n_P + L.n_x + self.m)])
+        self.objective_end = self.q_at.stop  # P and q: times the objective's scale
+        varying = np.zeros(n_A, dtype=bool)
+        for positions, part in self.A.blocks():
+            varying[positions] = isinstance(part, Take)
+        self.A_varying_slots = np.flatnonzero(varying)  # their positions in A's data
+        self.A_varying = slice(self.b_at.stop, self.b_at.stop + self.A_varying_slots.size)
+        self.A_order = np.empty(n_A, dtype=np.int64)
+        self.A_order[np.concatenate([self.A_varying_slots, np.flatnonzero(~varying)])] = self.b_at.stop + np.arange(n_A)
+        self.gather = _Gather(self.b_at.stop + n_A, self.shapes)
+        for positions, part in self.P.blocks():
+            self.gather.put(positions, part)
+        for positions, part in self.A.blocks():
+            self.gather.put(self.A_order[positions], part)
         for columns, part in self._q:
-            self.gather.put(self.segments[1].start + columns, part)
-        row = self.segments[3].start
+            self.gather.put(self.q_at.start + columns, part)
+        row = self.b_at.start
         for part in self._b:
             size = part.index.size if isinstance(part, Take) else np.size(part)
             self.gather.put(np.arange(row, row + size), part)
             row += size
-        if row != self.segments[3].stop:
+        if row != self.b_at.stop:
             raise ValueError("b's parts do not cover its rows")
         self.gather.freeze()
 
@@ -346,18 +359,22 @@ class ConicData:
         return entries
 
     def vector(self, values: dict, scale: float = 1.0) -> np.ndarray:
-        """``[P data, q, A data, b]`` in one vector (``segments`` splits it) for the
-        subproblem's ``values`` (P, A on the fixed pattern), the objective (P and q)
-        times ``scale`` (``conic.objective_scale``'s factor, as the cvxpy backend's
-        ``scale_objective``)."""
+        """``[P data, q, b, A data]`` in one vector (``_freeze_gather``; ``data`` splits
+        it) for the subproblem's ``values`` (P, A on the fixed pattern), the objective (P
+        and q) times ``scale`` (``conic.objective_scale``'s factor, as the cvxpy
+        backend's ``scale_objective``)."""
         out = self.gather.fill(values)
         out[:self.objective_end] *= scale
         return out
 
     def data(self, values: dict, scale: float = 1.0):
-        """``(P data, q, A data, b)``: ``vector(values, scale)`` split."""
-        out = self.vector(values, scale)
-        return tuple(out[segment] for segment in self.segments)
+        """``(P data, q, A data, b)``: ``vector(values, scale)`` split, P and A in their
+        CSC order."""
+        return self.split(self.vector(values, scale))
+
+    def split(self, vector: np.ndarray):
+        """``(P data, q, A data, b)`` of a ``vector``."""
+        return vector[self.P_at], vector[self.q_at], vector[self.A_order], vector[self.b_at]
 
 
 class ClarabelSolve:
@@ -376,12 +393,10 @@ class ClarabelSolve:
     def __init__(self, layout: Layout):
         start = time.perf_counter()
         self.form = form = ConicData(layout)
-        # A's entries that depend on the values (the rest are the pattern's constants,
-        # which a solver holds from when it was built): their positions in the vector, and
-        # in A's data as a list for update(); None if they are a third of A or more
-        A = form.segments[2]
-        varying = np.flatnonzero(form.gather.variable[A])
-        self._A_varying = (A.start + varying, varying.tolist()) if 3 * varying.size < A.stop - A.start else None
+        # update() is handed A's entries that depend on the values (the rest are the
+        # pattern's constants, which a solver holds from when it was built) by their
+        # positions in A's data, if they are under a third of A (each comes with its index)
+        self._A_slots = form.A_varying_slots.tolist() if 3 * form.A_varying_slots.size < form.A.nnz else None
         self.compile_s = time.perf_counter() - start  # the pattern, built once
         self.solver = None
         self._held = (None, b"")  # (the solver, the bytes of the P it holds)
@@ -407,27 +422,28 @@ class ClarabelSolve:
     def _hand_over(self, data: np.ndarray) -> None:
         """Give the solver ``data`` (``ConicData.vector``) through ``update()``, as lists
         (the wrapper reads a list many times faster than an array): P only if its bits
-        differ from the solver's, q and b whole, A's varying entries (``_A_varying``); or to a
-        fresh solver if there is none or the update is refused."""
-        segments = self.form.segments
-        P = data[segments[0]].tobytes()
+        differ from the solver's, q and b whole, A's varying entries (``_A_slots``); or to
+        a fresh solver if there is none or the update is refused."""
+        form = self.form
+        P = data[form.P_at].tobytes()
         if self.solver is not None:
             solver, held = self._held
             known = solver is self.solver  # else: a solver set from outside, handed everything
-            update = {"q": data[segments[1]].tolist(), "b": data[segments[3]].tolist()}
-            if not known or P != held:
-                update["P"] = data[segments[0]].tolist()
-            if known and self._A_varying is not None:
-                positions, listed = self._A_varying
-                update["A"] = (listed, data[positions].tolist())
+            q, b = form.q_at, form.b_at
+            if known and self._A_slots is not None:
+                listed = data[q.start:form.A_varying.stop].tolist()  # q, b, A's varying entries
+                A = (self._A_slots, listed[b.stop - q.start:])
             else:
-                update["A"] = data[segments[2]].tolist()
+                listed, A = data[q.start:b.stop].tolist(), data[form.A_order].tolist()
+            update = {"q": listed[:q.stop - q.start], "b": listed[b.start - q.start:b.stop - q.start], "A": A}
+            if not known or P != held:
+                update["P"] = data[form.P_at].tolist()
             try:
                 self.solver.update(**update)
             except Exception:  # refused: a fresh solver on the same data gives the same answer
                 self.solver = None
         if self.solver is None:
-            self.solver = self.fresh(*(data[segment] for segment in segments))
+            self.solver = self.fresh(*form.split(data))
         self._held = (self.solver, P)
 
     def solve(self, values: dict) -> Result:

@@ -173,7 +173,7 @@ def test_a_solver_handed_only_what_changed_answers_as_a_fresh_one(paper_a, reque
     finally:
         backend.solver = None  # the problem is this thread's: its next solve builds a fresh solver
     assert backend.form.P.nnz in [h.get("P") for h in spy.handed] and any("P" not in h for h in spy.handed)
-    varying = int(backend.form.gather.variable[backend.form.segments[2]].sum())
+    varying = backend.form.A_varying_slots.size
     assert varying < backend.form.A.nnz and all(h["A"] == varying for h in spy.handed)
 
 
