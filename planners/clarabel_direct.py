@@ -107,7 +107,6 @@ class _Gather:
         for name in self.names:
             start[name], offset = offset, offset + size_of[name]
         self.constants, self.buffer_size = np.concatenate(constants), offset
-        self.sources = [(name, self.shapes[name] == ()) for name in self.names]
         self.index, self.factor = np.zeros(self.size, dtype=np.int64), np.ones(self.size)
         # -0.0 where there is no offset: x + (-0.0) is x, bit for bit, a -0.0 too
         offsets, count, next_constant = np.full(self.size, -0.0), np.zeros(self.size, dtype=np.int64), 1
@@ -129,8 +128,7 @@ class _Gather:
 
     def fill(self, values: dict) -> np.ndarray:
         """The vector for the subproblem's ``values`` (a new array)."""
-        buffer = np.concatenate([self.constants, *[(values[name],) if scalar else values[name].ravel()
-                                                   for name, scalar in self.sources]])
+        buffer = np.concatenate([self.constants, *[values[name] for name in self.names]], axis=None)  # flattened
         if buffer.size != self.buffer_size:
             raise ValueError("the subproblem's values do not have the layout's shapes")
         out = buffer.take(self.index)
