@@ -149,8 +149,8 @@ class ConicData:
     ``PSDTriangleConeT``); with ``objective="logdet"`` two PSD cones per stage and then
     all the exponential cones instead (``_logdet_entries``).  The pattern (every entry
     any request can fill) and where each entry comes from are fixed here once;
-    ``vector(values, scale)`` fills them all, ``[P data, q, A data, b]`` in one vector,
-    and ``data`` splits it.
+    ``vector(values, scale)`` fills them all, ``[P data, q, b, A data]`` in one vector
+    (``_freeze_gather``), and ``data`` splits it.
     """
 
     def __init__(self, layout: Layout):

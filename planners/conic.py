@@ -61,7 +61,7 @@ def objective_scale(layout, values: dict) -> float:
     more often; Clarabel's own equilibration would do this (and more), but ``update()``
     keeps the first data's."""
     q_inf, column_norms = max(layout.slack_weight, 1.0 if layout.model == "sdp" else 0.0), 0.0
-    if layout.quadratic:  # the ufuncs' own reductions: ndarray.max and .sum call them, at more cost
+    if layout.quadratic:  # the ufuncs' reductions called directly (ndarray.max and .sum wrap them in Python)
         q_inf = max(q_inf, float(np.maximum.reduce(np.abs(values["grad"]), axis=None)))
         column_norms = float(np.add.reduce(np.maximum.reduce(np.abs(values["hess"]), axis=0))) / layout.n_x
     low, high = SCALE_RANGE
