@@ -17,6 +17,7 @@ from planners import planner_class, planner_names
 from .arguments import Parser, check_last, parse_list
 from .commands import cmd_bench, cmd_reproduce, cmd_run, cmd_simulate
 from .results import WriteError
+from .run.blas import single_threaded_blas
 from .simulate import BATCH
 
 
@@ -224,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     # module:Class alone, so a pandas.py there (or in a store) is never imported
     try:
         args = build_parser().parse_args(argv)
+        single_threaded_blas()
         return args.func(args)
     except InputError as exc:
         print(f"aoa-compare: error: {exc}", file=sys.stderr)

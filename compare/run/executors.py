@@ -29,6 +29,7 @@ from typing import Iterator
 from models import Scenario
 
 from ..results import runs_csv_text
+from .blas import single_threaded_blas
 from ..simulate import BATCH, RunFailure, lockstep_limit, simulate_batch
 
 
@@ -98,6 +99,7 @@ def execute(task: Task) -> list[Outcome]:
 
     from planners import make_planner
 
+    single_threaded_blas()  # in whatever process runs the task: a pool's, a Dask worker's
     first = task.specs[0]
     try:
         planners = [make_planner(s.planner_name, **dict(s.options)) for s in task.specs]
