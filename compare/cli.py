@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--only", default=None, help="frameworks: backends whose label contains one of these words")
     bench.add_argument("--budget", type=float, default=2.0,
                        help="frameworks: seconds of planning per backend and configuration before it stops early")
+    bench.add_argument("--replay", default="greedy",
+                       help="frameworks: whose closed loop's requests to replay: greedy (default; one run shared by "
+                            "every backend and horizon) or nlp (the default nlp planner's own, at each horizon)")
     bench.add_argument("--out", default="bench-frameworks", help="frameworks: folder of frameworks.md and .csv")
     bench.set_defaults(func=cmd_bench)
     run = sub.add_parser("run", help="run a comparison suite into a resumable results folder")

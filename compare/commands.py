@@ -131,7 +131,7 @@ def cmd_bench(args) -> int:
             for name in FILES:  # regular files to write, checked before the benchmark
                 check_output(out / name)
             bench_frameworks(counts=counts, horizons=horizons, steps=args.steps, jit=args.jit, out=out,
-                             only=parse_list(args.only, "--only"), budget_s=args.budget)
+                             only=parse_list(args.only, "--only"), budget_s=args.budget, replay=args.replay)
         except BaseException:
             if created and not any(out.iterdir()):  # nothing half-written, not even the folder
                 out.rmdir()
@@ -157,6 +157,10 @@ def _check_bench_frameworks(args, horizons: list) -> None:
     for h in horizons:
         if count_problem(h, MAX_HORIZON):
             raise InputError(f"--horizons: {count_problem(h, MAX_HORIZON)}")
+    from .bench.frameworks import REPLAYS
+
+    if args.replay not in REPLAYS:
+        raise InputError(f"--replay: must be one of {', '.join(REPLAYS)}, got {args.replay!r}")
     if not (math.isfinite(args.budget) and args.budget > 0):
         raise InputError(f"--budget: must be a positive number of seconds, got {args.budget!r}")
     if Path(args.out).exists() and not Path(args.out).is_dir():

@@ -39,6 +39,7 @@ def test_rows_table_and_csv_agree(tmp_path, capsys):
     (["--horizons", "0"], "at least 1"),
     (["--only", "no-such-backend"], "no backend matches"),
     (["--platforms", "x"], "--platforms"),
+    (["--replay", "convex"], "--replay"),
 ])
 def test_bad_input_is_one_line_status_2(argv, words, tmp_path, capsys):
     out = tmp_path / "out"
@@ -46,6 +47,16 @@ def test_bad_input_is_one_line_status_2(argv, words, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and words in err, err
     assert not out.exists()
+
+
+def test_replay_of_the_nlp_closed_loop(tmp_path):
+    """``replay="nlp"``: the requests are the default nlp planner's own closed loop, so the
+    default backend at the same horizon replans its own flown plan (the same optimum as the
+    other transcription) and the written table says which closed loop was replayed."""
+    rows = bench_frameworks(counts=(1,), horizons=(3,), steps=4, out=tmp_path, only=["nlp ipopt"], replay="nlp")
+    assert {r["replay"] for r in rows} == {"nlp"} and all(r["fallbacks"] == 0 for r in rows)
+    assert abs(rows[2]["gap_median"] - rows[0]["gap_median"]) <= 1e-5  # multiple beside single
+    assert "Requests replayed: the closed loop of nlp" in (tmp_path / "frameworks.md").read_text()
 
 
 def test_growth_exponents_are_the_log_log_slopes():

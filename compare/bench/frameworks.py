@@ -27,7 +27,8 @@ from ..testing import bench_scenario, replayed_requests
 
 CONVERGED_ITERATIONS = 50  # SCP iterations at most for "converged" (it stops when the model's decrease vanishes)
 COLUMNS = ("backend", "N", "H", "build_s", "median_ms", "p95_ms", "ours", "casadi", "modelling", "solver",
-           "iterations", "gap_median", "gap_p95", "max_violation", "fallbacks", "steps", "load")
+           "iterations", "gap_median", "gap_p95", "max_violation", "fallbacks", "steps", "load", "replay")
+REPLAYS = ("greedy", "nlp")  # whose closed loop's requests are replayed (bench_frameworks)
 
 
 def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
@@ -119,7 +120,7 @@ def run_backend(name: str, options: dict, scenario, requests, budget_s: float = 
     return {"build_s": build, "times": np.array(times), "parts": np.array(parts), "plans": plans}
 
 
-def _row(label, n, horizon, result, requests, best) -> dict:
+def _row(label, n, horizon, result, requests, best, replay: str = "greedy") -> dict:
     times, parts, plans = result["times"], result["parts"], result["plans"]
     total = times.sum()
     casadi, modelling, solver = parts.sum(axis=0) / total
@@ -132,15 +133,20 @@ def _row(label, n, horizon, result, requests, best) -> dict:
             "gap_median": float(np.median(gaps)) if gaps else float("nan"),
             "gap_p95": float(np.percentile(gaps, 95)) if gaps else float("nan"),
             "max_violation": max((violation(requests[i], p.planned_positions_m) for i, p in planned), default=0.0),
-            "fallbacks": sum(p.status == FALLBACK for p in plans), "steps": len(plans), "load": os.getloadavg()[0]}
+            "fallbacks": sum(p.status == FALLBACK for p in plans), "steps": len(plans), "load": os.getloadavg()[0],
+            "replay": replay}
 
 
 def bench_frameworks(counts=(1, 3, 10), horizons=(1, 5, 10, 20, 40), steps: int = 30, jit: bool = False,
-                     out: str | Path | None = None, only=None, budget_s: float = 2.0) -> list[dict]:
+                     out: str | Path | None = None, only=None, budget_s: float = 2.0,
+                     replay: str = "greedy") -> list[dict]:
     """Benchmark every backend (``backends``; ``only``: labels containing one of these
-    words) on paper-a variants with ``counts`` platforms, the requests of a greedy
-    closed-loop run of ``steps`` steps (fewer for a backend past ``budget_s`` of planning
-    on one configuration); print a Markdown table, write it and a CSV to ``out``
+    words) on paper-a variants with ``counts`` platforms, the requests of a closed-loop
+    run of ``steps`` steps (fewer for a backend past ``budget_s`` of planning on one
+    configuration): with ``replay="greedy"`` the greedy planner's (one run per N, every
+    backend and horizon on the same requests), with ``"nlp"`` the default nlp planner's at
+    each horizon (an added view: every warm start then starts where the nlp plan flew the
+    platforms, as in an nlp closed loop); print a Markdown table, write it and a CSV to ``out``
     (``frameworks.md``, ``frameworks.csv``), the growth exponents (``growth_exponents``)
     under the table and the cost-versus-work figure beside it (``frameworks.png``,
     ``work_curve_png``); returns the rows."""
@@ -149,16 +155,20 @@ def bench_frameworks(counts=(1, 3, 10), horizons=(1, 5, 10, 20, 40), steps: int 
     chosen = [b for b in backends(jit) if not only or any(word in b[0] for word in only)]
     if not chosen:
         raise InputError(f"bench frameworks: no backend matches {', '.join(only)}")
+    if replay not in REPLAYS:
+        raise InputError(f"bench frameworks: --replay must be one of {', '.join(REPLAYS)}, got {replay!r}")
     rows = []
     for n in counts:
         scenario = bench_scenario(n)
-        requests = replayed_requests("greedy", scenario, steps)
+        requests = replayed_requests("greedy", scenario, steps) if replay == "greedy" else None
         for horizon in horizons:
+            if replay == "nlp":
+                requests = replayed_requests("nlp", scenario, steps, horizon=horizon)
             results = {label: run_backend(name, {**options, "horizon": horizon}, scenario, requests, budget_s)
                        for label, name, options, _ in chosen}
             best = _best_costs(results, chosen, requests)
             for label, *_ in chosen:
-                rows.append(_row(label, n, horizon, results[label], requests, best))
+                rows.append(_row(label, n, horizon, results[label], requests, best, replay))
                 print(_markdown([rows[-1]], header=len(rows) == 1), flush=True)
     growth = growth_exponents(rows)
     print(_growth_markdown(growth), flush=True)
@@ -207,7 +217,9 @@ def write_tables(rows, growth, folder: Path) -> None:
     writer.writerows({k: r[k] for k in COLUMNS} for r in rows)
     growth_text = ("\nGrowth of the median step: it grows as (work)^exponent between the two values.\n\n"
                    + _growth_markdown(growth) + "\n")
-    write_output(folder / "frameworks.md", _markdown(rows) + "\n" + growth_text)
+    replays = ", ".join(dict.fromkeys(r["replay"] for r in rows))
+    replayed = f"\nRequests replayed: the closed loop of {replays} (`--replay`).\n"
+    write_output(folder / "frameworks.md", _markdown(rows) + "\n" + replayed + growth_text)
     write_output(folder / "frameworks.csv", text.getvalue())
     write_output(folder / "frameworks.png", work_curve_png(rows))
 
