@@ -29,6 +29,8 @@ from .stages import costate_function, lift_function, shift_stage_multipliers, st
 TRANSCRIPTIONS = ("auto", "single", "multiple")
 # "auto": the stage-structured problem from this horizon on (docs/planners.md says why)
 AUTO_MULTIPLE_FROM_HORIZON = 30
+# IPOPT's lifted positions in km, about 1 as the lifted covariance is (docs/planners.md)
+IPOPT_POSITION_UNIT_M = 1000.0
 SOLVERS = ("ipopt", "fatrop", "sqp")
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
@@ -217,8 +219,9 @@ class _NlpProblem:
         """``stages.stage_problem``: states lifted stage by stage, the dynamics as equalities."""
         import casadi as ca
 
+        unit = IPOPT_POSITION_UNIT_M if options.solver == "ipopt" else 1.0
         sp = stage_problem(cost, scenario, self.H, options.objective, options.stage, options.keep_out(scenario), d_min,
-                           margin, phi, options.slack_weight)
+                           margin, phi, options.slack_weight, unit)
         self.stage = sp
         self.lbg, self.ubg, self.lbx, self.ubx = sp.lbg, sp.ubg, sp.lbx, sp.ubx
         layout = sp.layout
@@ -230,7 +233,7 @@ class _NlpProblem:
         stacked = ca.SX.sym("stacked", n_x + n_p + costates.nnz_in(2))
         self._costates = InPlace(ca.Function("costates_stacked", [stacked], [costates(
             stacked[:n_x], stacked[n_x:n_x + n_p], stacked[n_x + n_p:])]))
-        lift = lift_function(cost, scenario, self.H, options.keep_out(scenario), d_min, margin)
+        lift = lift_function(cost, scenario, self.H, options.keep_out(scenario), d_min, margin, unit)
         self._complete_sym = lambda h, p: lift(h, p)
         return sp.x, sp.p, sp.f, sp.g, sp.tracking
 

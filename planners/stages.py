@@ -24,14 +24,17 @@ class StageLayout:
     (2N, ``[x_1, y_1, ...]``), the last headings (N), and the ten unique entries
     (``COVARIANCE_ENTRIES``) of the predicted covariance ``P_{k+j+1|k+j}`` (``s_0``
     holds ``P_{k+1|k}``), in units of ``ParameterLayout.covariance_unit`` (the predicted
-    MSE, so that they are about 1 whatever the spread).  The control ``u_j``: the headings of step k+j+1 (N), the
-    clearance slacks of the positions they reach (N), then the keep-out slacks of those
+    MSE, so that they are about 1 whatever the spread); the positions in units of
+    ``position_unit_m`` (1 m unless a problem is built with another).  The control
+    ``u_j``: the headings of step k+j+1 (N), the clearance slacks of the positions they
+    reach (N), then the keep-out slacks of those
     positions (N per hard threat, threat-major).  Slices are into the whole vector.
     """
 
     horizon: int
     n_platforms: int
     n_threat_slacks: int = 0  # hard threats; 0 when threats are soft
+    position_unit_m: float = 1.0  # the lifted positions' unit
 
     @property
     def n_state(self) -> int:
@@ -141,13 +144,16 @@ class StageProblem:
 
 class _StageVariables:
     """The variables ``x`` of a stage problem read by part and stage (``StageLayout``), the
-    covariance of a state in m^2 (``unit``: ``ParameterLayout.covariance_unit``)."""
+    positions of a state in m, its covariance in m^2 (``unit``: ``ParameterLayout.covariance_unit``)."""
 
     def __init__(self, x, layout: StageLayout, unit):
         self.x, self.layout, self.unit = x, layout, unit
 
     def at(self, part: str, j: int):
         return self.x[getattr(self.layout, part)(j)]
+
+    def positions_m(self, j: int):  # p_{k+j}, [x_1, y_1, ...], m
+        return self.at("positions", j) * self.layout.position_unit_m
 
     def covariance(self, j: int):  # P of state j, m^2
         return unvech(self.at("covariance", j)) * self.unit
@@ -174,11 +180,11 @@ def _add_gap(cons: _StageConstraints, v: _StageVariables, cost, ops, j: int, tar
     import casadi as ca
 
     layout = v.layout
-    pos, psi = v.at("positions", j), v.at("headings", j)
+    pos, psi = v.positions_m(j), v.at("headings", j)
     px = pos[0::2] + step_m * ca.cos(psi)  # eq. 13
     py = pos[1::2] + step_m * ca.sin(psi)
     P_next = cost.next_covariance(ops, v.covariance(j), (target[0], target[2]), px, py)
-    gap = ca.vertcat(interleave(px, py), psi, vech(P_next) / v.unit)
+    gap = ca.vertcat(interleave(px, py) / layout.position_unit_m, psi, vech(P_next) / v.unit)
     cons.add("gap", v.x[layout.state(j + 1)] - gap, np.zeros(layout.n_state), np.zeros(layout.n_state))
     return px, py, psi
 
@@ -191,7 +197,8 @@ def _add_initial(cons: _StageConstraints, v: _StageVariables, cost, ops, p0, psi
 
     n_state = v.layout.n_state
     P_1 = predict_covariance(ops, P_post, cost.F, cost.Q)
-    cons.add("initial", v.x[v.layout.state(0)] - ca.vertcat(p0, psi_prev, vech(P_1) / v.unit),
+    cons.add("initial", v.x[v.layout.state(0)] - ca.vertcat(p0 / v.layout.position_unit_m, psi_prev,
+                                                            vech(P_1) / v.unit),
              np.zeros(n_state), np.zeros(n_state))
 
 
@@ -219,13 +226,15 @@ def _stage_value(ops, P_state, objective: str):
 
 
 def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard_threats: bool,
-                  d_min_m: float, threat_margin: float, turn_limit_rad: float, slack_weight: float) -> StageProblem:
+                  d_min_m: float, threat_margin: float, turn_limit_rad: float, slack_weight: float,
+                  position_unit_m: float = 1.0) -> StageProblem:
     """The receding-horizon problem of ``planners.nlp`` in multiple-shooting form: the same
     objective and constraints as the single-shooting rollout at any plan whose states
     follow its headings, with every term a function of one stage's variables, so the
     Lagrangian's Hessian is block diagonal (stage by stage) and its KKT system banded.
     The covariance step is the shared cost model's ``next_covariance`` (eqs. 8b-8f);
-    the predicted target mean ``F^j x_{k|k}`` is computed from the parameters."""
+    the predicted target mean ``F^j x_{k|k}`` is computed from the parameters.  The lifted
+    positions are in units of ``position_unit_m`` (``StageLayout``)."""
     import casadi as ca
 
     from models.ops import casadi_ops
@@ -233,7 +242,7 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
     ops = casadi_ops()
     N, H = scenario.n_platforms, horizon
     K = len(scenario.threats) if hard_threats else 0
-    layout = StageLayout(H, N, K)
+    layout = StageLayout(H, N, K, position_unit_m)
     step_m = scenario.speed_mps * scenario.dt_s
     x = ca.SX.sym("w", layout.size)
     (p0, psi_prev, x_post, P_post, scale, threat_scale), params = symbolic_parameters(ca, N)
@@ -252,7 +261,7 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
         _add_path(cons, v, scenario, j, px, py, psi, target, K, d_min_m, threat_margin, turn_limit_rad)
         cons.ng.append(cons.n - path_start)
         stages.append(_stage_value(ops, v.covariance(j + 1), objective))  # P_{k+j+2|k+j+1}: step j+1's value
-        pos_next = v.at("positions", j + 1)
+        pos_next = v.positions_m(j + 1)
         reached.append((pos_next[0::2], pos_next[1::2]))
     cons.ng.append(0)
     tracking = ca.sum1(ca.vertcat(*stages)) if stage == "sum" else stages[-1]
@@ -268,11 +277,13 @@ def stage_problem(cost, scenario, horizon: int, objective: str, stage: str, hard
                         np.concatenate(cons.ubg), lbx, np.full(layout.size, inf), cons.ng, rows, tracking)
 
 
-def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: float, threat_margin: float):
+def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: float, threat_margin: float,
+                  position_unit_m: float = 1.0):
     """A CasADi Function ``(headings (H*N), p) -> x``: the multiple-shooting variables
-    whose states follow ``headings`` from the parameters (the single-shooting rollout),
-    with the least clearance and keep-out slacks their constraints need there.  The
-    warm start of every solve and the projection of a real-time iteration's step."""
+    (positions in units of ``position_unit_m``) whose states follow ``headings`` from the
+    parameters (the single-shooting rollout), with the least clearance and keep-out
+    slacks their constraints need there.  The warm start of every solve and the
+    projection of a real-time iteration's step."""
     import casadi as ca
 
     from models.covariance import predict_covariance
@@ -289,7 +300,7 @@ def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: flo
     for j in range(H):
         target = ca.mtimes(cost.F, target)
         psi = psi_all[j * N:(j + 1) * N]
-        parts.append(ca.vertcat(pos, last, vech(P) / unit))
+        parts.append(ca.vertcat(pos / position_unit_m, last, vech(P) / unit))
         px, py = pos[0::2] + step_m * ca.cos(psi), pos[1::2] + step_m * ca.sin(psi)
         d2 = (px - target[0]) ** 2 + (py - target[2]) ** 2
         slacks = [ca.fmax(0, 1.0 - d2 / d_min_m**2)]
@@ -300,7 +311,7 @@ def lift_function(cost, scenario, horizon: int, hard_threats: bool, d_min_m: flo
         parts.append(ca.vertcat(psi, *slacks))
         P = cost.next_covariance(ops, P, (target[0], target[2]), px, py)
         pos, last = interleave(px, py), psi
-    parts.append(ca.vertcat(pos, last, vech(P) / unit))
+    parts.append(ca.vertcat(pos / position_unit_m, last, vech(P) / unit))
     return ca.Function("lift", [psi_all, params], [ca.vertcat(*parts)])
 
 

@@ -65,6 +65,33 @@ def test_structured_problem_equals_single_shooting(scenario_name, horizon, objec
         np.testing.assert_array_equal(x_multiple[sp.layout.index("headings")], psi.ravel())
 
 
+def test_position_unit_changes_only_the_positions_scale():
+    """The lifted positions in km (as IPOPT's problem has them): at the same headings the
+    objective and every row but the position gaps are the metre problem's, the lifted
+    positions are the metre ones / 1000, and the state-defining rows are met."""
+    import casadi as ca
+
+    scenario = load_scenario("paper-a")
+    cost, phi = CostModel(scenario), scenario.max_turn_rad
+    problems = [stage_problem(cost, scenario, 4, "mse", "sum", True, scenario.d_min_m, CONSTRAINT_MARGIN, phi, 100.0,
+                              unit) for unit in (1.0, 1000.0)]
+    lifts = [lift_function(cost, scenario, 4, True, scenario.d_min_m, CONSTRAINT_MARGIN, unit) for unit in (1.0, 1000.0)]
+    request = sample_requests(scenario, count=1)[0]
+    params = parameter_vector(request, 4)
+    psi = request.headings_rad + np.cumsum(np.random.default_rng(1).uniform(-phi, phi, (4, 3)), axis=0)
+    (f_m, g_m), (f_km, g_km) = [[np.asarray(v).ravel() for v in ca.Function("fg", [sp.x, sp.p], [sp.f, sp.g])(
+        np.asarray(lift(psi.ravel(), params)).ravel(), params)] for sp, lift in zip(problems, lifts)]
+    assert f_km[0] == pytest.approx(f_m[0], rel=1e-12)
+    path = np.concatenate([problems[0].rows[k] for k in ("turn", "clearance", "keep_out")])
+    np.testing.assert_allclose(g_km[path], g_m[path], rtol=1e-12, atol=1e-12)
+    defining = np.concatenate([problems[0].rows["gap"], problems[0].rows["initial"]])
+    assert np.abs(g_km[defining]).max() <= 1e-12 and np.abs(g_m[defining]).max() <= 1e-8
+    x_m, x_km = (np.asarray(lift(psi.ravel(), params)).ravel() for lift in lifts)
+    positions = problems[0].layout.index("positions")
+    np.testing.assert_allclose(x_km[positions], x_m[positions] / 1000.0, rtol=1e-14)
+    assert problems[1].layout.position_unit_m == 1000.0
+
+
 def test_hessian_is_block_diagonal_by_stage():
     import casadi as ca
 
