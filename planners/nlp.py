@@ -19,12 +19,13 @@ from models.safety import rollout_positions
 from .base import FALLBACK, OK, Plan, PlanRequest
 from .casadi_util import InPlace, quiet_stdout, single_threaded_casadi_blas
 from .horizon import (CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED, HorizonOptions, HorizonPlanner,
-                      SHIFTED_PLAN, ParameterLayout, ProblemCache, anchor, clamp_plan, parameter_vector, rollout,
-                      shift_blocks, shift_plan, symbolic_parameters)
+                      SHIFTED_PLAN, ParameterLayout, ProblemCache, parameter_vector, rollout, shift_plan,
+                      symbolic_parameters)
 from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options, plugin_available, solver_options,
                           stacked_solve)
 from .rti import RealTimeIteration
-from .stages import costate_function, lift_function, shift_stage_multipliers, stage_problem
+from .nlp_warm import initial_guess, shifted_plan
+from .stages import costate_function, lift_function, stage_problem
 
 TRANSCRIPTIONS = ("auto", "single", "multiple")
 # "auto": the stage-structured problem from this horizon on (docs/planners.md says why)
@@ -378,40 +379,16 @@ class NLPPlanner(HorizonPlanner):
         return parameter_vector(request, self.options.horizon, self.options.objective, self.options.stage)
 
     def _initial_guess(self, request: PlanRequest, params: np.ndarray):
-        """``(x0, lam_x, lam_g, source)``: the previous plan and multipliers shifted by one
-        step, else the base's ``first_guess``; headings anchored at the last ones."""
-        problem = self._problem
-        H, N = problem.H, problem.N
-        lam_x = np.zeros(problem.n_x)
-        lam_g = np.zeros(problem.n_g)
-        if self._previous is not None:
-            psi, prev_lam_x, prev_lam_g = self._previous
-            if problem.stage is None:
-                lam_x[:] = shift_blocks(prev_lam_x, H, N)  # headings, then each block of slacks
-                lam_g[:] = shift_blocks(prev_lam_g, H, N)
-            else:  # states, controls, gaps and path rows, each by its stage blocks
-                lam_x[:], lam_g[:] = shift_stage_multipliers(problem.stage, prev_lam_x, prev_lam_g)
-            psi, source = self._shifted(psi, request), SHIFTED_PLAN
-        else:
-            psi, source = self.first_guess(request)
-        if problem.stage is None:
-            x0 = np.concatenate([psi.ravel(), np.zeros(problem.n_x - H * N)])
-        else:  # the lifted states rolled out from the headings (dynamics met exactly), and
-            # the gaps' multipliers that the path rows' imply there
-            x0 = problem.complete(psi, params)
-            lam_g = problem.costates(x0, params, lam_g)
-        return x0, lam_x, lam_g, source
+        """``nlp_warm.initial_guess`` of this planner's next solve."""
+        return initial_guess(self._problem, self._previous, request, params, self._turn_clamp(), self.first_guess)
 
     def _shifted(self, psi: np.ndarray, request: PlanRequest) -> np.ndarray:
-        """The previous plan one step on, anchored at the last headings; for a real-time
-        iteration also turn-clamped (``clamp_plan``) to the problem's turn bound.  Its line
-        search moves along the QP step from this point, and the turn bounds are linear in
-        the headings, so a start within them keeps every step length within them; a
-        replayed or disturbed request starts the shifted plan off the limits, and steps
-        shorter than one then left a turn up to 2.5 times the limit."""
-        if self.options.solver != "sqp":
-            return anchor(shift_plan(psi), request.headings_rad)
-        return clamp_plan(shift_plan(psi), request.headings_rad, self._problem.turn_limit_rad)
+        """``nlp_warm.shifted_plan`` of this planner."""
+        return shifted_plan(psi, request, self._turn_clamp())
+
+    def _turn_clamp(self) -> float | None:
+        """The turn bound a real-time iteration's start is clamped to (None: anchored only)."""
+        return self._problem.turn_limit_rad if self.options.solver == "sqp" else None
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):
