@@ -92,6 +92,18 @@ def test_position_unit_changes_only_the_positions_scale():
     assert problems[1].layout.position_unit_m == 1000.0
 
 
+def test_ipopt_lifts_positions_in_km_and_the_others_in_metres():
+    from planners.nlp import IPOPT_POSITION_UNIT_M
+
+    scenario = load_scenario("paper-a")
+    units = {}
+    for solver, extra in (("ipopt", {}), ("fatrop", {}), ("sqp", {"qp_solver": "hpipm"})):
+        planner = make_planner("nlp", horizon=2, transcription="multiple", solver=solver, **extra)
+        planner.reset(scenario)
+        units[solver] = planner._problem.stage.layout.position_unit_m
+    assert units == {"ipopt": IPOPT_POSITION_UNIT_M, "fatrop": 1.0, "sqp": 1.0} and IPOPT_POSITION_UNIT_M == 1000.0
+
+
 def test_hessian_is_block_diagonal_by_stage():
     import casadi as ca
 
