@@ -17,6 +17,7 @@ from planners import planner_class, planner_names
 from .arguments import Parser, check_last, parse_list
 from .commands import cmd_bench, cmd_reproduce, cmd_run, cmd_simulate
 from .results import WriteError
+from .run.blas import single_threaded_blas
 from .simulate import BATCH
 
 
@@ -159,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--only", default=None, help="frameworks: backends whose label contains one of these words")
     bench.add_argument("--budget", type=float, default=2.0,
                        help="frameworks: seconds of planning per backend and configuration before it stops early")
+    bench.add_argument("--replay", default="greedy",
+                       help="frameworks: whose closed loop's requests to replay: greedy (default; one run shared by "
+                            "every backend and horizon) or nlp (the default nlp planner's own, at each horizon)")
     bench.add_argument("--out", default="bench-frameworks", help="frameworks: folder of frameworks.md and .csv")
     bench.set_defaults(func=cmd_bench)
     run = sub.add_parser("run", help="run a comparison suite into a resumable results folder")
@@ -224,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     # module:Class alone, so a pandas.py there (or in a store) is never imported
     try:
         args = build_parser().parse_args(argv)
+        single_threaded_blas()
         return args.func(args)
     except InputError as exc:
         print(f"aoa-compare: error: {exc}", file=sys.stderr)

@@ -28,16 +28,27 @@ def test_recorded_plan_steps_are_means_per_cell():
     assert taskcost.recorded_plan_steps(runs) == {("a", "p", 1, "ekf"): 3.0, ("a", "p", None, "ekf"): 4.0}
 
 
-def test_dry_run_counts_the_runs_and_tasks_and_writes_nothing(tmp_path, capsys):
+def test_dry_run_counts_the_runs_and_tasks_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    """The tasks are cut by the cost model as ``run`` cuts them; the probes are fixed here
+    (nlp at H = 2 dear enough to be cut, greedy and the loop cheap), since a cut by
+    measured costs depends on the machine's load."""
+    def probe(scenario, name, options, steps):
+        return (0.05 * dict(options)["horizon"] ** 3, 0.5) if name == "nlp" else (1e-4, 0.0)
+
+    monkeypatch.setattr(taskcost, "probe_planner", probe)
+    monkeypatch.setattr(taskcost, "probe_loop", lambda *args, **kwargs: 1e-4)
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
     out = tmp_path / "never"
     assert main(["run", str(path), "--dry-run", "--workers", "3", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     suite = load_suite(path)
+    specs = suite.runs()
     scenarios = {e.label: e.scenario for e in suite.scenarios}
-    tasks = executors.batches(suite.runs(), executors.BATCH, 3, scenarios)
-    assert f"{len(suite.runs())} runs in {len(tasks)} tasks" in text
+    model = taskcost.TaskCosts(suite, specs, min(executors.BATCH, len(suite.seeds)))
+    tasks = executors.batches(specs, executors.BATCH, 3, scenarios, model.task, suite.baseline)
+    assert len(tasks) > len(executors.batches(specs, executors.BATCH, 3, scenarios))  # the dear cells cut
+    assert f"{len(specs)} runs in {len(tasks)} tasks" in text
     assert re.search(r"projected wall on 3 workers: [0-9.]+ s", text)
     assert not out.exists()
 
@@ -119,3 +130,17 @@ def test_a_damaged_run_file_is_left_out_of_the_timing(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", str(path), "--dry-run", "--out", str(out)]) == 0
     assert "6 cells: 6 probed" in capsys.readouterr().out
+
+
+def test_the_loop_is_probed_with_each_cells_estimator(tmp_path):
+    """A particle filter's loop costs some hundreds of times the batched EKF's a run-step;
+    probed with the EKF whatever the suite's estimator, a particle-filter suite would be
+    projected at the EKF's cost."""
+    pytest.importorskip("stonesoup")
+    path = tmp_path / "pf.toml"
+    path.write_text('name = "pf"\nseeds = "0:50"\nsteps = 30\nscenarios = ["paper-a"]\n'
+                    'estimators = ["ekf", "stonesoup-pf"]\n[[planners]]\nname = "straight"\n')
+    suite = load_suite(path)
+    cells = taskcost.cell_costs(suite, suite.runs())
+    loop = {estimator: c.loop_step_s for (_, _, _, estimator), c in cells.items()}
+    assert loop["stonesoup-pf"] > 10 * loop["ekf"]
