@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--horizons", default=None, help="frameworks: horizons, comma-separated (default 1,5,10,20,40)")
     bench.add_argument("--steps", type=int, default=30, help="frameworks: replayed requests per configuration (default 30)")
     bench.add_argument("--jit", action="store_true", help="frameworks: IPOPT with JIT too (a C compiler; minutes)")
+    bench.add_argument("--fatrop", action="store_true",
+                       help="frameworks: FATROP too (it can hang on single-platform requests, an upstream bug)")
     bench.add_argument("--only", default=None, help="frameworks: backends whose label contains one of these words")
     bench.add_argument("--budget", type=float, default=2.0,
                        help="frameworks: seconds of planning per backend and configuration before it stops early")

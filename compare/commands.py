@@ -130,8 +130,8 @@ def cmd_bench(args) -> int:
         try:
             for name in FILES:  # regular files to write, checked before the benchmark
                 check_output(out / name)
-            bench_frameworks(counts=counts, horizons=horizons, steps=args.steps, jit=args.jit, out=out,
-                             only=parse_list(args.only, "--only"), budget_s=args.budget, replay=args.replay)
+            bench_frameworks(counts=counts, horizons=horizons, steps=args.steps, jit=args.jit, fatrop=args.fatrop,
+                             out=out, only=parse_list(args.only, "--only"), budget_s=args.budget, replay=args.replay)
         except BaseException:
             if created and not any(out.iterdir()):  # nothing half-written, not even the folder
                 out.rmdir()

@@ -55,8 +55,9 @@ class NLPOptions(HorizonOptions):
                                 '"multiple" (stage states lifted, dynamics as equalities; stages.stage_problem), or '
                                 '"auto" (multiple for fatrop, hpipm and horizons of 30 steps or more, else single)')
     solver: str = option("ipopt", '"ipopt" (to convergence, sparse KKT by MUMPS), "fatrop" (to convergence, Riccati '
-                         'on the stages; multiple shooting only), or "sqp" (real-time iterations: exact Hessian, '
-                         'convexified, one QP by qp_solver)')
+                         'on the stages; multiple shooting only; it can hang on single-platform requests, '
+                         'docs/planners.md), or "sqp" (real-time iterations: exact Hessian, convexified, one QP '
+                         'by qp_solver)')
     qp_solver: str = option("qpoases", 'the real-time iteration\'s QP solver (sqp only): "qpoases", "hpipm" '
                             '(multiple shooting only), "osqp", "daqp", "qrqp", "proxqp"')
     max_iter: int | None = option(None, "iterations of one solve: default 100 for ipopt, 1 for sqp")

@@ -72,3 +72,14 @@ def test_growth_exponents_are_the_log_log_slopes():
     assert (growth[("b", "N", "H = 5")]["from"], growth[("b", "N", "H = 5")]["to"]) == (3, 10)
     c = growth[("c", "H", "N = 3")]
     assert (c["from"], c["to"]) == (5, 20) and c["exponent"] == pytest.approx(1.0)
+
+
+def test_fatrop_only_when_asked():
+    """FATROP's restoration phase can loop without end (an upstream bug seen on
+    single-platform requests), so the default run leaves it out; ``fatrop=True`` adds it."""
+    from compare.bench.frameworks import backends
+
+    def solvers(**kwargs):
+        return {options.get("solver") for _, _, options, _ in backends(**kwargs)}
+
+    assert "fatrop" not in solvers() and "fatrop" in solvers(fatrop=True)

@@ -31,10 +31,13 @@ COLUMNS = ("backend", "N", "H", "build_s", "median_ms", "p95_ms", "ours", "casad
 REPLAYS = ("greedy", "nlp")  # whose closed loop's requests are replayed (bench_frameworks)
 
 
-def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
+def backends(jit: bool = False, fatrop: bool = False) -> list[tuple[str, str, dict, bool]]:
     """``(label, planner, options, converged)`` of every backend benchmarked: IPOPT (and
-    with JIT), the real-time iteration, and the convex models at one iteration and
-    converged with each backend and each installed conic solver that fits the model."""
+    with JIT), IPOPT on the stage-structured problem (and FATROP, with ``fatrop``: its
+    restoration phase can loop without end on single-platform requests, an upstream bug,
+    so a default run leaves it out), the real-time iteration, and the convex models at one
+    iteration and converged with each backend and each installed conic solver that fits
+    the model."""
     import cvxpy as cp
 
     # the nlp planner's default ("auto": single shooting below AUTO_MULTIPLE_FROM_HORIZON, multiple
@@ -43,7 +46,7 @@ def backends(jit: bool = False) -> list[tuple[str, str, dict, bool]]:
            ("nlp ipopt default (auto)", "nlp", {}, True)]
     if jit:
         out.append(("nlp ipopt jit", "nlp", {"transcription": "single", "jit": True}, True))
-    out += structured_backends()
+    out += [b for b in structured_backends() if fatrop or b[2].get("solver") != "fatrop"]
     out.append(("nlp sqp (rti)", "nlp", {"transcription": "single", "solver": "sqp"}, False))
     out.append(("nlp sqp (rti) multiple hpipm", "nlp", {"transcription": "multiple", "solver": "sqp",
                                                         "qp_solver": "hpipm"}, False))
@@ -139,7 +142,7 @@ def _row(label, n, horizon, result, requests, best, replay: str = "greedy") -> d
 
 def bench_frameworks(counts=(1, 3, 10), horizons=(1, 5, 10, 20, 40), steps: int = 30, jit: bool = False,
                      out: str | Path | None = None, only=None, budget_s: float = 2.0,
-                     replay: str = "greedy") -> list[dict]:
+                     replay: str = "greedy", fatrop: bool = False) -> list[dict]:
     """Benchmark every backend (``backends``; ``only``: labels containing one of these
     words) on paper-a variants with ``counts`` platforms, the requests of a closed-loop
     run of ``steps`` steps (fewer for a backend past ``budget_s`` of planning on one
@@ -152,7 +155,7 @@ def bench_frameworks(counts=(1, 3, 10), horizons=(1, 5, 10, 20, 40), steps: int 
     ``work_curve_png``); returns the rows."""
     if steps < 1 or min(horizons) < 1 or min(counts) < 1:
         raise InputError("bench frameworks: --steps, --horizons and --platforms must be at least 1")
-    chosen = [b for b in backends(jit) if not only or any(word in b[0] for word in only)]
+    chosen = [b for b in backends(jit, fatrop) if not only or any(word in b[0] for word in only)]
     if not chosen:
         raise InputError(f"bench frameworks: no backend matches {', '.join(only)}")
     if replay not in REPLAYS:
