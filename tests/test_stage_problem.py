@@ -273,7 +273,7 @@ def test_the_first_step_of_a_long_lifted_horizon_converges():
 
 def test_hpipm_real_time_iteration_flies_the_single_shooting_closed_loop_at_horizon_one():
     # At H = 1 the multiple-shooting QP, the states eliminated, is the single-shooting QP
-    # in the headings: the stage-structured convexification (planners.rti._StageRiccati)
+    # in the headings: the stage-structured convexification (planners.rti_stages.StageRiccati)
     # reflects the eigenvalues of the reduced heading block R + B'Q_1 B as single shooting
     # reflects those of its heading block, so the two real-time iterations take the same
     # steps up to the QP solvers' tolerances, and fly the same closed loop.  The block-wise
