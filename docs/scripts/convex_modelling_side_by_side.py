@@ -15,9 +15,9 @@ the largest heading difference between the two.
 import copy
 import importlib.util
 import sys
-import time
 
 import numpy as np
+from alternating import plan_alternately
 
 import planners.clarabel_direct
 from compare.testing import bench_scenario, replayed_requests
@@ -50,17 +50,7 @@ def main(other: str, n: int, horizon: int, steps: int, repeats: int, iterations=
                 planner._problem = copy.copy(planner._problem)  # its own backend, the rest shared
                 planner._problem.backend = modules[label.split()[1]].ClarabelSolve(planner._problem.layout)
             planners_[label] = planner
-        for i, request in enumerate(requests):
-            for label in labels[i % len(labels):] + labels[:i % len(labels)]:
-                start = time.perf_counter()
-                plan = planners_[label].plan(request)
-                elapsed = time.perf_counter() - start
-                d = plan.diagnostics
-                times[label].append(elapsed)
-                parts[label].append([d.get("linearise_s", 0.0), d.get("modelling_s", 0.0), d.get("solver_s", 0.0),
-                                     elapsed])
-                if repeat == 0:
-                    headings[label].append(plan.headings_rad)
+        plan_alternately(planners_, requests, times, parts, headings if repeat == 0 else None)
     base = np.median(times["ipopt"])
     for label in labels:
         p = np.array(parts[label])

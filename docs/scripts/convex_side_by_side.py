@@ -8,9 +8,9 @@ largest heading difference between the two backends.
 """
 
 import sys
-import time
 
 import numpy as np
+from alternating import plan_alternately
 
 from compare.testing import bench_scenario, replayed_requests
 from planners import make_planner
@@ -32,18 +32,7 @@ def main(n: int, horizon: int, steps: int, repeats: int, only=None) -> None:
         planners = {label: make_planner(name, horizon=horizon, **options) for label, (name, options) in configs.items()}
         for planner in planners.values():
             planner.reset(scenario)
-        labels = list(configs)
-        for i, request in enumerate(requests):
-            for label in labels[i % len(labels):] + labels[:i % len(labels)]:
-                start = time.perf_counter()
-                plan = planners[label].plan(request)
-                elapsed = time.perf_counter() - start
-                d = plan.diagnostics
-                times[label].append(elapsed)
-                parts[label].append([d.get("linearise_s", 0.0), d.get("modelling_s", 0.0), d.get("solver_s", 0.0),
-                                     elapsed])
-                if repeat == 0:
-                    headings[label].append(plan.headings_rad)
+        plan_alternately(planners, requests, times, parts, headings if repeat == 0 else None)
     base = np.median(times["ipopt"])
     for label in configs:
         share = np.sum(parts[label], axis=0)
