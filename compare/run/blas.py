@@ -3,8 +3,8 @@
 NumPy's and SciPy's OpenBLAS split a large enough product or eigen-decomposition over
 threads of their own.  When the cores are already busy (``run --jobs`` on as many
 processes as cores, a Dask worker with several threads, any other load) those threads
-wait for each other: the convex planner's 100 x 100 eigen-decomposition at N = 10 took
-some 80 times its single-threaded time (docs/performance.md).  The planners' matrices
+wait for each other, and a small eigen-decomposition can take many times its
+single-threaded time (docs/performance.md has the measurement).  The planners' matrices
 are small enough that one thread loses next to nothing on an idle machine, and the
 results are the same bits.  (The OpenBLAS inside CasADi is set to one thread by the nlp
 planner itself, ``planners.casadi_util.single_threaded_casadi_blas``: that copy is
