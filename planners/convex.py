@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.util
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,6 +41,9 @@ class ConvexOptions(HorizonOptions):
     curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
                             'its later ones, the gradient fresh) or "exact" (the Hessian at each subproblem\'s '
                             'nominal plan); the sdp model computes its terms at each')
+    restart: bool = option(True, "where the plan from the shifted previous plan still enters a clearance or "
+                           "keep-out circle (uses a slack), plan again from the first guess and keep the plan of "
+                           "lower exact merit")
     trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem")
     backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
                           're-used) or "cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
@@ -56,6 +60,7 @@ class ConvexOptions(HorizonOptions):
              f"trust_region_rad must be above {MIN_RADIUS_RAD}, got {self.trust_region_rad!r}"),
             (self.backend in BACKENDS, f"backend must be one of {', '.join(map(repr, BACKENDS))}, "
              f"got {self.backend!r}"),
+            (isinstance(self.restart, bool), f"restart must be true or false, got {self.restart!r}"),
             (isinstance(self.solver, str) and bool(self.solver), f"solver must be a solver name, got {self.solver!r}"),
             (self.backend != "clarabel" or str(self.solver).upper() == "CLARABEL",
              f"backend 'clarabel' solves with Clarabel only; solver={self.solver!r} needs backend='cvxpy'"),
@@ -76,6 +81,18 @@ def make_backend(layout: Layout, options: ConvexOptions) -> tuple[Backend, float
     compiled, and the seconds its compilation took."""
     backend = BACKENDS[options.backend](layout, options)
     return backend, backend.compile()
+
+
+class Descent(NamedTuple):
+    """One descent of ``ConvexPlanner._descend``: the plan it ends at (``Nominal``, None if
+    its start could not be evaluated), the trust region, the counts of accepted, rejected
+    and inaccurately solved subproblems, the subproblems solved and the last solver status."""
+
+    current: Nominal | None
+    radius: float
+    counts: dict
+    solved: int
+    solver_status: str
 
 
 class ConvexProblem:
@@ -174,13 +191,45 @@ class ConvexPlanner(HorizonPlanner):
         o, model = self.options, self.problem.step(request)
         times = {"linearise_s": 0.0, "modelling_s": 0.0, "solver_s": 0.0}
         psi0, source = self.nominal(request)
+        descent = self._descend(model, psi0, min(o.trust_region_rad, 2.0 * self._radius), times)
+        restarted = False
+        if o.restart and source == SHIFTED_PLAN and descent.solved and self._relaxes(descent.current):
+            # the shifted plan can lead the descent into a local minimum of the exact penalty
+            # (a plan that keeps a circle entered); the first guess may lead elsewhere
+            guess, guess_source = self.first_guess(request)
+            other = self._descend(model, guess, o.trust_region_rad, times)
+            restarted = True
+            if other.solved and other.current.merit < descent.current.merit:
+                descent, source = other, guess_source
+        self._radius = max(descent.radius, MIN_RADIUS_RAD)
+        if descent.solved == 0:
+            return self._fallback(psi0, source, start, descent.solver_status, times)
+        current = descent.current
+        self._previous = current.psi
+        # a later subproblem that failed ends the iterations; the plan so far stands (its
+        # status says how accurately its subproblems were solved, ``solver_status`` says why)
+        status = INACCURATE if descent.counts["inaccurate"] else OK
+        return Plan(wrap_angle(current.psi[0]), status, current.merit, current.positions, descent.solved,
+                    time.perf_counter() - start,
+                    {"slack_used": self._relaxes(current), "solver_status": descent.solver_status,
+                     **descent.counts, "radius_rad": descent.radius, "first_guess": source, "restarted": restarted,
+                     **times})
+
+    def _relaxes(self, current: Nominal) -> bool:
+        """Whether a plan relaxes a clearance or keep-out row: enters a circle by more than
+        the spec's ``slack_used``."""
+        return bool(current.violation > self.spec.slack_used)
+
+    def _descend(self, model: StepModel, psi0, radius: float, times: dict) -> Descent:
+        """Up to ``iterations`` trust-region steps from the plan ``psi0`` (H, N), each a
+        subproblem about the current plan, its times added to ``times``."""
+        o = self.options
         try:
             current = model.evaluate(psi0)
         except RuntimeError:  # CasADi raises on NaN/Inf in evaluation
             current = None
-        radius = min(o.trust_region_rad, 2.0 * self._radius)
-        counts = {"accepted": 0, "rejected": 0, "inaccurate": 0, "solved": 0}
-        solver_status, curvature = "", None
+        counts = {"accepted": 0, "rejected": 0, "inaccurate": 0}
+        solved, solver_status, curvature = 0, "", None
         for _ in range(o.iterations if current is not None else 0):
             tic = time.perf_counter()
             try:
@@ -198,7 +247,7 @@ class ConvexPlanner(HorizonPlanner):
             d = result.d
             if result.status not in (OK, INACCURATE) or d is None or not np.all(np.isfinite(d)):
                 break
-            counts["solved"] += 1
+            solved += 1
             counts["inaccurate"] += result.status == INACCURATE
             predicted = model0 - result.value
             if predicted < CONVERGED:  # converged: the nominal plan is optimal in its trust region
@@ -207,18 +256,7 @@ class ConvexPlanner(HorizonPlanner):
             counts["accepted" if step_accepted else "rejected"] += 1
             if radius < MIN_RADIUS_RAD:
                 break
-        self._radius = max(radius, MIN_RADIUS_RAD)
-        solved = counts.pop("solved")
-        if solved == 0:
-            return self._fallback(psi0, source, start, solver_status, times)
-        self._previous = current.psi
-        # a later subproblem that failed ends the iterations; the plan so far stands (its
-        # status says how accurately its subproblems were solved, ``solver_status`` says why)
-        status = INACCURATE if counts["inaccurate"] else OK
-        return Plan(wrap_angle(current.psi[0]), status, current.merit, current.positions, solved,
-                    time.perf_counter() - start,
-                    {"slack_used": bool(current.violation > self.spec.slack_used), "solver_status": solver_status,
-                     **counts, "radius_rad": radius, "first_guess": source, **times})
+        return Descent(current, radius, counts, solved, solver_status)
 
     def nominal(self, request: PlanRequest):
         """The plan the step's first subproblem is built about: the shifted previous plan,
