@@ -14,6 +14,7 @@ from compare.run.blas import OWN_SETTINGS
 PROBE = ("import json, sys, threadpoolctl\n"
          "from compare.cli import main\n"
          "main(['scenarios'])\n"
+         "import scipy.linalg\n"  # loaded after the limit was set, as a planner's first eigh loads it
          "print(json.dumps([i['num_threads'] for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas']))\n")
 
 

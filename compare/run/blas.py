@@ -26,6 +26,7 @@ def single_threaded_blas() -> bool:
     ``OPENBLAS_NUM_THREADS=1``, as they see fit."""
     if any(name in os.environ for name in OWN_SETTINGS):
         return False
+    import scipy.linalg  # noqa: F401  (SciPy's own OpenBLAS, loaded now: the limit reaches loaded libraries only)
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
