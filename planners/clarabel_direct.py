@@ -1,32 +1,16 @@
-"""The convexified planner's ``clarabel`` backend: Clarabel's ``P, q, A, b`` and cones
-built here from the linearisation's values, on a sparsity pattern fixed once per
-(scenario, options), and one Clarabel solver re-used through ``update()``."""
+"""The ``clarabel`` backend's data of the condensed subproblem (``conic.Layout``):
+Clarabel's ``P, q, A, b`` and cones built here from the linearisation's values, on a
+sparsity pattern fixed once per (scenario, options) (``ConicData``; the lifted form's is
+its subclass ``clarabel_lifted.LiftedConicData``).  The backend itself, one Clarabel
+solver re-used through ``update()``, is ``clarabel_solve.ClarabelSolve``."""
 
 from __future__ import annotations
 
-import math
-import time
-
 import numpy as np
 
-from .base import FAILED, INACCURATE, OK
-from .conic import CLARABEL_SETTINGS, Layout, Result, objective_scale
+from .conic import Layout
 from .conic_pattern import Gather, Pattern, Take
 
-# Clarabel's statuses -> the toolkit's words (``conic.Result``): Solved is OK, AlmostSolved
-# INACCURATE (used and counted), these others a failed subproblem; any status not here
-# (NumericalError, InsufficientProgress, ...) is an error, after which the next solve
-# builds a fresh solver.
-STATUS = {
-    "Solved": OK,
-    "AlmostSolved": INACCURATE,
-    "PrimalInfeasible": FAILED,
-    "AlmostPrimalInfeasible": FAILED,
-    "DualInfeasible": FAILED,
-    "AlmostDualInfeasible": FAILED,
-    "MaxIterations": FAILED,
-    "MaxTime": FAILED,
-}
 SQRT2 = np.sqrt(2.0)
 
 
@@ -61,9 +45,12 @@ class ConicData:
             row += count
             return np.arange(row - count, row)
 
-        # --- nonnegative rows: b - A x >= 0
-        entries = self._nonnegative_entries(rows_of, d, slack, u, threat_slack)
-        cones = [clarabel.NonnegativeConeT(row)]
+        # --- equality rows (the lifted form's), then the nonnegative rows: b - A x >= 0
+        entries = self._zero_entries(rows_of)
+        cones = [clarabel.ZeroConeT(row)] if row else []
+        first = row
+        entries += self._nonnegative_entries(rows_of, d, slack, u, threat_slack)
+        cones.append(clarabel.NonnegativeConeT(row - first))
 
         # --- second-order cones (u_i + 1, 2 d_i, u_i - 1)
         r = rows_of(3 * n).reshape(n, 3)
@@ -103,7 +90,7 @@ class ConicData:
         trust region, slacks >= 0, the clearance and threat half-planes), added once the
         row count is known, and their parts of b."""
         L = self.layout
-        n, K = L.n, L.K
+        n = L.n
         entries = []
         turn_r, turn_c = np.nonzero(L.turn_of)
         for sign in (1.0, -1.0):  # sign * (turn0 + turn_of d) <= phi
@@ -118,10 +105,21 @@ class ConicData:
             r = rows_of(columns.size)
             entries.append((r, columns, -1.0))
             self._b.append(np.zeros(columns.size))
-        # -A_clear d - slack + bend u <= b_clear - 1
+        return entries + self._half_plane_entries(rows_of, d, slack, u, threat_slack)
+
+    def _zero_entries(self, rows_of) -> list:
+        """The entries of A of the equality rows, and their parts of b: none here (the
+        lifted form's gaps, ``clarabel_lifted``)."""
+        return []
+
+    def _half_plane_entries(self, rows_of, d, slack, u, threat_slack) -> list:
+        """The entries of A of the tightened half-planes, clearance then threats, and their
+        parts of b: ``-A_clear d - slack + bend u <= b_clear - 1``."""
+        L = self.layout
+        n, K = L.n, L.K
         rc, cc = L.sparsity["A_clear"]
         r = rows_of(n)
-        entries += [(r[rc], d[cc], self._take("A_clear", rc, cc, factor=-1.0)), (r, slack, -1.0)]
+        entries = [(r[rc], d[cc], self._take("A_clear", rc, cc, factor=-1.0)), (r, slack, -1.0)]
         bend_r, bend_c = np.nonzero(L.cumulative)
         entries.append((r[bend_r], u[bend_c], L.bend_clear()[bend_r, bend_c]))
         self._b.append(self._take("b_clear", np.arange(n), offset=-1.0))
@@ -141,9 +139,8 @@ class ConicData:
         L = self.layout
         n, col = L.n, L.columns
         self.P = Pattern((L.n_x, L.n_x))
-        if L.quadratic:  # the upper triangle of the clipped Hessian on d
-            upper_r, upper_c = np.triu_indices(n)
-            self.P.add(d[upper_r], d[upper_c], self._take("hess", upper_r, upper_c))
+        if L.quadratic:
+            self._curvature_pattern(d)
         self.P.freeze()
         slacks = np.concatenate([np.arange(L.n_x)[col[name]] for name in ("slack", "threat_slack")])
         self._q = [(slacks, L.slack_weight)]
@@ -153,7 +150,16 @@ class ConicData:
         elif L.model == "sdp":  # tr T_j
             self._q.append((np.arange(L.n_x)[col["T"]].reshape(-1, 3)[:, [0, 2]].ravel(), 1.0))
         if L.quadratic:
-            self._q.append((d, self._take("grad", np.arange(n))))
+            self._q.append((self._gradient_columns(d), self._take("grad", np.arange(self.shapes["grad"][0]))))
+
+    def _curvature_pattern(self, d) -> None:
+        """P's entries: the upper triangle of the clipped Hessian on d."""
+        upper_r, upper_c = np.triu_indices(self.layout.n)
+        self.P.add(d[upper_r], d[upper_c], self._take("hess", upper_r, upper_c))
+
+    def _gradient_columns(self, d) -> np.ndarray:
+        """The columns the gradient ``grad`` is the linear term of: d."""
+        return d
 
     def _freeze_gather(self) -> None:
         """The map from the subproblem's values to the one vector ``[P data, q, b, A data]``,
@@ -262,108 +268,3 @@ class ConicData:
     def split(self, vector: np.ndarray):
         """``(P data, q, A data, b)`` of a ``vector``."""
         return vector[self.P_at], vector[self.q_at], vector[self.A_order], vector[self.b_at]
-
-
-class ClarabelSolve:
-    """The ``clarabel`` backend (``conic.Backend``): Clarabel on the data built here
-    (``ConicData``), one solver kept and re-used.
-
-    The first solve builds a ``clarabel.DefaultSolver``; later ones hand it the new data
-    through ``update()`` (it keeps the data's sparsity pattern, the KKT pattern, the
-    ordering and the symbolic factorisation): q and b, P only if its bits differ from the
-    solver's (under ``curvature="first"`` a step's later subproblems have its first one's
-    P), and of A only the entries that depend on the subproblem's values when they are
-    under a third of it.  With ``conic.CLARABEL_SETTINGS`` an updated solver gives the
-    bits of a fresh one on the same data, so a plan depends on its own request only.
-    Should an update be refused, or a solve fail, the next solve builds a fresh solver.
-    """
-
-    def __init__(self, layout: Layout, options=None):
-        self.layout, self.form, self.solver = layout, None, None
-        self._held = (None, b"")  # (the solver, the bytes of the P it holds)
-        self._d = layout.columns["d"]
-
-    def compile(self) -> float:
-        """The pattern of the conic data and where each entry comes from, built once: the
-        seconds it took."""
-        start = time.perf_counter()
-        self.form = form = ConicData(self.layout)
-        # update() is handed A's entries that depend on the values (the rest are the
-        # pattern's constants, which a solver holds from when it was built) by their
-        # positions in A's data, if they are under a third of A (each comes with its index)
-        self._A_slots = form.A_varying_slots.tolist() if 3 * form.A_varying_slots.size < form.A.nnz else None
-        return time.perf_counter() - start
-
-    def settings(self):
-        import clarabel
-
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        for key, value in CLARABEL_SETTINGS.items():
-            setattr(settings, key, value)
-        return settings
-
-    def fresh(self, P_data, q, A_data, b):
-        """A new Clarabel solver on this data."""
-        import clarabel
-
-        form = self.form
-        return clarabel.DefaultSolver(form.P.matrix(P_data), q, form.A.matrix(A_data), b, form.cones,
-                                      self.settings())
-
-    def _hand_over(self, data: np.ndarray) -> None:
-        """Give the solver ``data`` (``ConicData.vector``) through ``update()``, as lists
-        (the wrapper reads a list many times faster than an array): P only if its bits
-        differ from the solver's, q and b whole, A's varying entries (``_A_slots``); or to
-        a fresh solver if there is none or the update is refused."""
-        form = self.form
-        P = data[form.P_at].tobytes()
-        if self.solver is not None:
-            solver, held = self._held
-            known = solver is self.solver  # else: a solver set from outside, handed everything
-            q, b = form.q_at, form.b_at
-            if known and self._A_slots is not None:
-                listed = data[q.start:form.A_varying.stop].tolist()  # q, b, A's varying entries
-                A = (self._A_slots, listed[b.stop - q.start:])
-            else:
-                listed, A = data[q.start:b.stop].tolist(), data[form.A_order].tolist()
-            update = {"q": listed[:q.stop - q.start], "b": listed[b.start - q.start:b.stop - q.start], "A": A}
-            if not known or P != held:
-                update["P"] = data[form.P_at].tolist()
-            try:
-                self.solver.update(**update)
-            except Exception:  # refused: a fresh solver on the same data gives the same answer
-                self.solver = None
-        if self.solver is None:
-            self.solver = self.fresh(*form.split(data))
-        self._held = (self.solver, P)
-
-    def solve(self, values: dict) -> Result:
-        """Solve the subproblem with ``values`` as its parameters."""
-        start = time.perf_counter()
-        c = objective_scale(self.form.layout, values)
-        data = self.form.vector(values, c)
-        if not math.isfinite(np.add.reduce(data)):  # a NaN or an infinity anywhere
-            return Result(FAILED, "error: non-finite subproblem data", None, float("nan"),
-                          time.perf_counter() - start, 0.0)
-        tic = start
-        try:
-            self._hand_over(data)
-            tic = time.perf_counter()
-            solution = self.solver.solve()
-        except (ArithmeticError, ValueError, RuntimeError) as exc:
-            self.solver = None
-            return Result(FAILED, f"error: {' '.join(str(exc).split())}", None, float("nan"), tic - start,
-                          time.perf_counter() - tic)
-        solver_s = time.perf_counter() - tic
-        detail = str(solution.status)
-        status = STATUS.get(detail)
-        if status is None:
-            self.solver = None
-            return Result(FAILED, f"error: Clarabel {detail}", None, float("nan"),
-                          time.perf_counter() - start - solver_s, solver_s)
-        d, value = None, float("nan")
-        if status != FAILED:
-            # Clarabel's x' P x / 2 + q' x at its solution (the data have no constant term)
-            d, value = np.array(solution.x[self._d]), solution.obj_val / c
-        return Result(status, detail, d, value, time.perf_counter() - start - solver_s, solver_s)

@@ -65,7 +65,7 @@ def objective_scale(layout, values: dict) -> float:
     q_inf, column_norms = max(layout.slack_weight, 1.0 if layout.model == "sdp" else 0.0), 0.0
     if layout.quadratic:  # the ufuncs' reductions called directly (ndarray.max and .sum wrap them in Python)
         q_inf = max(q_inf, float(np.maximum.reduce(np.abs(values["grad"]), axis=None)))
-        column_norms = float(np.add.reduce(np.maximum.reduce(np.abs(values["hess"]), axis=0))) / layout.n_x
+        column_norms = layout.hessian_column_norms(values["hess"]) / layout.n_x
     low, high = SCALE_RANGE
     return min(max(1.0 / max(q_inf, column_norms, 1e-300), low), high)  # a NaN stays NaN
 
@@ -86,7 +86,9 @@ class Layout:
     """What the subproblem of one horizon problem (``spec``) and ``model`` is made of, for
     every backend.
 
-    Variables, in this order: the heading increments ``d`` (H*N, row-major (step,
+    The condensed form (``form``): every variable but the increments is eliminated, the
+    positions are linear in the increments through their Jacobian, the Hessian is dense
+    in them.  Variables, in this order: the heading increments ``d`` (H*N, row-major (step,
     platform)), the clearance slacks (H*N), the hard-threat slacks (H*N*K), ``u`` (H*N)
     with ``u_i >= d_i^2``, and for the ``sdp`` model with ``objective="mse"`` the entries
     ``(t11, t12, t22)`` of each ``T_j`` of the objective's stages, with ``"logdet"``
@@ -97,6 +99,8 @@ class Layout:
     turn bound, ``clearance_m`` each clearance row's radius (rows (step, platform)),
     ``rho`` the keep-out radii.
     """
+
+    form = "condensed"
 
     def __init__(self, spec, model: str):
         H, N = spec.horizon, spec.n_platforms
@@ -155,6 +159,10 @@ class Layout:
             shapes.update(grad=(n,), hess=(n, n), R=(n, n))
         return shapes
 
+    def hessian_column_norms(self, hess: np.ndarray) -> float:
+        """The sum over P's columns of their largest entry (``objective_scale``)."""
+        return float(np.add.reduce(np.maximum.reduce(np.abs(hess), axis=0)))
+
     def bend_clear(self) -> np.ndarray:
         """The coefficients of ``u`` in the clearance rows: ``(v T / 2) / r`` cumulative,
         ``r`` each row's clearance radius."""
@@ -165,3 +173,92 @@ class Layout:
         return self.threat_rows * np.tile(self.half_step_m / self.rho, self.n)[:, None]
 
 
+
+
+class LiftedLayout:
+    """The subproblem of the ``qp`` model in lifted, stage-structured form, for every
+    backend: the stage states kept as variables, tied to the increments by the
+    linearised dynamics, so that each row and each curvature block reads one stage
+    (a KKT system banded in the stages, its factorisation linear in H).
+
+    Variables, in this order: the heading increments ``d`` (H*N, as ``Layout``'s), the
+    increments ``z`` of the curved entries of the states s_1..s_H (``n_curved`` each,
+    the platform positions first, in units of ``position_unit_m``, then the covariance
+    entries; s_0 is fixed by the request), the clearance slacks (H*N), the hard-threat
+    slacks (H*N*K), ``u`` (H*N, ``u_i >= d_i^2``), ``e`` (H*N, ``e_j = e_{j-1} + u_j``
+    platform by platform: the sums the half-planes' tightening reads) and ``y`` (H*N,
+    ``y_j = R_j [z_j; d_j]``).  Rows: the gaps ``z_{j+1} = A_j z_j + B_j d_j``, the sums
+    ``e`` and the ``y`` (equalities), the turn rate, the trust region, the slacks' signs
+    and the tangent half-planes on the positions of each stage (nonnegative), and one
+    second-order cone per increment.  The objective ``sum_j 1/2 |y_j|^2 + grad' [d; z]``
+    (``R_j' R_j = W_j``, stage j's convexified curvature block, of rank N; z_0 = 0) plus
+    the slacks' weight: the curvature by its factor, whose rows read one stage each, for
+    a sparse factorisation several times cheaper than with the dense blocks in P.  ``gap_pattern`` (n_curved,
+    n_curved + N): the entries of ``[A_j B_j]`` any stage can hold."""
+
+    form = "lifted"
+    model = "qp"
+    quadratic = True
+    logdet = False
+
+    def __init__(self, spec, gap_pattern: np.ndarray, position_unit_m: float):
+        H, N = spec.horizon, spec.n_platforms
+        self.H, self.N, self.K = H, N, len(spec.keep_out_circles)
+        self.n = n = H * N
+        self.n_curved = c = gap_pattern.shape[0]
+        self.block = c + N  # a stage's curvature block: (z_j, d_j)
+        self.stages = spec.objective_stages
+        self.soft_threats = spec.soft_threats
+        sizes = {"d": n, "z": H * c, "slack": n, "threat_slack": n * self.K, "u": n, "e": n, "y": n}
+        ends = np.cumsum(list(sizes.values()))
+        self.columns = {name: slice(end - size, end) for (name, size), end in zip(sizes.items(), ends)}
+        self.n_x = int(ends[-1])
+        self.slack_weight = spec.slack_weight
+        self.turn_of = np.eye(n) - np.eye(n, k=-N)  # (turn_of @ d)_j = d_j - d_{j-1}
+        self.phi = spec.turn_limit_rad
+        self.half_step_m = 0.5 * spec.step_m
+        self.position_unit_m = position_unit_m
+        self.clearance_m = np.repeat(spec.clearance_radii_m(), N)
+        self.rho = np.array([circle.radius_m for circle in spec.keep_out_circles])
+        self.sparsity = {"gap": np.nonzero(gap_pattern)}
+
+    def value_shapes(self) -> dict:
+        """The names and shapes of a subproblem's values: ``turn0``, ``radius`` as
+        ``Layout``'s; ``a_clear``, ``b_clear`` (and ``a_threat``, ``b_threat``): the
+        half-planes ``a . z_pos + b >= 1`` on each row's position increments (rows (step,
+        platform[, threat])); ``gap``: ``[A_j B_j]`` of each stage (H, n_curved,
+        n_curved + N); ``grad`` on ``[d; z]``; ``hess``: each stage's block W_j (H, block,
+        block), and ``R`` its factor (``R_j' R_j = W_j``, (H, N, block))."""
+        n, K, H, c, m = self.n, self.K, self.H, self.n_curved, self.block
+        shapes = {"turn0": (n,), "radius": (), "a_clear": (n, 2), "b_clear": (n,)}
+        if K:
+            shapes.update(a_threat=(n * K, 2), b_threat=(n * K,))
+        shapes.update(gap=(H, c, m), grad=(n + H * c,), hess=(H, m, m), R=(H, self.N, m))  # hess: for the scale
+        return shapes
+
+    def hessian_column_norms(self, hess: np.ndarray) -> float:
+        """The sum over P's columns of their largest entry: each column is in one stage's
+        block (stage 0's ``z`` columns are not variables)."""
+        norms = np.maximum.reduce(np.abs(hess), axis=1)  # (H, block)
+        return float(np.add.reduce(norms, axis=None) - np.add.reduce(norms[0, :self.n_curved]))
+
+    def stage_columns(self, j: int) -> np.ndarray:
+        """The columns of stage j's block ``(z_j, d_j)`` (z_0 has none: -1)."""
+        z, d, c, N = self.columns["z"].start, self.columns["d"].start, self.n_curved, self.N
+        zc = np.arange(z + (j - 1) * c, z + j * c) if j else np.full(c, -1)
+        return np.concatenate([zc, np.arange(d + j * N, d + (j + 1) * N)])
+
+    def position_columns(self) -> np.ndarray:
+        """The columns of the position increments (x, y) each half-plane row (step j,
+        platform i) reads: those of s_{j+1}, (n, 2)."""
+        j, i = np.divmod(np.arange(self.n), self.N)
+        start = self.columns["z"].start + j * self.n_curved + 2 * i
+        return np.stack([start, start + 1], axis=1)
+
+    def bend_clear(self) -> np.ndarray:
+        """The coefficient of ``e`` in each clearance row: ``(v T / 2) / r``, (n,)."""
+        return self.half_step_m / self.clearance_m
+
+    def bend_threat(self) -> np.ndarray:
+        """The coefficient of ``e`` in each hard-threat row: ``(v T / 2) / rho``, (n K,)."""
+        return np.tile(self.half_step_m / self.rho, self.n)

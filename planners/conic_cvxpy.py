@@ -177,6 +177,96 @@ class Subproblem:
         return time.perf_counter() - start
 
 
+class LiftedSubproblem(Subproblem):
+    """The lifted subproblem (``conic.LiftedLayout``) in CVXPY Parameters (DPP), on its
+    variables but ``y`` (CVXPY makes its own of ``sum_squares``): the gaps
+    ``z = G [d; z]`` (``G`` the stages' ``[A_j B_j]`` on one sparse parameter), the sums
+    ``e_j - e_{j-1} = u_j``, the half-planes ``a . z_pos + b + slack - bend e >= 1`` on
+    each row's position increments, the turn rate, the trust region and the cones as
+    ``Subproblem``'s; the objective ``grad' [d; z] + 1/2 |R [d; z]|^2`` (``R`` the stages'
+    factors on one sparse parameter) plus the slacks' weight, scaled
+    (``scale_objective``)."""
+
+    def __init__(self, layout):
+        import cvxpy as cp
+
+        L = self.layout = layout
+        n, K, H, c, N = L.n, L.K, L.H, L.n_curved, L.N
+        self.model = L.model
+        self.d = d = cp.Variable(n, name="d")
+        z, slack, u, e = (cp.Variable(size, name=name) for name, size in
+                          (("z", H * c), ("slack", n), ("u", n), ("e", n)))
+        threat_slack = cp.Variable(n * K, name="threat_slack") if K else None
+        self._maps = self._big_patterns()
+        p = self.params = {
+            "turn0": cp.Parameter(n, name="turn0"), "radius": cp.Parameter(nonneg=True, name="radius"),
+            "a_clear": cp.Parameter((n, 2), name="a_clear"), "b_clear": cp.Parameter(n, name="b_clear"),
+            "slack_weight": cp.Parameter(nonneg=True, name="slack_weight"),
+            "grad": cp.Parameter(n + H * c, name="grad"),
+            **{name: cp.Parameter(shape, sparsity=(rows, cols), name=name)
+               for name, (shape, rows, cols, _) in self._maps.items()}}
+        dz = cp.hstack([d, z])
+        positions = L.position_columns() - n  # into z
+        turn = p["turn0"] + L.turn_of @ d
+        constraints = [turn <= L.phi, turn >= -L.phi, d <= p["radius"], d >= -p["radius"], slack >= 0,
+                       z == p["gap"] @ dz, (np.eye(n) - np.eye(n, k=-N)) @ e == u,
+                       cp.SOC(u + 1.0, cp.vstack([2.0 * d, u - 1.0]))]
+        rows = [("clear", slack, 1, L.bend_clear())] + ([("threat", threat_slack, K, L.bend_threat())] if K else [])
+        for name, slacks, per, bend in rows:
+            if name == "threat":
+                p["a_threat"], p["b_threat"] = cp.Parameter((n * K, 2), name="a_threat"), cp.Parameter(n * K,
+                                                                                                    name="b_threat")
+                constraints.append(threat_slack >= 0)
+            reads = np.repeat(positions, per, axis=0)
+            a = p[f"a_{name}"]
+            constraints.append(cp.multiply(a[:, 0], z[reads[:, 0]]) + cp.multiply(a[:, 1], z[reads[:, 1]])
+                               + p[f"b_{name}"] + slacks - cp.multiply(bend, _repeated(e, per)) >= 1.0)
+        penalty = cp.sum(slack) + (cp.sum(threat_slack) if K else 0)
+        objective = p["grad"] @ dz + 0.5 * cp.sum_squares(p["R"] @ dz) + p["slack_weight"] * penalty
+        self.variables = {"d": d, "z": z, "slack": slack, "threat_slack": threat_slack, "u": u, "e": e}
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        expected = set(L.value_shapes()) - {"hess"} | {"slack_weight"}
+        if set(p) != expected:  # the parameters are the layout's values
+            raise ValueError(f"the CVXPY subproblem's parameters {sorted(p)} are not the layout's {sorted(expected)}")
+
+    def _big_patterns(self) -> dict:
+        """``gap`` and ``R`` as matrices on ``[d; z]``: ``name -> (shape, rows, cols, flat)``,
+        the entries of the pattern and where each comes from in the value (flattened)."""
+        L = self.layout
+        H, c, N, m = L.H, L.n_curved, L.N, L.block
+        width = L.n + H * c
+        gap_r, gap_c = L.sparsity["gap"]
+        out = {}
+        for name, rows_per, pattern in (("gap", c, (gap_r, gap_c)),
+                                        ("R", N, tuple(np.indices((N, m)).reshape(2, -1)))):
+            rows, cols, flat = [], [], []
+            for j in range(H):
+                columns = L.stage_columns(j)
+                kept = columns[pattern[1]] >= 0
+                r, k = pattern[0][kept], pattern[1][kept]
+                rows.append(j * rows_per + r), cols.append(columns[k])
+                flat.append(np.ravel_multi_index((np.full(r.size, j), r, k), (H, rows_per, m)))
+            out[name] = ((H * rows_per, width), *(np.concatenate(x) for x in (rows, cols, flat)))
+        return out
+
+    def set(self, values: dict) -> None:
+        """Assign parameter values; ``gap`` and ``R`` onto their matrices' patterns."""
+        import scipy.sparse
+
+        for name, parameter in self.params.items():
+            if name in self._maps:
+                shape, rows, cols, flat = self._maps[name]
+                parameter.value_sparse = scipy.sparse.coo_array((values[name].ravel()[flat], (rows, cols)),
+                                                                shape=shape)
+            else:
+                parameter.value = values[name]
+
+
+def _repeated(x, times: int):
+    """``x`` with each entry repeated ``times`` times in place (a CVXPY expression)."""
+    return x if times == 1 else x[np.repeat(np.arange(x.shape[0]), times)]
+
+
 class CvxpySolve:
     """The ``cvxpy`` backend (``conic.Backend``): ``problem.solve`` in its three documented
     steps, timed apart: CVXPY applies the parameter values to its cached compilation
@@ -185,7 +275,8 @@ class CvxpySolve:
     ``CLARABEL_SETTINGS``), CVXPY unpacks the result."""
 
     def __init__(self, layout: Layout, options):
-        self.sub, self.solver = Subproblem(layout), options.solver.upper()
+        self.sub = (LiftedSubproblem if layout.form == "lifted" else Subproblem)(layout)
+        self.solver = options.solver.upper()
         self.options = dict(CLARABEL_SETTINGS) if self.solver == "CLARABEL" else {}
 
     def compile(self) -> float:

@@ -20,8 +20,8 @@ from models.options import option
 from models.scenario import KEEP_OUT, PENALTY
 
 from .base import INACCURATE, OK, Plan, PlanRequest
-from .clarabel_direct import ClarabelSolve
-from .conic import Backend, Layout
+from .clarabel_solve import ClarabelSolve
+from .conic import Backend, LiftedLayout, Layout
 from .conic_cvxpy import CvxpySolve
 from .convex_model import Linearisation, Nominal, StepModel
 from .heading_plans import clamp_plan, shift_plan
@@ -30,6 +30,11 @@ from .problem_cache import ProblemCache
 
 # The backends by name (``conic.Backend``): each is built as ``cls(layout, options)``.
 BACKENDS = {"clarabel": ClarabelSolve, "cvxpy": CvxpySolve}
+SUBPROBLEMS = ("auto", "condensed", "lifted")
+# "auto": the qp model's subproblem in lifted form from these horizons on (two platforms or more;
+# one platform): below them the condensed form is faster (docs/performance.md)
+AUTO_LIFTED_FROM_HORIZON = 50
+AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON = 100
 MIN_RADIUS_RAD = 1e-4  # a trust region this small ends the iterations of a step
 CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is about 1) ends them too
 
@@ -37,6 +42,11 @@ CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is abo
 @dataclass(frozen=True)
 class ConvexOptions(HorizonOptions):
     model: str = option("qp", '"qp" (gradient + clipped Hessian) or "sdp" (information + Schur complement)')
+    subproblem: str = option("auto", '"condensed" (onto the headings: a dense curvature in them), "lifted" (the '
+                             'stage states as variables, the linearised dynamics as equalities, a curvature block '
+                             'a stage; qp model only) or "auto" (lifted for the qp model from '
+                             f'H = {AUTO_LIFTED_FROM_HORIZON}, H = {AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON} with one '
+                             'platform, else condensed)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
     curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
                             'its later ones, the gradient fresh) or "exact" (the Hessian at each subproblem\'s '
@@ -53,6 +63,9 @@ class ConvexOptions(HorizonOptions):
     def __post_init__(self):
         self.check("convex", [
             (self.model in ("qp", "sdp"), f"model must be 'qp' or 'sdp', got {self.model!r}"),
+            (self.subproblem in SUBPROBLEMS,
+             f"subproblem must be one of {', '.join(map(repr, SUBPROBLEMS))}, got {self.subproblem!r}"),
+            (self.model == "qp" or self.subproblem != "lifted", "subproblem 'lifted' needs model = 'qp'"),
             (self.curvature in ("exact", "first"), f"curvature must be 'exact' or 'first', got {self.curvature!r}"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
@@ -74,6 +87,16 @@ class ConvexOptions(HorizonOptions):
             if self.solver.upper() not in cp.installed_solvers():
                 raise InputError(f"planner convex: solver {self.solver!r} is not installed "
                                  f"(installed: {', '.join(cp.installed_solvers())})")
+
+
+    def resolved_subproblem(self, n_platforms: int) -> str:
+        """The subproblem's form: ``subproblem`` itself, or for ``"auto"`` the lifted form for
+        the qp model from ``AUTO_LIFTED_FROM_HORIZON`` steps on
+        (``AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON`` with one platform), else the condensed one."""
+        if self.subproblem != "auto":
+            return self.subproblem
+        start = AUTO_LIFTED_FROM_HORIZON if n_platforms > 1 else AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON
+        return "lifted" if self.model == "qp" and self.horizon >= start else "condensed"
 
 
 def make_backend(layout: Layout, options: ConvexOptions) -> tuple[Backend, float]:
@@ -103,8 +126,12 @@ class ConvexProblem:
     def __init__(self, scenario, options: ConvexOptions):
         start = time.perf_counter()
         self.spec = options.spec(scenario)
-        self.lin = Linearisation(self.spec, CostModel(scenario), options.model)
-        self.layout = Layout(self.spec, options.model)
+        self.form = options.resolved_subproblem(scenario.n_platforms)
+        self.lin = Linearisation(self.spec, CostModel(scenario), options.model, self.form)
+        if self.form == "lifted":
+            self.layout = LiftedLayout(self.spec, self.lin.linearise.gap_pattern, self.lin.linearise.unit_m)
+        else:
+            self.layout = Layout(self.spec, options.model)
         self.backend, self.compile_s = make_backend(self.layout, options)
         # CasADi Functions and the backend's model; compile_s of it: CVXPY's one compilation,
         # or the clarabel backend's fixed pattern

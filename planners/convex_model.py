@@ -14,6 +14,7 @@ from models.covariance import position_information
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
+from .convex_stages import LiftedLinearisation
 from .horizon_nlp import single_shooting_problem
 from .stages import stage_problem
 
@@ -35,12 +36,13 @@ class Linearisation:
     for ``qp`` the gradient and Hessian of J and the Jacobian of the positions (from
     ``STAGE_CURVATURE_FROM`` steps on by ``StageCurvature``: the same derivatives,
     computed on the stage-structured problem), and ``gradient`` the first and last of
-    them alone; for ``sdp`` the position information of each stage
+    them alone; for the lifted subproblem (``form="lifted"``, ``qp`` only) a
+    ``convex_stages.LiftedLinearisation``; for ``sdp`` the position information of each stage
     (``position_information``), its Jacobian, the soft threat term's gradient and
     Hessian, and the Jacobian of the positions.
     """
 
-    def __init__(self, spec, cost, model: str):
+    def __init__(self, spec, cost, model: str, form: str = "condensed"):
         import casadi as ca
 
         ops = casadi_ops()
@@ -48,6 +50,9 @@ class Linearisation:
         nlp = single_shooting_problem(spec, cost)
         psi, params, J, positions = nlp.headings, nlp.p, nlp.cost, nlp.positions
         self.cost = _Stacked("convex_cost", psi, params, [J, positions])
+        if form == "lifted":  # the qp model on the stages: convex_stages
+            self.linearise = LiftedLinearisation(spec, cost)
+            return
 
         if model == "qp":
             if H >= STAGE_CURVATURE_FROM:
@@ -231,6 +236,9 @@ class StepModel:
         predicted decrease); ``curvature``: the qp model's ``(R, hess)`` to use instead of
         the Hessian at ``current`` (the gradient is still the one at ``current``), or None."""
         spec, layout, request, params = self.spec, self.layout, self.request, self.params
+        turn = np.diff(np.vstack([request.headings_rad, current.psi]), axis=0).ravel()
+        if layout.form == "lifted":
+            return self._lifted_values(current, turn, radius, curvature)
         H, N = spec.horizon, spec.n_platforms
         n = H * N
         if curvature is not None:
@@ -239,7 +247,6 @@ class StepModel:
         else:
             out = [np.asarray(v) for v in self.lin.linearise(current.psi.ravel(), params)]
         positions, jac = current.positions, out[-1].reshape(H, N, 2, n)
-        turn = np.diff(np.vstack([request.headings_rad, current.psi]), axis=0).ravel()
         (centres, radii), *threats = self.circles
         A, b = half_planes(positions, jac, centres, radii)
         values = {"turn0": turn, "radius": radius, "A_clear": A, "b_clear": b}
@@ -261,6 +268,24 @@ class StepModel:
             values["grad"], (values["R"], values["hess"]) = grad.ravel(), curvature
         return values, model0
 
+    def _lifted_values(self, current: Nominal, turn, radius: float, curvature) -> tuple[dict, float]:
+        """``linearise`` for the lifted subproblem (``conic.LiftedLayout``): the stage
+        model's values (``convex_stages.LiftedLinearisation``) and the half-planes on the
+        position increments, in units of the lifted positions."""
+        lin, spec = self.lin.linearise, self.spec
+        values = {"turn0": turn, "radius": radius, **lin(current.psi.ravel(), self.params, curvature)}
+        (centres, radii), *threats = self.circles
+        model0 = 0.0
+        for name, planes in (("clear", [tangents(current.positions, centres, radii)]),
+                             ("threat", [tangents(current.positions, c, rho) for c, rho in threats])):
+            if not planes:
+                continue
+            # rows ordered (step, platform[, threat]), as the subproblem's
+            a, b = (np.stack(x, axis=2).reshape(-1, *x[0].shape[2:]) for x in zip(*planes))
+            values[f"a_{name}"], values[f"b_{name}"] = a * lin.unit_m, b
+            model0 += spec.slack_weight * np.maximum(1.0 - b, 0.0).sum()
+        return values, model0
+
     def _information_values(self, values: dict, m, dm) -> float:
         """The sdp model's values (``S``, ``C``, ``B``; with ``logdet`` ``C``, ``B`` and
         ``stage_weight``) put in ``values`` from the stages' information ``m`` and its
@@ -279,16 +304,23 @@ class StepModel:
         return sum(np.trace(s @ np.linalg.solve(c, s.T)) for s, c in zip(S, C))
 
 
-def half_planes(positions, jac, center, rho):
-    """``A d + b >= 1``: the half-plane tangent to the circle of radius ``rho`` (a number,
-    or (H, 1): one a step) around ``center`` at the radial projection of each nominal
-    point, with the positions linear in the increments (``jac``: (H, N, 2, H*N))."""
+def tangents(positions, center, rho):
+    """``(a, b)`` with ``a . dp + b >= 1`` the half-plane tangent to the circle of radius
+    ``rho`` (a number, or (H, 1): one a step) around ``center`` at the radial projection
+    of each nominal point (positions (H, N, 2)), ``dp`` the point's move: ``a`` the unit
+    normal over ``rho`` (H, N, 2), ``b`` the distance over ``rho`` (H, N)."""
     offset = positions - center
     dist = np.linalg.norm(offset, axis=-1)
-    a = offset / dist[..., None]
     rho = np.asarray(rho)
-    A = np.einsum("hnc,hncl->hnl", a, jac) / rho[..., None]
-    return A.reshape(-1, jac.shape[-1]), (dist / rho).ravel()
+    return offset / (dist * rho)[..., None], dist / rho
+
+
+def half_planes(positions, jac, center, rho):
+    """``A d + b >= 1``: the ``tangents`` half-planes with the positions linear in the
+    increments (``jac``: (H, N, 2, H*N)), rows (step, platform)."""
+    a, b = tangents(positions, center, rho)
+    A = np.einsum("hnc,hncl->hnl", a, jac)
+    return A.reshape(-1, jac.shape[-1]), b.ravel()
 
 
 def information(request, scale: float, H: int, m, dm):
