@@ -14,7 +14,7 @@ from models.limits import MAX_HORIZON, MAX_JOBS, MAX_PLATFORMS, MAX_ROWS, count_
 from planners import make_planner
 
 from .arguments import check_steps, parse_list, parse_options, parse_seeds
-from .results import check_output, runs_csv_text, write_output
+from .results import check_name, check_output, runs_csv_text, write_output
 from .simulate import BATCH, RunFailure, lockstep_limit, noise_scale_problem, simulate_batch
 from .store.folder import create_folder, refuse_suite_folder
 from .suite.load import horizon_problem
@@ -35,9 +35,10 @@ def cmd_simulate(args) -> int:
         raise InputError(f"--option horizon: {horizon_problem(options['horizon'])}")
     planner = make_planner(args.planner, **options)  # fail on a bad name before running
     planner.reset(scenario)  # and on options the scenario cannot take (before --out exists)
-    estimator_options = parse_options(args.estimator_option)
+    estimator_options = parse_options(args.estimator_option, "--estimator-option")
     make_estimator(args.estimator, scenario, **estimator_options)  # a bad name or option: one line, now
     if args.out is not None:
+        check_name(args.out)
         refuse_suite_folder(args.out)
     out, created = (None, False) if args.out is None else create_folder(args.out)
     for name in SIMULATE_FILES if out is not None else ():  # each a regular file to write, before the runs
@@ -78,12 +79,14 @@ def cmd_simulate(args) -> int:
 
 
 def _simulate_scenario(args):
-    """``simulate``'s scenario with its ``--safety-rule``, after the checks of ``--steps``
-    (within the limits, and distances the scenario can take that many steps) and
-    ``--noise-scale``."""
+    """``simulate``'s scenario with its ``--safety-rule`` and ``--clearance-model``, after
+    the checks of ``--steps`` (within the limits, and distances the scenario can take that
+    many steps) and ``--noise-scale``."""
     scenario = load_scenario(args.scenario)
     if args.safety_rule is not None:
         scenario = scenario.replace(safety_rule=args.safety_rule)
+    if args.clearance_model is not None:
+        scenario = scenario.replace(clearance_model=args.clearance_model)
     check_steps(args.steps)
     if args.steps is not None and args.steps > scenario.steps:
         try:
@@ -110,7 +113,7 @@ def _print_summary(runs, out) -> None:
     violations = sum(int(r.violated.sum()) for r in runs)
     cpu, wall = (np.concatenate([getattr(r, name) for r in runs]) * 1e6 for name in ("plan_cpu_s", "plan_time_s"))
     print(f"plan time median {np.median(cpu):.1f} us thread CPU ({np.median(wall):.1f} us wall); "
-          f"clearance violations after the turn clamp: {violations}")
+          f"clearance violations the safety layer left: {violations}")
     if out is not None:
         print(f"wrote {out / 'runs.csv'}, {out / 'trajectory.png'}, {out / 'mse.png'}")
 
@@ -164,6 +167,7 @@ def _check_bench_frameworks(args, horizons: list) -> None:
         raise InputError(f"--replay: must be one of {', '.join(REPLAYS)}, got {args.replay!r}")
     if not (math.isfinite(args.budget) and args.budget > 0):
         raise InputError(f"--budget: must be a positive number of seconds, got {args.budget!r}")
+    check_name(args.out)
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise InputError(f"--out {args.out}: not a folder")
 
@@ -182,9 +186,12 @@ def cmd_run(args) -> int:
         raise InputError(f"--workers: must be at least 1, got {args.workers}")
     if args.out is None and not args.dry_run:
         raise InputError("--out: a results folder is required (or give --dry-run)")
+    if args.out is not None:
+        check_name(args.out)
     suite = load_suite(args.suite, planners=parse_list(args.planners, "--planners"),
                        seeds=args.seeds, steps=args.steps,
-                       safety_rule=args.safety_rule)  # every check before DIR is touched
+                       safety_rule=args.safety_rule,
+                       clearance_model=args.clearance_model)  # every check before DIR is touched
     if args.dry_run:
         from .run.taskcost import dry_run
 
@@ -202,16 +209,17 @@ def cmd_run(args) -> int:
     except BaseException as exc:
         if isinstance(exc, FolderBusy):  # the folder and its lock are the other run's
             raise
-        if created and not any(p.name != ".lock" for p in out.iterdir()):  # nothing half-written
+        removed = created and not any(p.name != ".lock" for p in out.iterdir())  # nothing half-written
+        if removed:
             (out / ".lock").unlink(missing_ok=True)
             out.rmdir()
+        kept = ("nothing was written (the new folder is removed)" if removed else
+                f"finished runs are kept in {out}: run the same command again to resume")
         if isinstance(exc, KeyboardInterrupt):
-            print(f"aoa-compare: interrupted; finished runs are kept in {out}: run the same command "
-                  "again to resume", file=sys.stderr)
+            print(f"aoa-compare: interrupted; {kept}", file=sys.stderr)
             return 130
         if isinstance(exc, OSError) and not isinstance(exc, InputError):  # a full disk, a file size limit
-            print(f"aoa-compare: error: --out {out}: cannot write ({exc.strerror or exc}); finished runs are "
-                  "kept: run the same command again to resume", file=sys.stderr)
+            print(f"aoa-compare: error: --out {out}: cannot write ({exc.strerror or exc}); {kept}", file=sys.stderr)
             return 1
         raise
     print(f"{suite.name}: {counts.total} runs ({counts.written} new, {counts.skipped} already in {out}, "

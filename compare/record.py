@@ -41,7 +41,8 @@ class Run:
     rotated: np.ndarray  # (K, N) clearance rotation by the safety layer
     clamped: np.ndarray  # (K, N) turn-rate clamp by the safety layer
     recovered: np.ndarray  # (K, N) clearance recovered within the turn limit by the safety layer
-    violated: np.ndarray  # (K, N) next position inside d_min of x_{k+1|k} after the clamp
+    averted: np.ndarray  # (K, N) a heading without a clear backup manoeuvre replaced ("viable" rule)
+    violated: np.ndarray  # (K, N) next position inside the clearance radius about x_{k+1|k}, as flown
     scenario: object = field(default=None, repr=False)  # the Scenario flown (its threats, eq. 26)
     crlb: np.ndarray = field(default=None)  # (K+1,) posterior CRLB trace, m^2
     bound: np.ndarray = field(default=None)  # (K+1,) geometry bound, m^2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from models.estimators import DEFAULT_ESTIMATOR
+from models.safety import interventions
 
 COLUMNS = [
     "scenario", "planner", "horizon", "estimator", "seed", "step", "sq_err", "mse_filter", "crlb", "bound",
@@ -58,7 +60,7 @@ def run_columns(run, horizon: int | None = None, estimator: str = DEFAULT_ESTIMA
         "crlb": run.crlb.tolist(), "bound": run.bound.tolist(),
         "plan_time_s": run.plan_time_s.tolist() + [""], "plan_cpu_s": run.plan_cpu_s.tolist() + [""],
         "status": list(run.statuses) + [""], "slack_used": run.slack_used().astype(int).tolist() + [""],
-        "intervened": (run.rotated | run.clamped | run.recovered).sum(axis=1).tolist() + [""],
+        "intervened": interventions(run).sum(axis=1).tolist() + [""],
         "violated": run.violated.sum(axis=1).tolist() + [""],
         "min_clearance_m": run.clearance_true_m().min(axis=1).tolist(),
         "min_clearance_est_m": run.clearance_est_m().min(axis=1).tolist(),
@@ -111,18 +113,40 @@ def _umask() -> int:
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    """Write ``data`` to ``path`` durably: into a temporary file, synced to the disk, then
+    renamed over ``path``, and the folder synced so that the rename is on the disk too.
+    After a crash at any moment ``path`` holds its old bytes or all the new ones (a
+    temporary file may be left, which the store removes)."""
     path = Path(path)
     mode = "wb" if isinstance(data, bytes) else "w"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode) as fh:
             fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    sync_folder(path.parent)
+
+
+def sync_folder(folder) -> None:
+    """Sync ``folder``'s entries (a new or renamed file in it) to the disk, where the file
+    system can (not every one syncs a folder)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
 
 
 class WriteError(Exception):
@@ -138,11 +162,24 @@ def write_output(path: Path, data: bytes | str) -> None:
         raise WriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
+def name_problem(path) -> str | None:
+    """Why the file system cannot take ``path`` at all (a name in it longer than it
+    allows), or None: asked first, as ``Path.exists`` and the like raise on such a name."""
+    try:
+        os.lstat(path)
+    except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            return f"not a name this file system takes ({exc.strerror})"
+    return None
+
+
 def output_problem(path) -> str | None:
     """Why ``write_atomic`` must not write ``path``, or None: its folder must exist, be a
     folder and take a new file; ``path`` itself must be absent or a regular file (never a
     folder, a symbolic link, a FIFO, a device or a socket, which the rename would replace)."""
     path = Path(path)
+    if name_problem(path):
+        return name_problem(path)
     if not path.parent.is_dir():
         return f"its folder {path.parent} does not exist"
     try:
@@ -177,6 +214,16 @@ def check_output(path, flag: str = "--out") -> None:
     from models import InputError
 
     problem = output_problem(path)
+    if problem:
+        raise InputError(f"{flag} {path}: {problem}")
+
+
+def check_name(path, flag: str = "--out") -> None:
+    """``name_problem`` of ``path`` as a one-line ``InputError``, before anything else asks
+    the file system about it."""
+    from models import InputError
+
+    problem = name_problem(path)
     if problem:
         raise InputError(f"{flag} {path}: {problem}")
 

@@ -10,12 +10,12 @@ import numpy as np
 
 from models import CostModel
 from models.estimators import DEFAULT_ESTIMATOR, make_estimator
-from models.limits import MAX_NOISE_SCALE, MAX_STEPS, count_problem
+from models.limits import MAX_HEADING_RAD, MAX_NOISE_SCALE, MAX_STEPS, count_problem
 from models.bearings import bearing_variance, bearings
 from models.bounds import geometry_bound, posterior_crlb
 from models.motion import propagate, sample_process_noise, truth_transitions
 from models.ops import NUMPY
-from models.safety import apply_safety, step_positions
+from models.safety import INTERVENTIONS, apply_safety, step_positions
 from models.scenario import DRAWN, draw_prior_mean
 from models.streams import BEARINGS, PRIOR_MEAN, TRUTH, stream_seed
 from planners import FAILED, STATUSES, plan_request
@@ -116,7 +116,7 @@ class _Lockstep:
             ("estimate", (K + 1, 4)), ("covariance", (K + 1, 4, 4)), ("prior_mean", (K + 1, 4)),
         ]}
         self.flags = {name: np.zeros((S, K, n), dtype=bool)
-                      for name in ("rotated", "clamped", "recovered", "violated")}
+                      for name in (*INTERVENTIONS, "violated")}
         # per run, a list per step: what the plan said (status, objective, diagnostics) and how
         # long it took (wall time, and CPU time of the thread that planned); and the steps whose
         # plan was unusable
@@ -189,7 +189,8 @@ def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state,
     Arrays handed to the planners are read-only views of the batch, and each
     run has a cost model of its own (with read-only arrays), so no planner can
     change another run.  A plan whose headings are unusable (wrong shape, not
-    finite, not numbers) keeps the previous headings, with status FAILED.  A
+    numbers, not finite or beyond ``MAX_HEADING_RAD``) keeps the previous headings,
+    with status FAILED.  A
     planner that raises (``SystemExit`` included), returns something that is
     not a plan, or a plan whose status or objective is not one (``_checked_plan``),
     fails its run (recorded in ``failures``); the run's platforms then hold
@@ -222,7 +223,7 @@ def _plan_all(k, planners, beliefs, positions, headings, scenario, costs, state,
         state.plans[i].append(said)
         if not _take(wanted, i, answer, shape):  # copied now: the planner may reuse its array
             unusable.append(i)
-    unusable.extend(np.flatnonzero(~np.isfinite(wanted).all(axis=-1)))
+    unusable.extend(np.flatnonzero(~(np.abs(wanted) <= MAX_HEADING_RAD).all(axis=-1)))  # NaN fails too
     for i in set(unusable):
         if i not in failures:
             wanted[i] = headings[i]
@@ -302,7 +303,7 @@ def simulate_batch(scenario, planners, seeds, steps: int | None = None,
         predicted = filt.belief(belief_state)
         wanted = _plan_all(k, planners, (prior, posterior, predicted), positions, headings, scenario, costs, state,
                            failures)
-        safety = apply_safety(positions, headings, wanted, predicted.position, scenario)
+        safety = apply_safety(positions, headings, wanted, predicted.position, scenario, predicted)
         state.record_safety(k, safety)
         positions = _frozen(step_positions(positions, safety.headings, scenario.speed_mps, scenario.dt_s))
         headings = _frozen(safety.headings)

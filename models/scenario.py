@@ -14,10 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .clearance import CLEARANCE_MODELS, DEFAULT_CONFIDENCE, ESTIMATE, confidence_problem
 from .errors import ScenarioError
 from .limits import MAX_DISTANCE_M, MAX_PLATFORMS, MAX_STEPS, count_problem
 from .motion import process_noise, transition_matrix
 from .safety import PAPER_RULE, SAFETY_RULES
+from .units import number_array_problem
 
 MIN_START_RANGE_M = 1.0  # a platform closer than this to the target "starts on it"
 
@@ -31,8 +33,17 @@ FIXED, DRAWN = "fixed", "drawn"
 PRIOR_MEANS = (FIXED, DRAWN)
 
 
+def _numbers(value) -> np.ndarray:
+    """``value`` as a float array; text or true/false inside it is a ``ValueError`` naming
+    the element (NumPy would convert ``"2"`` and ``true``)."""
+    problem = number_array_problem(value)
+    if problem:
+        raise ValueError(problem)
+    return np.array(value, dtype=float)
+
+
 def _frozen_array(value, shape=None) -> np.ndarray:
-    arr = np.array(value, dtype=float)
+    arr = _numbers(value)
     if shape is not None and arr.shape != shape:
         raise ValueError(f"has shape {arr.shape}, expected {shape}")
     arr.setflags(write=False)
@@ -63,9 +74,14 @@ class Scenario:
     ``target_turns`` (M, 3) rows ``[start_s, end_s, rate_rad_s]``: the true target
     turns at that rate in that interval (``models.motion.truth_transitions``);
     the filter keeps its nearly-constant-velocity model.
-    ``safety_rule`` chooses what the safety layer does after the turn clamp
-    (``models.safety.apply_safety``): ``"paper"`` nothing, ``"recover"``
-    mend a clearance the clamp broke where the turn limit allows.
+    ``safety_rule`` chooses what the safety layer does (``models.safety.apply_safety``):
+    ``"paper"`` rotate for clearance, then clamp the turn; ``"recover"`` then mend a
+    clearance the clamp broke where the turn limit allows; ``"viable"`` clamp, then fly
+    only headings from which a full-rate backup turn keeps clearance.
+    ``clearance_model`` says what the clearance is kept about: ``"estimate"`` d_min about
+    the predicted target (the paper's), ``"chance"`` a radius grown by the predicted
+    uncertainty along the platform-target line so that the true target is inside d_min
+    with probability at most ``1 - clearance_confidence`` (``models.clearance``).
     ``threat_model`` says what the threats are: ``"penalty"`` the soft term of
     eq. 26 in the cost (the paper's), ``"keep-out"`` circles of radius sqrt(kappa)
     that a planner able to keep them does as constraints (``keep_out_threats``).
@@ -97,6 +113,8 @@ class Scenario:
     target_turns: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     threat_model: str = PENALTY  # one of THREAT_MODELS
     prior_mean: str = FIXED  # one of PRIOR_MEANS
+    clearance_model: str = ESTIMATE  # one of models.clearance.CLEARANCE_MODELS
+    clearance_confidence: float = DEFAULT_CONFIDENCE  # the chance model's c, a probability
     description: str = ""
 
     def __post_init__(self):
@@ -126,7 +144,7 @@ def _normalise(s: Scenario) -> None:
     for name, shape in shapes.items():
         _with_field(name, lambda n=name, sh=shape: _set(s, n, _frozen_array(getattr(s, n), sh)))
     for name in ("target_accel_var", "ekf_accel_var"):
-        _with_field(name, lambda n=name: _set(s, n, _frozen_array(np.broadcast_to(np.asarray(getattr(s, n), float), (2,)))))
+        _with_field(name, lambda n=name: _set(s, n, _frozen_array(np.broadcast_to(_numbers(getattr(s, n)), (2,)))))
     _with_field("target_turns", lambda: _set(s, "target_turns", _turns(s.target_turns)))
     _with_field("platform_positions0", lambda: _set(s, "platform_positions0", _positions(s.platform_positions0)))
     n = s.platform_positions0.shape[0]
@@ -136,7 +154,7 @@ def _normalise(s: Scenario) -> None:
     else:
         _with_field("platform_headings0", lambda: _set(s, "platform_headings0", _frozen_array(s.platform_headings0, (n,))))
     for name in ("dt_s", "speed_mps", "max_turn_rad", "d_min_m", "bearing_sigma_rad",
-                 "threat_weight_m2", "noise_exponent", "fd_step_m"):
+                 "threat_weight_m2", "noise_exponent", "fd_step_m", "clearance_confidence"):
         _with_field(name, lambda n=name: _set(s, n, _scalar(getattr(s, n))))
     _with_field("steps", lambda: _set(s, "steps", _whole(s.steps)))
     _with_field("threats", lambda: _set(s, "threats", tuple(_threat(t) for t in s.threats)))
@@ -159,7 +177,7 @@ def _positions(value) -> np.ndarray:
 
 
 def _turns(value) -> np.ndarray:
-    arr = np.array(value, dtype=float)
+    arr = _numbers(value)
     if arr.size == 0:
         arr = arr.reshape(0, 3)
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -211,27 +229,64 @@ def _validate(s: Scenario) -> None:
     for name in ("target_accel_var", "ekf_accel_var"):
         v = getattr(s, name)
         _check(bool(np.all(v >= 0)), name, f"a variance cannot be negative, got {v.tolist()}")
+    _check(confidence_problem(s.clearance_confidence) is None, "clearance_confidence",
+           str(confidence_problem(s.clearance_confidence)))
     for name, allowed in (("safety_rule", SAFETY_RULES), ("threat_model", THREAT_MODELS),
-                          ("prior_mean", PRIOR_MEANS)):
+                          ("prior_mean", PRIOR_MEANS), ("clearance_model", CLEARANCE_MODELS)):
         value = getattr(s, name)
         _check(isinstance(value, str) and value in allowed, name,
                f"must be one of {', '.join(repr(r) for r in allowed)}, got {value!r:.60}")
     _check_covariance(s.ekf_cov0)
-    for i, (start, end, rate) in enumerate(s.target_turns):
-        _check(bool(np.all(np.isfinite([start, end, rate]))), f"target_turns[{i}]", "is not finite")
-        _check(0 <= start < end, f"target_turns[{i}]", f"needs 0 <= start_s < end_s, got {start} and {end}")
-        _check(abs(rate) <= math.pi, f"target_turns[{i}]", f"a turn rate above pi rad/s, got {rate}")
+    _check_turns(s.target_turns)
     for i, t in enumerate(s.threats):
         _check(t.center_m.shape == (2,), f"threats[{i}].center_m", f"has shape {t.center_m.shape}, expected (2,)")
         _check(bool(np.all(np.isfinite(t.center_m))), f"threats[{i}].center_m", "is not finite")
         _check(t.kappa_m2 > 0 and math.isfinite(t.kappa_m2), f"threats[{i}].kappa_m2",
                f"must be positive, got {t.kappa_m2}")
+    _check_computable(s)
+    _check_starts(s)
+
+
+def _check_turns(turns: np.ndarray) -> None:
+    """Each turn finite, ``0 <= start_s < end_s`` and at most pi rad/s; no two overlapping
+    (a step inside both would have two rates, and the later row would silently win)."""
+    for i, (start, end, rate) in enumerate(turns):
+        _check(bool(np.all(np.isfinite([start, end, rate]))), f"target_turns[{i}]", "is not finite")
+        _check(0 <= start < end, f"target_turns[{i}]", f"needs 0 <= start_s < end_s, got {start} and {end}")
+        _check(abs(rate) <= math.pi, f"target_turns[{i}]", f"a turn rate above pi rad/s, got {rate}")
+    order = np.argsort(turns[:, 0], kind="stable")
+    for a, b in zip(order[:-1], order[1:]):
+        _check(turns[b, 0] >= turns[a, 1], f"target_turns[{b}]",
+               f"[{turns[b, 0]:g}, {turns[b, 1]:g}) s overlaps target_turns[{a}]'s [{turns[a, 0]:g}, "
+               f"{turns[a, 1]:g}) s; give each step one turn rate")
+
+
+def _check_starts(s: Scenario) -> None:
+    """Every platform starts clear: at least ``MIN_START_RANGE_M`` from the target and the
+    filter's initial mean (a bearing from there is undefined), outside ``d_min`` of the
+    true target and of the prior mean ``ekf_state0`` when every run starts there
+    (``prior_mean = "fixed"``; a drawn mean is centred on the truth), and outside every
+    threat's keep-out radius sqrt(kappa) (eq. 26 divides by zero at its centre; a random
+    geometry family redraws such a start)."""
+    p = s.platform_positions0
+    centres = [("target_state0", s.target_state0)] + ([("ekf_state0", s.ekf_state0)] if s.prior_mean == FIXED else [])
     for label, state in (("target_state0", s.target_state0), ("ekf_state0", s.ekf_state0)):
-        r = np.hypot(*(s.platform_positions0 - state[[0, 2]]).T)
+        r = np.hypot(*(p - state[[0, 2]]).T)
         i = int(np.argmin(r))
         _check(r[i] >= MIN_START_RANGE_M, "platform_positions0",
                f"platform {i} starts on the target ({r[i]:.3g} m from {label}; need >= {MIN_START_RANGE_M} m)")
-    _check_computable(s)
+    for label, state in centres:
+        r = np.hypot(*(p - state[[0, 2]]).T)
+        i = int(np.argmin(r))
+        _check(r[i] >= s.d_min_m, "platform_positions0",
+               f"platform {i} starts {r[i]:.4g} m from {label}, inside d_min = {s.d_min_m:g} m (the clearance "
+               "would be broken before any planner acts)")
+    for j, t in enumerate(s.threats):
+        radius = max(math.sqrt(t.kappa_m2), MIN_START_RANGE_M)
+        r = np.hypot(*(p - t.center_m).T)
+        i = int(np.argmin(r))
+        _check(r[i] >= radius, f"threats[{j}]", f"platform {i} starts {r[i]:.3g} m from the threat's centre, "
+               f"inside its keep-out radius sqrt(kappa) = {radius:.3g} m")
 
 
 def _check_computable(s: Scenario) -> None:

@@ -47,14 +47,16 @@ class ConvexOptions(HorizonOptions):
                              'a stage; qp model only) or "auto" (lifted for the qp model from '
                              f'H = {AUTO_LIFTED_FROM_HORIZON}, H = {AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON} with one '
                              'platform, else condensed)')
-    iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration")
+    iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration", at_least=1,
+                             at_most=100)
     curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
                             'its later ones, the gradient fresh) or "exact" (the Hessian at each subproblem\'s '
                             'nominal plan); the sdp model computes its terms at each')
     restart: bool = option(True, "where the plan from the shifted previous plan still enters a clearance or "
                            "keep-out circle (uses a slack), plan again from the first guess and keep the plan of "
                            "lower exact merit")
-    trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem")
+    trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem",
+                                     above=MIN_RADIUS_RAD, at_most=np.pi)
     backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
                           're-used) or "cvxpy" (CVXPY\'s own solve, with any installed conic solver)')
     solver: str = option("CLARABEL", 'the conic solver of the "cvxpy" backend, by CVXPY name (the "sdp" model '
@@ -87,7 +89,6 @@ class ConvexOptions(HorizonOptions):
             if self.solver.upper() not in cp.installed_solvers():
                 raise InputError(f"planner convex: solver {self.solver!r} is not installed "
                                  f"(installed: {', '.join(cp.installed_solvers())})")
-
 
     def resolved_subproblem(self, n_platforms: int) -> str:
         """The subproblem's form: ``subproblem`` itself, or for ``"auto"`` the lifted form for

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from models import InputError
+from models.limits import MAX_HORIZON
 from models.options import option
 from models.scenario import keep_out_threats
 
@@ -45,10 +46,11 @@ class HorizonOptions:
     extend these and call ``check`` with their own conditions.  ``spec(scenario)`` is
     the problem they ask for."""
 
-    horizon: int = option(5, "headings planned ahead, H")
+    horizon: int = option(5, "headings planned ahead, H", at_least=1, at_most=MAX_HORIZON)
     hard_threats: bool | None = option(None, "keep-out circles of radius sqrt(kappa) (true) or eq. 26 (false) "
                                        "instead of the scenario's threat_model (left out)")
-    slack_weight: float = option(100.0, "exact (L1) penalty on the clearance slack, in scaled objective units")
+    slack_weight: float = option(100.0, "exact (L1) penalty on the clearance slack, in scaled objective units",
+                                 above=0.0, at_most=1e6)  # docs/planners.md says why
     objective: str = option("mse", '"mse" (trace of the position block, eq. 15) or "logdet" (D-optimal)')
     stage: str = option("sum", '"sum" over the horizon or "terminal" (last step only)')
 

@@ -20,6 +20,7 @@ class LookaheadToy(GreedyPlanner):
     class Options:
         horizon: int = 3
         gradient: str = "fd"
+        objective: str = "mse"
         fail_seed: int = -1  # reset raises on this seed
         fail_horizon: int = -1  # reset raises on every seed at this horizon
 
@@ -62,6 +63,7 @@ class BadToy(GreedyPlanner):
     @dataclass(frozen=True)
     class Options:
         gradient: str = "fd"
+        objective: str = "mse"
         bad: str = ""
         seed: int = 1
         step: int = 2
@@ -100,3 +102,25 @@ class BadToy(GreedyPlanner):
             faulthandler.disable()  # the crash is deliberate: no traceback dump in the tests' output
             os.kill(os.getpid(), signal.SIGSEGV)
         return plan
+
+
+class StuckToy(GreedyPlanner):
+    """Greedy whose first plan marks ``marker/stuck-<pid>`` and then sleeps for a minute:
+    a planner stuck in a long solve, to be interrupted."""
+
+    name = "stuck-toy"
+    description = "greedy stuck for 60 s in its first plan (tests only)"
+
+    @dataclass(frozen=True)
+    class Options:
+        gradient: str = "fd"
+        marker: str = ""
+
+    def plan(self, request) -> Plan:
+        import os
+        import time
+        from pathlib import Path
+
+        Path(self.options.marker, f"stuck-{os.getpid()}").touch()
+        time.sleep(60)
+        return super().plan(request)
