@@ -20,7 +20,7 @@ def test_rows_table_and_csv_agree(tmp_path, capsys):
     rows = bench_frameworks(counts=(3,), horizons=(2,), steps=6, out=tmp_path, only=["ipopt", "qp 1 it"])
     labels = [r["backend"] for r in rows]
     assert labels == ["nlp ipopt", "nlp ipopt default (auto)", "nlp ipopt multiple", "convex qp 1 it clarabel",
-                      "convex qp 1 it cvxpy+clarabel", "convex qp 1 it cvxpy+scs"]
+                      "convex qp 1 it cvxpy+clarabel", "convex qp 1 it cvxpy+scs", "convex qp 1 it clarabel lifted"]
     with open(tmp_path / "frameworks.csv") as f:
         written = list(csv.DictReader(f))
     assert [r["backend"] for r in written] == labels and list(written[0]) == list(COLUMNS)

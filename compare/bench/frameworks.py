@@ -42,7 +42,7 @@ def backends(jit: bool = False, fatrop: bool = False) -> list[tuple[str, str, di
     restoration phase can loop without end on single-platform requests, an upstream bug,
     so a default run leaves it out), the real-time iteration, and the convex models at one
     iteration and converged with each backend and each installed conic solver that fits
-    the model."""
+    the model (the qp model's subproblem in its default form, and lifted with Clarabel)."""
     import cvxpy as cp
 
     # the nlp planner's default ("auto": single shooting below AUTO_MULTIPLE_FROM_HORIZON, multiple
@@ -67,6 +67,9 @@ def backends(jit: bool = False, fatrop: bool = False) -> list[tuple[str, str, di
             for solver in solvers:
                 out.append((f"convex {model} {its} cvxpy+{solver.lower()}", "convex",
                             {"model": model, "iterations": iterations, "backend": "cvxpy", "solver": solver}, converged))
+            if model == "qp":  # the subproblem's lifted form at every horizon (the default chooses it by "auto")
+                out.append((f"convex {model} {its} clarabel lifted", "convex",
+                            {"model": model, "iterations": iterations, "subproblem": "lifted"}, converged))
     return out
 
 

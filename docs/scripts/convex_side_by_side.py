@@ -20,7 +20,10 @@ CONFIGS = {"ipopt": ("nlp", {}), "qp1 clarabel": ("convex", {"iterations": 1}),
            "qp3 clarabel": ("convex", {}), "qp3 cvxpy": ("convex", {"backend": "cvxpy"}),
            "qp3 exact clarabel": ("convex", {"curvature": "exact"}),
            "qp3 exact cvxpy": ("convex", {"curvature": "exact", "backend": "cvxpy"}),
-           "qp2 clarabel": ("convex", {"iterations": 2})}
+           "qp2 clarabel": ("convex", {"iterations": 2}),
+           "qp1 condensed": ("convex", {"iterations": 1, "subproblem": "condensed"}),
+           "qp1 lifted": ("convex", {"iterations": 1, "subproblem": "lifted"}),
+           "qp1 lifted cvxpy": ("convex", {"iterations": 1, "subproblem": "lifted", "backend": "cvxpy"})}
 
 
 def main(n: int, horizon: int, steps: int, repeats: int, only=None) -> None:
@@ -36,11 +39,15 @@ def main(n: int, horizon: int, steps: int, repeats: int, only=None) -> None:
     base = np.median(times["ipopt"])
     for label in configs:
         share = np.sum(parts[label], axis=0)
+        if "qp1 condensed" in configs and label == "qp1 lifted":
+            print(f"N={n} H={horizon} qp1 lifted / qp1 condensed, median step: "
+                  f"{np.median(times['qp1 lifted']) / np.median(times['qp1 condensed']):.2f}")
         print(f"N={n} H={horizon} {label:14s} median {1e3 * np.median(times[label]):7.2f} ms  "
               f"ratio/ipopt {np.median(times[label]) / base:.2f}  linearise {share[0] / share[3]:.0%} "
               f"modelling {share[1] / share[3]:.0%} solver {share[2] / share[3]:.0%}")
     for a, b in (("qp1 clarabel", "qp1 cvxpy"), ("qp3 clarabel", "qp3 cvxpy"), ("qp3 exact clarabel", "qp3 exact cvxpy"),
-                 ("qp3 clarabel", "qp3 exact clarabel"), ("qp3 clarabel", "qp2 clarabel")):
+                 ("qp3 clarabel", "qp3 exact clarabel"), ("qp3 clarabel", "qp2 clarabel"),
+                 ("qp1 lifted", "qp1 lifted cvxpy")):
         if a in headings and b in headings:
             largest = max(np.abs(x - y).max() for x, y in zip(headings[a], headings[b]))
             print(f"largest heading difference, {a} against {b}: {largest:.2e} rad")
