@@ -154,6 +154,18 @@ class HorizonNLP:
         return ca.Function("complete", [self.headings, self.p], [self.completed])
 
     @functools.cached_property
+    def merit_function(self):
+        """``(headings (H N), p) -> (f, x)``: the objective at ``completed``, the variables
+        that follow the headings (the states rolled out, the least slacks), and those
+        variables.  ``f`` there is the exact L1 merit of a heading plan: the slacks' penalty
+        at the least slacks the rows need.  In one expression (``f`` with ``x`` replaced by
+        ``completed``), for the real-time iteration's line search and the start search."""
+        import casadi as ca
+
+        return ca.Function("merit", [self.headings, self.p],
+                           [ca.substitute(self.f, self.x, self.completed), self.completed])
+
+    @functools.cached_property
     def _complete_in_place(self) -> InPlace:
         import casadi as ca
 

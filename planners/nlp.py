@@ -23,6 +23,7 @@ from .horizon import SHIFTED_PLAN, HorizonOptions, HorizonPlanner, HorizonSpec, 
 from .horizon_nlp import HorizonNLP, single_shooting_problem
 from .nlp_solvers import (RTI_STATUS, SOLVER_STATUS, casadi_seconds, jit_options, plugin_available, solver_options,
                           stacked_solve)
+from .nlp_search import StartSearch
 from .nlp_warm import initial_guess
 from .problem_cache import ProblemCache
 from .rti import RealTimeIteration
@@ -34,6 +35,9 @@ AUTO_MULTIPLE_FROM_HORIZON = 30
 # IPOPT's lifted positions in km, about 1 as the lifted covariance is (docs/planners.md)
 IPOPT_POSITION_UNIT_M = 1000.0
 SOLVERS = ("ipopt", "fatrop", "sqp")
+# a step whose objective scale (the predicted MSE) changed by this factor since the last
+# step planned is far from the shifted plan's optimum: IPOPT starts it from the start search
+FAR_STEP_RATIO = 10.0
 QP_SOLVERS = ("qpoases", "hpipm", "osqp", "daqp", "qrqp", "proxqp")  # a real-time iteration stops there by design
 
 
@@ -54,6 +58,8 @@ class NLPOptions(HorizonOptions):
     # a time cap makes a run depend on the machine's load, and a seed must fix a run exactly
     max_time_s: float | None = option(None, "IPOPT's wall-time cap of one solve (ipopt only); off by default")
     inflate_clearance: bool = option(False, "keep the legs between waypoints outside d_min too")
+    start_search: bool = option(True, "ipopt: start a run's first step, and a step after the estimate jumped "
+                                "tenfold, from a search over turn-and-hold plans (nlp_search)")
 
     def spec(self, scenario) -> HorizonSpec:
         """The shared spec; a real-time iteration (``sqp``) meets the clearance to first
@@ -90,6 +96,7 @@ class NLPOptions(HorizonOptions):
              f"max_iter must be an integer >= 1, got {self.max_iter!r}"),
             (self.max_time_s is None or self.max_time_s > 0, f"max_time_s must be positive, got {self.max_time_s!r}"),
             (isinstance(self.jit, bool), f"jit must be true or false, got {self.jit!r}"),
+            (isinstance(self.start_search, bool), f"start_search must be true or false, got {self.start_search!r}"),
         ])
 
 
@@ -113,33 +120,44 @@ class NLPSolver:
             self.nlp = single_shooting_problem(spec, cost)
         else:
             self.nlp = stage_problem(spec, cost, IPOPT_POSITION_UNIT_M if options.solver == "ipopt" else 1.0)
-        self.options, self._cold_solve = options, None
+        self.options, self._cold_solve, self._search = options, None, None
         if options.solver == "sqp":
             self.solve = RealTimeIteration(self.nlp, options.max_iter or 1, jit_options(options), options.qp_solver)
             return
         with quiet_stdout():
             solver = ca.nlpsol("aoa_nlp", options.solver, self._nlp_dict(), solver_options(options, self.nlp))
         self.solve = stacked_solve(solver, self.nlp)
+        if options.solver == "ipopt" and options.start_search:  # built with the problem, not on a first step
+            self.first_solve(), self.start_search()
 
     def _nlp_dict(self) -> dict:
         return {"x": self.nlp.x, "p": self.nlp.p, "f": self.nlp.f, "g": self.nlp.g}
 
     def first_solve(self):
-        """The solve of a step with no previous plan: for IPOPT on the lifted problem, one
-        with IPOPT's own start (``solver_options(cold=True)``): from the first guess over a
-        long horizon, the warm-start options (bound multipliers pushed 1e-9 in, barrier
-        1e-4) ran into the iteration cap (N = 3, H = 40: 100 iterations unsolved, against 53
-        to the optimum cold).  Otherwise ``solve``.  Built on first use, once a problem."""
-        if self.options.solver != "ipopt" or self.nlp.layout is None:
+        """The solve of a step with no previous plan.  For IPOPT started from the start
+        search (``start_search``), the warm-start options with the probing barrier oracle
+        (``solver_options(searched=True)``).  Without the search, on the lifted problem,
+        IPOPT's own start (``solver_options(cold=True)``): from the first guess over a long
+        horizon the warm-start options ran into the iteration cap (N = 3, H = 40: 100
+        iterations unsolved, against 53 to the optimum cold).  Otherwise ``solve``.  Built on
+        first use, once a problem."""
+        searched = self.options.start_search
+        if self.options.solver != "ipopt" or (self.nlp.layout is None and not searched):
             return self.solve
         if self._cold_solve is None:
             import casadi as ca
 
             with quiet_stdout():
-                solver = ca.nlpsol("aoa_nlp_cold", self.options.solver, self._nlp_dict(),
-                                   solver_options(self.options, self.nlp, cold=True))
+                solver = ca.nlpsol("aoa_nlp_first", self.options.solver, self._nlp_dict(),
+                                   solver_options(self.options, self.nlp, cold=not searched, searched=searched))
             self._cold_solve = stacked_solve(solver, self.nlp)
         return self._cold_solve
+
+    def start_search(self) -> StartSearch:
+        """The start search on this problem (``planners.nlp_search``), built on first use."""
+        if self._search is None:
+            self._search = StartSearch(self.nlp)
+        return self._search
 
 
 class NLPPlanner(HorizonPlanner):
@@ -170,6 +188,7 @@ class NLPPlanner(HorizonPlanner):
 
     def reset(self, scenario, seed: int = 0) -> None:
         super().reset(scenario, seed)  # self._previous: (psi (H, N), lam_x, lam_g) of the last solve
+        self._scale_m2 = None  # the predicted MSE of the last request planned (far_step)
         # the IPOPT solve keeps nothing between calls; a real-time iteration's QP solver does
         solve = self.problem.solve
         self.solve = solve.fork() if isinstance(solve, RealTimeIteration) else solve
@@ -179,8 +198,11 @@ class NLPPlanner(HorizonPlanner):
         nlp: HorizonNLP = self.problem.nlp
         params = self.spec.parameter_vector(request)
         turn_clamp = self.spec.turn_limit_rad if self.options.solver == "sqp" else None  # nlp_warm.shifted_plan
+        cold, far = self._previous is None, self.far_step(request)
+        search = self.problem.start_search() if far and self.options.start_search and self.options.solver == "ipopt" \
+            else None
         x0, lam_x, lam_g, first_guess = initial_guess(nlp, self._previous, request, params, turn_clamp,
-                                                      self.first_guess)
+                                                      self.first_guess, search)
         solve = self.solve
         if self._previous is None and not isinstance(solve, RealTimeIteration):
             solve = self.problem.first_solve()
@@ -206,9 +228,24 @@ class NLPPlanner(HorizonPlanner):
                     time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > self.spec.slack_used),
                      "solver_status": str(stats.get("return_status", "")), "first_guess": first_guess, "solve_s": solve_s,
-                     "casadi_s": casadi_seconds(stats)})
+                     "casadi_s": casadi_seconds(stats), "cold": cold, "far_step": far})
 
     # ------------------------------------------------------------ pieces
+
+    def far_step(self, request: PlanRequest) -> bool:
+        """Whether ``request`` is far from the last plan's optimum, so that its shifted plan
+        is a poor start: a run's first step (no previous plan); a step whose objective
+        scale, the predicted MSE, changed by ``FAR_STEP_RATIO`` or more since the last
+        request planned (the first bearings collapse the prior a thousandfold); or one
+        where a platform did not fly the plan (the plan's heading for this step is more than
+        the turn limit from the heading flown: the safety layer turned it, or a replay), so
+        that the shifted plan breaks the turn limit at its first step.  Records the scale."""
+        scale, last = request.cost.predicted_mse(request.predicted), self._scale_m2
+        self._scale_m2 = scale
+        if self._previous is None or last is None or max(scale / last, last / scale) >= FAR_STEP_RATIO:
+            return True
+        planned = self._previous[0][min(1, len(self._previous[0]) - 1)]  # this step's row of the last plan
+        return bool(np.max(np.abs(wrap_angle(planned - request.headings_rad))) > self.spec.turn_limit_rad)
 
     def _status(self, stats: dict, x: np.ndarray) -> str:
         if not np.all(np.isfinite(x)):

@@ -33,11 +33,13 @@ def jit_options(options) -> dict:
     return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
-def solver_options(options, nlp, cold: bool = False) -> dict:
+def solver_options(options, nlp, cold: bool = False, searched: bool = False) -> dict:
     """The ``nlpsol`` options of IPOPT or FATROP for the ``NLPOptions`` ``options`` on the
     ``HorizonNLP`` ``nlp`` (FATROP takes its stage ``structure()``).  ``cold``: IPOPT's own
     start (no warm-start pushes, its default barrier ``mu_init`` of 0.1), for a solve that
-    has no previous plan."""
+    has no previous plan.  ``searched``: the warm-start options with the probing barrier
+    oracle, for a first step started from the start search's plan (whose zero multipliers
+    the adaptive oracle's quality function reads as far from optimal)."""
     common = {**jit_options(options), "print_time": False, "error_on_fail": False}
     lifted = nlp.layout is not None
     if options.solver == "fatrop":
@@ -74,6 +76,10 @@ def solver_options(options, nlp, cold: bool = False) -> dict:
         # multiple shooting: its multipliers are consistent (the costates) and the bound
         # multipliers pushed 1e-9 in keep a warm solve at 3-4 iterations, against 5-6 at 1e-5
         **({"warm_start_mult_bound_push": 1e-9} if lifted else {}),
+        # a searched first step: the probing oracle takes the barrier from the affine step,
+        # which from that start is short; with the quality function a first step walked
+        # 40 to 100 iterations where probing takes 3 (docs/performance.md)
+        **({"mu_oracle": "probing"} if searched else {}),
     }}
 
 

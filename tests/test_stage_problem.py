@@ -255,15 +255,19 @@ def test_auto_transcription_follows_its_documented_rule(options, expected):
 
 def test_the_first_step_of_a_long_lifted_horizon_converges():
     # from the first guess over 40 steps, IPOPT with the warm-start options (bound
-    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here
+    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here; without
+    # the start search the first step solves from IPOPT's own start, with it from the
+    # searched plan
     from compare.testing import bench_scenario, replayed_requests
 
     scenario = bench_scenario(3)
     request = replayed_requests("greedy", scenario, 1)[0]
-    planner = make_planner("nlp", horizon=40, transcription="multiple")
-    planner.reset(scenario)
-    plan = planner.plan(request)
-    assert plan.status == "ok" and plan.diagnostics["first_guess"] == "greedy heading held"
+    for search, start in ((False, "greedy heading held"), (True, "greedy heading held, searched")):
+        planner = make_planner("nlp", horizon=40, transcription="multiple", start_search=search)
+        planner.reset(scenario)
+        plan = planner.plan(request)
+        assert plan.status == "ok" and plan.diagnostics["first_guess"] == start
+        assert plan.diagnostics["cold"] and plan.diagnostics["far_step"]
 
 
 
