@@ -28,7 +28,7 @@ MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 SIZE_ALLOWED: set = set()  # "path" or "path:function" allowed over the limits
 # circles closed by an import inside a function, allowed to stay: (module, module) pairs
-LAZY_CIRCLES = {("models.stonesoup", "models.stonesoup_pf")}
+LAZY_CIRCLES: set = set()
 MAX_PRIVATE_LINES = 15
 
 

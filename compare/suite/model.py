@@ -39,7 +39,8 @@ def label_ok(label) -> bool:
 
 # of the resolved suite kept in the store (2: run files named by a digest of their key;
 # 3: run files and runs.csv with the threat exposure columns; 4: with each plan's CPU time
-# and slack use, and each planner entry with the threat models it honours)
+# and slack use, each planner entry with the threat models it honours, and checksums of
+# the run files and runs.csv, compare.store.files)
 FORMAT = 4
 
 
