@@ -18,7 +18,9 @@ from typing import NamedTuple
 import numpy as np
 
 from models import InputError
+from models.clearance import clearance_quantile, clearance_radius
 from models.limits import MAX_HORIZON
+from models.ops import NUMPY
 from models.options import option
 from models.scenario import keep_out_threats
 
@@ -177,8 +179,13 @@ class HorizonSpec:
     eq. 26's penalty is in the objective), ``slack_used`` the clearance slack above which
     a plan counts as having used it (relative to the radius squared), ``parameters`` the
     parameter vector's layout.  The clearance radius is read through
-    ``clearance_radius_m(j)`` alone: the one place every clearance row, lift and
-    half-plane of every horizon problem takes it from."""
+    ``clearance_radius_m`` alone (``clearance_radii_m`` its NumPy values over a plan): the
+    one place every clearance row, lift and half-plane of every horizon problem takes it
+    from.  Under the scenario's ``clearance_model = "chance"`` (``clearance_z > 0``) it is
+    the chance radius of ``models.clearance`` about each stage's predicted target, with the
+    predicted position covariance ``P_{k+1|k}`` held over the horizon (docs/planners.md
+    says why held); under ``"estimate"``, d_min.  ``clearance_base_m`` is d_min (inflated
+    with ``inflate_clearance``) and ``clearance_margin`` the relative margin both get."""
 
     horizon: int
     n_platforms: int
@@ -187,12 +194,20 @@ class HorizonSpec:
     stage: str
     slack_weight: float
     turn_limit_rad: float
-    tightened_d_min_m: float  # read through clearance_radius_m
+    tightened_d_min_m: float  # clearance_base_m (1 + clearance_margin); read through clearance_radius_m
     hard_threats: bool
     keep_out_circles: tuple
     soft_threats: bool
     slack_used: float
     parameters: ParameterLayout
+    clearance_base_m: float = 0.0
+    clearance_margin: float = 0.0
+    clearance_z: float = 0.0  # the chance model's z = Phi^-1(c); 0 under "estimate"
+
+    @property
+    def chance(self) -> bool:
+        """Whether the clearance radius is the chance model's (``clearance_z > 0``)."""
+        return self.clearance_z > 0.0
 
     @property
     def n_headings(self) -> int:
@@ -204,16 +219,32 @@ class HorizonSpec:
         """The stages j (steps k+j+1) whose values enter the objective."""
         return list(range(self.horizon)) if self.stage == "sum" else [self.horizon - 1]
 
-    def clearance_radius_m(self, j: int) -> float:
+    def clearance_radius_m(self, j: int, offset_m=None, covariance_m2=None, ops=NUMPY):
         """The radius of stage j's clearance circle about the predicted target
-        ``F^(j+1) x_{k|k}`` (the positions of step k+j+1), m: d_min, inflated when asked,
-        with the margin.  The same at every stage under the scenario's ``"estimate"``
-        clearance; the one place a radius that grows with the prediction would enter."""
-        return self.tightened_d_min_m
+        ``F^(j+1) x_{k|k}`` (the positions of step k+j+1), m, with the margin.  Under
+        ``"estimate"``: d_min (inflated when asked), the same number at every stage
+        (``offset_m`` and ``covariance_m2`` unused).  Under ``"chance"``: ``(d_min + z
+        sigma_n) (1 + margin)`` (``models.clearance.clearance_radius``) for positions at
+        ``offset_m = (dx, dy)`` from the centre, ``sigma_n`` the standard deviation of the
+        predicted position covariance ``covariance_m2 = (var_xx, cov_xy, var_yy)`` (m^2; the
+        same ``P_{k+1|k}`` at every stage, held) along that line; elementwise in ``ops``,
+        NumPy arrays or CasADi symbols."""
+        if not self.chance:
+            return self.tightened_d_min_m
+        (dx, dy), (var_xx, cov_xy, var_yy) = offset_m, covariance_m2
+        radius = clearance_radius(ops, dx, dy, var_xx, cov_xy, var_yy, self.clearance_base_m, self.clearance_z)
+        return radius * (1.0 + self.clearance_margin)
 
-    def clearance_radii_m(self) -> np.ndarray:
-        """``clearance_radius_m(j)`` for j = 0..H-1, (H,)."""
-        return np.array([self.clearance_radius_m(j) for j in range(self.horizon)])
+    def clearance_radii_m(self, request: PlanRequest | None = None, positions_m=None) -> np.ndarray:
+        """``clearance_radius_m(j)`` for j = 0..H-1 on NumPy values: (H,) under
+        ``"estimate"``; under ``"chance"``, with ``request`` and planned ``positions_m``
+        (H, N, 2), the radius of each (H, N) about ``clearance_centres(request)`` with the
+        request's predicted covariance.  Without them under ``"chance"``: (H,) of d_min's
+        tightened radius, the least the chance radius can be."""
+        if not self.chance or request is None:
+            return np.full(self.horizon, self.tightened_d_min_m)
+        offset = np.asarray(positions_m, dtype=float) - self.clearance_centres(request)[:, None, :]
+        return self.clearance_radius_m(0, (offset[..., 0], offset[..., 1]), held_covariance(request.predicted.P))
 
     def parameter_vector(self, request: PlanRequest) -> np.ndarray:
         """The parameter values of ``request`` (``parameters``'s layout); the scales make
@@ -234,6 +265,12 @@ class HorizonSpec:
         return np.array(out)
 
 
+def held_covariance(P_m2) -> tuple:
+    """``(var_xx, cov_xy, var_yy)`` of a 4x4 state covariance in the (x, vx, y, vy) order
+    (NumPy or CasADi): its position block, as ``clearance_radius_m`` takes it."""
+    return P_m2[0, 0], P_m2[0, 2], P_m2[2, 2]
+
+
 def inflated_clearance(d_min_m: float, step_m: float) -> float:
     """Radius whose waypoints keep the straight legs between them outside ``d_min_m``.
 
@@ -252,7 +289,8 @@ def horizon_spec(scenario, options: HorizonOptions, *, first_order: bool = False
     ``CONSTRAINT_MARGIN`` outside (``RTI_CLEARANCE_MARGIN`` with ``first_order``, for a
     solver that meets them to first order only, whose ``slack_used`` then means entering
     the true circle); ``inflate_clearance``: the clearance radius keeps the legs between
-    waypoints outside d_min (``inflated_clearance``)."""
+    waypoints outside d_min (``inflated_clearance``).  The scenario's clearance model
+    sets ``clearance_z`` (``models.clearance.clearance_quantile``: 0 under ``"estimate"``)."""
     margin = RTI_CLEARANCE_MARGIN if first_order else CONSTRAINT_MARGIN
     step_m = scenario.speed_mps * scenario.dt_s
     d_min = inflated_clearance(scenario.d_min_m, step_m) if inflate_clearance else scenario.d_min_m
@@ -265,7 +303,8 @@ def horizon_spec(scenario, options: HorizonOptions, *, first_order: bool = False
         turn_limit_rad=scenario.max_turn_rad * (1.0 - CONSTRAINT_MARGIN), tightened_d_min_m=d_min * (1.0 + margin),
         hard_threats=hard, keep_out_circles=circles, soft_threats=bool(scenario.threats) and not hard,
         slack_used=(1.0 + margin) ** 2 - 1.0 + SLACK_USED if first_order else SLACK_USED,
-        parameters=ParameterLayout(scenario.n_platforms))
+        parameters=ParameterLayout(scenario.n_platforms), clearance_base_m=d_min, clearance_margin=margin,
+        clearance_z=clearance_quantile(scenario))
 
 
 # ------------------------------------------------------------------ the planner base

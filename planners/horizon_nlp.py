@@ -1,7 +1,7 @@
 """The receding-horizon problem as one value, whatever its transcription: ``HorizonNLP``
 (variables, parameters, objective, constraints, bounds, named rows, where the headings and
 slacks are, and how a solver's stacked input and output are laid out), the rows every
-transcription shares (``clearance_ratio``, ``keep_out_ratio``), and the single-shooting
+transcription shares (``clearance_ratio`` with ``clearance_covariance``, ``keep_out_ratio``), and the single-shooting
 transcription ``single_shooting_problem(spec, cost)``.  Its sibling, the stage-structured
 (multiple-shooting) transcription, is ``planners.stages.stage_problem``."""
 
@@ -15,7 +15,7 @@ import numpy as np
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
-from .horizon import Circle, HorizonSpec, Parameters
+from .horizon import Circle, HorizonSpec, Parameters, held_covariance
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,11 +225,24 @@ class HorizonNLP:
 # ------------------------------------------------------------------ the shared rows
 
 
-def clearance_ratio(spec: HorizonSpec, j: int, px, py, target_x, target_y):
+def clearance_ratio(spec: HorizonSpec, j: int, px, py, target_x, target_y, covariance=None):
     """``|p - c|^2 / r_j^2`` of positions ``(px, py)`` at stage j, ``c`` the predicted
-    target, ``r_j`` the spec's clearance radius: the clearance row is this minus 1, plus
-    its slack, at least 0."""
-    return ((px - target_x) ** 2 + (py - target_y) ** 2) / spec.clearance_radius_m(j) ** 2
+    target, ``r_j`` the spec's clearance radius there (``spec.clearance_radius_m``; under
+    the chance model it needs ``covariance``, ``clearance_covariance``'s): the clearance row
+    is this minus 1, plus its slack, at least 0."""
+    radius = spec.clearance_radius_m(j, (px - target_x, py - target_y), covariance, casadi_ops())
+    return ((px - target_x) ** 2 + (py - target_y) ** 2) / radius ** 2
+
+
+def clearance_covariance(spec: HorizonSpec, cost, params: Parameters):
+    """The predicted position covariance the clearance rows take under the chance model,
+    ``(var_xx, cov_xy, var_yy)`` of ``P_{k+1|k} = F P_{k|k} F' + Q`` (eq. 8b) from the
+    parameters, held over the horizon (CasADi symbols); None under ``"estimate"``."""
+    if not spec.chance:
+        return None
+    from models.covariance import predict_covariance
+
+    return held_covariance(predict_covariance(casadi_ops(), params.target_covariance, cost.F, cost.Q))
 
 
 def keep_out_ratio(circle: Circle, px, py):
@@ -298,10 +311,10 @@ def single_shooting_problem(spec: HorizonSpec, cost) -> HorizonNLP:
     # --- rows: turn rate (linear), clearance and hard threats (with slack)
     previous = ca.vertcat(P.last_headings_rad, psi[:-N]) if H > 1 else P.last_headings_rad
     clearance, keep_out = [], []  # each row's value without its slack
-    x = P.target_mean
+    x, covariance = P.target_mean, clearance_covariance(spec, cost, P)
     for j, (sx, sy) in enumerate(steps):
         x = ca.mtimes(cost.F, x)  # predicted target at step k+j+1
-        clearance.append(clearance_ratio(spec, j, sx, sy, x[0], x[2]) - 1.0)
+        clearance.append(clearance_ratio(spec, j, sx, sy, x[0], x[2], covariance) - 1.0)
         keep_out += [keep_out_ratio(circle, sx, sy) - 1.0 for circle in spec.keep_out_circles]
     g = ca.vertcat(psi - previous, *[e + slack[j * N:(j + 1) * N] for j, e in enumerate(clearance)],
                    *[e + threat_slack[i * N:(i + 1) * N] for i, e in enumerate(keep_out)])

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .horizon import HorizonSpec
-from .horizon_nlp import HorizonNLP, clearance_ratio, keep_out_ratio, tracking_term
+from .horizon_nlp import HorizonNLP, clearance_covariance, clearance_ratio, keep_out_ratio, tracking_term
 
 # the unique entries of a symmetric 4x4 covariance, in this order (row <= column)
 COVARIANCE_ENTRIES = tuple((i, j) for i in range(4) for j in range(i, 4))
@@ -179,12 +179,14 @@ def _add_initial(cons: _StageConstraints, v: _StageVariables, cost, ops, P) -> N
              np.zeros(n_state), np.zeros(n_state))
 
 
-def _add_path(cons: _StageConstraints, v: _StageVariables, spec: HorizonSpec, j: int, px, py, psi, target) -> None:
-    """Stage j's path rows: the turn, the clearance (with its slack), the hard threats' keep-outs."""
+def _add_path(cons: _StageConstraints, v: _StageVariables, spec: HorizonSpec, j: int, px, py, psi, target,
+              covariance) -> None:
+    """Stage j's path rows: the turn, the clearance (with its slack; ``covariance`` the
+    chance model's, ``clearance_covariance``), the hard threats' keep-outs."""
     N, inf = spec.n_platforms, np.inf
     cons.add("turn", psi - v.at("last_headings", j), np.full(N, -spec.turn_limit_rad), np.full(N, spec.turn_limit_rad))
-    cons.add("clearance", clearance_ratio(spec, j, px, py, target[0], target[2]) - 1.0 + v.at("clearance_slacks", j),
-             np.zeros(N), np.full(N, inf))
+    cons.add("clearance", clearance_ratio(spec, j, px, py, target[0], target[2], covariance) - 1.0
+             + v.at("clearance_slacks", j), np.zeros(N), np.full(N, inf))
     slacks = v.at("threat_slacks", j)
     for t, circle in enumerate(spec.keep_out_circles):
         cons.add("keep_out", keep_out_ratio(circle, px, py) - 1.0 + slacks[t * N:(t + 1) * N], np.zeros(N),
@@ -224,14 +226,14 @@ def stage_problem(spec: HorizonSpec, cost, position_unit_m: float = 1.0) -> Hori
     v = _StageVariables(x, layout, P.predicted_mse_m2)
     cons = _StageConstraints()
     stages, reached = [], []
-    target = P.target_mean
+    target, covariance = P.target_mean, clearance_covariance(spec, cost, P)
     for j in range(H):
         target = ca.mtimes(cost.F, target)  # x_{k+j+1|k}
         px, py, psi = _add_gap(cons, v, cost, ops, j, target, spec.step_m)
         path_start = cons.n
         if j == 0:
             _add_initial(cons, v, cost, ops, P)
-        _add_path(cons, v, spec, j, px, py, psi, target)
+        _add_path(cons, v, spec, j, px, py, psi, target, covariance)
         cons.ng.append(cons.n - path_start)
         stages.append(_stage_value(ops, v.covariance(j + 1), spec.objective))  # P_{k+j+2|k+j+1}: step j+1's value
         reached.append(v.positions_m(j + 1))
@@ -283,12 +285,13 @@ def lift_function(spec: HorizonSpec, cost, position_unit_m: float = 1.0):
     unit = P.predicted_mse_m2
     cov = predict_covariance(ops, P.target_covariance, cost.F, cost.Q)
     pos, last, target, parts = P.positions_m, P.last_headings_rad, P.target_mean, []
+    held = clearance_covariance(spec, cost, P)
     for j in range(H):
         target = ca.mtimes(cost.F, target)
         psi = psi_all[j * N:(j + 1) * N]
         parts.append(ca.vertcat(pos / position_unit_m, last, vech(cov) / unit))
         px, py = pos[0::2] + spec.step_m * ca.cos(psi), pos[1::2] + spec.step_m * ca.sin(psi)
-        slacks = [ca.fmax(0, 1.0 - clearance_ratio(spec, j, px, py, target[0], target[2]))]
+        slacks = [ca.fmax(0, 1.0 - clearance_ratio(spec, j, px, py, target[0], target[2], held))]
         slacks += [ca.fmax(0, 1.0 - keep_out_ratio(circle, px, py)) for circle in spec.keep_out_circles]
         parts.append(ca.vertcat(psi, *slacks))
         cov = cost.next_covariance(ops, cov, (target[0], target[2]), px, py)

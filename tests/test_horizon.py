@@ -133,6 +133,64 @@ def test_the_spec_applies_each_margin_once():
     assert soft.soft_threats and not soft.keep_out_circles
 
 
+def _chance_radius_m(request, positions_m, d_min_m, confidence):
+    """The chance radius d_min + z sigma_n written out here: z from SciPy's normal
+    quantile, sigma_n the predicted position standard deviation along each planned
+    position's line to its stage's predicted target F^(j+1) x_{k|k}."""
+    from scipy.stats import norm
+
+    x, centres = request.posterior.x, []
+    for _ in range(len(positions_m)):
+        x = request.cost.F @ x
+        centres.append(x[[0, 2]])
+    offset = positions_m - np.array(centres)[:, None, :]
+    n = offset / np.linalg.norm(offset, axis=-1, keepdims=True)
+    block = request.predicted.P[np.ix_([0, 2], [0, 2])]
+    sigma = np.sqrt(np.einsum("...i,ij,...j->...", n, block, n))
+    return d_min_m + norm.ppf(confidence) * sigma, np.linalg.norm(offset, axis=-1)
+
+
+def test_the_chance_clearance_radius_holds_the_predicted_covariance():
+    """Under ``clearance_model = "chance"`` the spec's radius is the chance margin about
+    each stage's predicted target with the predicted covariance P_{k+1|k} held, with the
+    margin; without a plan it is d_min's tightened radius (the least it can be)."""
+    from planners.horizon import CONSTRAINT_MARGIN
+    from planners.nlp import NLPOptions
+    from planners.testing import sample_requests
+
+    scenario = load_scenario("single-platform-bot").replace(clearance_model="chance", clearance_confidence=0.999)
+    spec = NLPOptions(horizon=3).spec(scenario)
+    assert spec.chance and not NLPOptions(horizon=3).spec(load_scenario("single-platform-bot")).chance
+    rng = np.random.default_rng(4)
+    for request in sample_requests(scenario, count=3):
+        positions = request.positions_m + rng.uniform(-3000.0, 3000.0, (3, scenario.n_platforms, 2))
+        expected, _ = _chance_radius_m(request, positions, scenario.d_min_m, 0.999)
+        np.testing.assert_allclose(spec.clearance_radii_m(request, positions), expected * (1 + CONSTRAINT_MARGIN),
+                                   rtol=1e-12)
+    np.testing.assert_array_equal(spec.clearance_radii_m(), [scenario.d_min_m * (1 + CONSTRAINT_MARGIN)] * 3)
+
+
+@pytest.mark.parametrize("options", [{}, {"transcription": "multiple"}], ids=["single", "multiple"])
+def test_nlp_plans_keep_the_chance_radius(options):
+    """Where the nlp planner's optimum rides the clearance circle (the last steps of its own
+    closed loop on single-platform-bot, where the estimate's circle is flown), under
+    ``"chance"`` every planned position keeps the chance radius written out in the test
+    (d_min alone left them 11-14% inside it)."""
+    from compare.testing import replayed_requests
+
+    scenario = load_scenario("single-platform-bot").replace(clearance_model="chance")
+    requests = replayed_requests("nlp", scenario, 40, horizon=5)[-4:]
+    planner = make_planner("nlp", horizon=5, **options)
+    for request in requests:
+        planner.reset(scenario)
+        plan = planner.plan(request)
+        assert plan.status == "ok" and not plan.diagnostics["slack_used"]
+        radius, distance = _chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
+                                            scenario.clearance_confidence)
+        assert np.all(distance >= radius * (1 - 1e-7))
+        assert np.any(distance <= radius * (1 + 1e-3))  # riding it: the chance radius is what binds
+
+
 def test_the_parameter_layout_is_one_definition():
     """The named slots build the symbols, pack a request and read it back; together they
     name every entry of the vector once."""

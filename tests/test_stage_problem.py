@@ -27,9 +27,19 @@ def _planned_headings(request, plan):
 @pytest.mark.parametrize("objective, stage, hard", [("mse", "sum", False), ("logdet", "terminal", True),
                                                      ("mse", "terminal", True), ("logdet", "sum", False)])
 def test_structured_problem_equals_single_shooting(scenario_name, horizon, objective, stage, hard):
+    _check_structured_equals_single(load_scenario(scenario_name), horizon, objective, stage, hard)
+
+
+@pytest.mark.parametrize("scenario_name, horizon, hard", [("cluttered", 1, True), ("paper-a", 5, False)])
+def test_structured_problem_equals_single_shooting_under_the_chance_clearance(scenario_name, horizon, hard):
+    # the chance radius depends on each position's line to the target: the same rows in both
+    scenario = load_scenario(scenario_name).replace(clearance_model="chance")
+    _check_structured_equals_single(scenario, horizon, "mse", "sum", hard)
+
+
+def _check_structured_equals_single(scenario, horizon, objective, stage, hard):
     import casadi as ca
 
-    scenario = load_scenario(scenario_name)
     spec = NLPOptions(horizon=horizon, objective=objective, stage=stage, hard_threats=hard).spec(scenario)
     phi = spec.turn_limit_rad
     cost = CostModel(scenario)
