@@ -27,9 +27,19 @@ def _planned_headings(request, plan):
 @pytest.mark.parametrize("objective, stage, hard", [("mse", "sum", False), ("logdet", "terminal", True),
                                                      ("mse", "terminal", True), ("logdet", "sum", False)])
 def test_structured_problem_equals_single_shooting(scenario_name, horizon, objective, stage, hard):
+    _check_structured_equals_single(load_scenario(scenario_name), horizon, objective, stage, hard)
+
+
+@pytest.mark.parametrize("scenario_name, horizon, hard", [("cluttered", 1, True), ("paper-a", 5, False)])
+def test_structured_problem_equals_single_shooting_under_the_chance_clearance(scenario_name, horizon, hard):
+    # the chance radius depends on each position's line to the target: the same rows in both
+    scenario = load_scenario(scenario_name).replace(clearance_model="chance")
+    _check_structured_equals_single(scenario, horizon, "mse", "sum", hard)
+
+
+def _check_structured_equals_single(scenario, horizon, objective, stage, hard):
     import casadi as ca
 
-    scenario = load_scenario(scenario_name)
     spec = NLPOptions(horizon=horizon, objective=objective, stage=stage, hard_threats=hard).spec(scenario)
     phi = spec.turn_limit_rad
     cost = CostModel(scenario)
@@ -255,15 +265,19 @@ def test_auto_transcription_follows_its_documented_rule(options, expected):
 
 def test_the_first_step_of_a_long_lifted_horizon_converges():
     # from the first guess over 40 steps, IPOPT with the warm-start options (bound
-    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here
+    # multipliers pushed 1e-9 in, barrier 1e-4) ran into its 100-iteration cap here; without
+    # the start search the first step solves from IPOPT's own start, with it from the
+    # searched plan
     from compare.testing import bench_scenario, replayed_requests
 
     scenario = bench_scenario(3)
     request = replayed_requests("greedy", scenario, 1)[0]
-    planner = make_planner("nlp", horizon=40, transcription="multiple")
-    planner.reset(scenario)
-    plan = planner.plan(request)
-    assert plan.status == "ok" and plan.diagnostics["first_guess"] == "greedy heading held"
+    for search, start in ((False, "greedy heading held"), (True, "greedy heading held, searched")):
+        planner = make_planner("nlp", horizon=40, transcription="multiple", start_search=search)
+        planner.reset(scenario)
+        plan = planner.plan(request)
+        assert plan.status == "ok" and plan.diagnostics["first_guess"] == start
+        assert plan.diagnostics["cold"] and plan.diagnostics["far_step"]
 
 
 
