@@ -121,7 +121,8 @@ class ConicData:
         r = rows_of(n)
         entries = [(r[rc], d[cc], self._take("A_clear", rc, cc, factor=-1.0)), (r, slack, -1.0)]
         bend_r, bend_c = np.nonzero(L.cumulative)
-        entries.append((r[bend_r], u[bend_c], L.bend_clear()[bend_r, bend_c]))
+        bend = self._take("bend_clear", bend_r) if L.chance else L.bend_clear()[bend_r, bend_c]
+        entries.append((r[bend_r], u[bend_c], bend))
         self._b.append(self._take("b_clear", np.arange(n), offset=-1.0))
         if K:
             rt, ct = L.sparsity["A_threat"]

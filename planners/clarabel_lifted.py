@@ -58,7 +58,8 @@ class LiftedConicData(ConicData):
         e = np.arange(L.n_x)[L.columns["e"]]
         position = L.position_columns()  # (n, 2)
         entries = []
-        for name, count, slacks, rows_per, bend in (("clear", n, slack, 1, L.bend_clear()),
+        bend_clear = self._take("bend_clear", np.arange(n)) if L.chance else L.bend_clear()
+        for name, count, slacks, rows_per, bend in (("clear", n, slack, 1, bend_clear),
                                                     ("threat", n * K, threat_slack, K, L.bend_threat())):
             if not count:
                 continue

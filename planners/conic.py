@@ -97,7 +97,10 @@ class Layout:
     ``t_i <= log (L_j)_ii``.  ``stages``: the stages in the objective (all H for
     ``stage="sum"``, the last for ``"terminal"``).  The limits are the spec's: ``phi`` the
     turn bound, ``clearance_m`` each clearance row's radius (rows (step, platform)),
-    ``rho`` the keep-out radii.
+    ``rho`` the keep-out radii.  Under the scenario's chance clearance (``chance``) a row's
+    radius depends on the platform's direction from the predicted target, so it is a value
+    of each subproblem (``bend_clear``, the tightening's coefficient ``(v T / 2) / r``,
+    ``r`` the radius at the nominal point), and ``clearance_m`` is d_min's, the least.
     """
 
     form = "condensed"
@@ -129,6 +132,7 @@ class Layout:
         # tightened by that bound keeps the exact positions outside the circle too
         self.half_step_m = 0.5 * spec.step_m
         self.clearance_m = np.repeat(spec.clearance_radii_m(), N)
+        self.chance = spec.chance
         self.rho = np.array([circle.radius_m for circle in spec.keep_out_circles])
         # rows ordered (step, platform, threat)
         self.threat_rows = np.repeat(self.cumulative, self.K, axis=0)
@@ -149,6 +153,8 @@ class Layout:
         n, K = self.n, self.K
         m = len(self.stages)
         shapes = {"turn0": (n,), "radius": (), "A_clear": (n, n), "b_clear": (n,)}
+        if self.chance:
+            shapes["bend_clear"] = (n,)
         if K:
             shapes.update(A_threat=(n * K, n), b_threat=(n * K,))
         if self.logdet:
@@ -165,7 +171,8 @@ class Layout:
 
     def bend_clear(self) -> np.ndarray:
         """The coefficients of ``u`` in the clearance rows: ``(v T / 2) / r`` cumulative,
-        ``r`` each row's clearance radius."""
+        ``r`` each row's clearance radius (under ``chance``, d_min's: the rows take
+        ``values["bend_clear"]`` instead)."""
         return self.cumulative * (self.half_step_m / self.clearance_m)[:, None]
 
     def bend_threat(self) -> np.ndarray:
@@ -219,6 +226,7 @@ class LiftedLayout:
         self.half_step_m = 0.5 * spec.step_m
         self.position_unit_m = position_unit_m
         self.clearance_m = np.repeat(spec.clearance_radii_m(), N)
+        self.chance = spec.chance
         self.rho = np.array([circle.radius_m for circle in spec.keep_out_circles])
         self.sparsity = {"gap": np.nonzero(gap_pattern)}
 
@@ -226,11 +234,13 @@ class LiftedLayout:
         """The names and shapes of a subproblem's values: ``turn0``, ``radius`` as
         ``Layout``'s; ``a_clear``, ``b_clear`` (and ``a_threat``, ``b_threat``): the
         half-planes ``a . z_pos + b >= 1`` on each row's position increments (rows (step,
-        platform[, threat])); ``gap``: ``[A_j B_j]`` of each stage (H, n_curved,
+        platform[, threat])), and under ``chance`` ``bend_clear`` as ``Layout``'s; ``gap``: ``[A_j B_j]`` of each stage (H, n_curved,
         n_curved + N); ``grad`` on ``[d; z]``; ``hess``: each stage's block W_j (H, block,
         block), and ``R`` its factor (``R_j' R_j = W_j``, (H, N, block))."""
         n, K, H, c, m = self.n, self.K, self.H, self.n_curved, self.block
         shapes = {"turn0": (n,), "radius": (), "a_clear": (n, 2), "b_clear": (n,)}
+        if self.chance:
+            shapes["bend_clear"] = (n,)
         if K:
             shapes.update(a_threat=(n * K, 2), b_threat=(n * K,))
         shapes.update(gap=(H, c, m), grad=(n + H * c,), hess=(H, m, m), R=(H, self.N, m))  # hess: for the scale
@@ -256,7 +266,8 @@ class LiftedLayout:
         return np.stack([start, start + 1], axis=1)
 
     def bend_clear(self) -> np.ndarray:
-        """The coefficient of ``e`` in each clearance row: ``(v T / 2) / r``, (n,)."""
+        """The coefficient of ``e`` in each clearance row: ``(v T / 2) / r``, (n,) (under
+        ``chance`` the rows take ``values["bend_clear"]``)."""
         return self.half_step_m / self.clearance_m
 
     def bend_threat(self) -> np.ndarray:

@@ -87,8 +87,13 @@ class Subproblem:
 
         # --- constraints: turn rate (linear in the headings), trust region, half-planes
         turn = p["turn0"] + L.turn_of @ d
+        if L.chance:  # each row's tightening over its own radius, a value
+            p["bend_clear"] = cp.Parameter(n, nonneg=True, name="bend_clear")
+            bend_u = cp.multiply(p["bend_clear"], L.cumulative @ u)
+        else:
+            bend_u = L.bend_clear() @ u
         constraints = [turn <= L.phi, turn >= -L.phi, d <= p["radius"], d >= -p["radius"], slack >= 0,
-                       p["A_clear"] @ d + p["b_clear"] + slack - L.bend_clear() @ u >= 1.0,
+                       p["A_clear"] @ d + p["b_clear"] + slack - bend_u >= 1.0,
                        cp.SOC(u + 1.0, cp.vstack([2.0 * d, u - 1.0])), *lmis]
         if K:
             constraints += [threat_slack >= 0,
@@ -111,7 +116,7 @@ class Subproblem:
         Z, Lv, t = cp.Variable(3 * m, name="Z"), cp.Variable(3 * m, name="L"), cp.Variable(2 * m, name="t")
         # Y_j = C_j + B_j d: the information in coordinates where E Y_j^-1 E' is the stage's
         # position covariance up to a fixed linear map, I at the nominal plan
-        # (convex_model.position_coordinates), (position, velocity) order
+        # (convex_sdp.position_coordinates), (position, velocity) order
         p["C"] = cp.Parameter((4 * m, 4), name="C")
         p["B"] = cp.Parameter((16 * m, L.n), sparsity=L.sparsity["B"], name="B")
         p["trace_weight"] = cp.Parameter(nonneg=True, name="trace_weight")
@@ -211,7 +216,10 @@ class LiftedSubproblem(Subproblem):
         constraints = [turn <= L.phi, turn >= -L.phi, d <= p["radius"], d >= -p["radius"], slack >= 0,
                        z == p["gap"] @ dz, (np.eye(n) - np.eye(n, k=-N)) @ e == u,
                        cp.SOC(u + 1.0, cp.vstack([2.0 * d, u - 1.0]))]
-        rows = [("clear", slack, 1, L.bend_clear())] + ([("threat", threat_slack, K, L.bend_threat())] if K else [])
+        if L.chance:  # each row's tightening over its own radius, a value
+            p["bend_clear"] = cp.Parameter(n, nonneg=True, name="bend_clear")
+        bend_clear = p["bend_clear"] if L.chance else L.bend_clear()
+        rows = [("clear", slack, 1, bend_clear)] + ([("threat", threat_slack, K, L.bend_threat())] if K else [])
         for name, slacks, per, bend in rows:
             if name == "threat":
                 p["a_threat"], p["b_threat"] = cp.Parameter((n * K, 2), name="a_threat"), cp.Parameter(n * K,

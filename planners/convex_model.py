@@ -2,7 +2,8 @@
 cost and its derivatives (CasADi; the ``qp`` model's Hessian on the stage-structured
 problem of ``planners.stages``), and from them the values of the conic subproblem's
 parameters (``planners.conic``): tangent half-planes of the clearance and threat
-circles, the clipped Hessian's factor, and the SDP model's information terms."""
+circles, the clipped Hessian's factor, and the SDP model's information terms
+(``planners.convex_sdp``)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from models.covariance import position_information
 from models.ops import casadi_ops
 
 from .casadi_util import InPlace
+from .convex_sdp import information, position_coordinates, schur_position
 from .convex_stages import LiftedLinearisation
 from .horizon_nlp import single_shooting_problem
 from .stages import stage_problem
@@ -214,16 +216,23 @@ class StepModel:
         self.lin, self.layout, self.spec, self.request = lin, layout, spec, request
         self.params = spec.parameter_vector(request)
         self.centres = spec.clearance_centres(request)  # (H, 2)
-        self.circles = [(self.centres[:, None, :], spec.clearance_radii_m()[:, None]),
-                        *[(circle.centre_m, circle.radius_m) for circle in spec.keep_out_circles]]
+        self.radii = spec.clearance_radii_m()[:, None]  # (H, 1): d_min's (under "chance" the least radius)
+        self.threat_circles = [(circle.centre_m, circle.radius_m) for circle in spec.keep_out_circles]
+
+    def circles(self, positions) -> list:
+        """The circles a plan's positions (H, N, 2) keep out of, as ``(centre, radius)``: the
+        clearance circles' centres (H, 1, 2) and radii ((H, 1); under the scenario's chance
+        clearance (H, N), each platform's own radius at its position, ``spec.clearance_radii_m``),
+        then each keep-out circle's (2,) and number."""
+        radii = self.spec.clearance_radii_m(self.request, positions) if self.spec.chance else self.radii
+        return [(self.centres[:, None, :], radii), *self.threat_circles]
 
     def evaluate(self, psi: np.ndarray) -> Nominal:
         """The exact scaled merit of headings ``psi`` (H, N): the cost plus the exact penalty
-        on the violation of each circle (distance / radius; the clearance circles' centres
-        and radii (H, 1, 2) and (H, 1), a threat's (2,) and a number)."""
+        on the violation of each circle (distance / radius, ``circles``)."""
         J, positions = self.lin.cost(psi.ravel(), self.params)
         positions = np.asarray(positions).reshape(psi.shape[0], psi.shape[1], 2)
-        gaps = [1.0 - np.linalg.norm(positions - c, axis=-1) / rho for c, rho in self.circles]
+        gaps = [1.0 - np.linalg.norm(positions - c, axis=-1) / rho for c, rho in self.circles(positions)]
         violation = float(sum(np.maximum(g, 0.0).sum() for g in gaps))
         merit = float(J[0, 0]) + self.spec.slack_weight * violation
         if not np.isfinite(merit):
@@ -247,9 +256,9 @@ class StepModel:
         else:
             out = [np.asarray(v) for v in self.lin.linearise(current.psi.ravel(), params)]
         positions, jac = current.positions, out[-1].reshape(H, N, 2, n)
-        (centres, radii), *threats = self.circles
+        (centres, radii), *threats = self.circles(positions)
         A, b = half_planes(positions, jac, centres, radii)
-        values = {"turn0": turn, "radius": radius, "A_clear": A, "b_clear": b}
+        values = {"turn0": turn, "radius": radius, "A_clear": A, "b_clear": b, **self._bend(radii)}
         model0 = spec.slack_weight * np.maximum(1.0 - b, 0.0).sum()
         if threats:
             planes = [half_planes(positions, jac, c, rho) for c, rho in threats]
@@ -268,13 +277,20 @@ class StepModel:
             values["grad"], (values["R"], values["hess"]) = grad.ravel(), curvature
         return values, model0
 
+    def _bend(self, radii) -> dict:
+        """Under the chance clearance, ``bend_clear``: each clearance row's tightening
+        coefficient ``(v T / 2) / r`` with ``r`` its radius at the nominal point (held over
+        the subproblem, as the half-plane's: the exact positions are judged with their own)."""
+        return {"bend_clear": (self.layout.half_step_m / radii).ravel()} if self.spec.chance else {}
+
     def _lifted_values(self, current: Nominal, turn, radius: float, curvature) -> tuple[dict, float]:
         """``linearise`` for the lifted subproblem (``conic.LiftedLayout``): the stage
         model's values (``convex_stages.LiftedLinearisation``) and the half-planes on the
         position increments, in units of the lifted positions."""
         lin, spec = self.lin.linearise, self.spec
         values = {"turn0": turn, "radius": radius, **lin(current.psi.ravel(), self.params, curvature)}
-        (centres, radii), *threats = self.circles
+        (centres, radii), *threats = self.circles(current.positions)
+        values.update(self._bend(radii))
         model0 = 0.0
         for name, planes in (("clear", [tangents(current.positions, centres, radii)]),
                              ("threat", [tangents(current.positions, c, rho) for c, rho in threats])):
@@ -321,57 +337,6 @@ def half_planes(positions, jac, center, rho):
     a, b = tangents(positions, center, rho)
     A = np.einsum("hnc,hncl->hnl", a, jac)
     return A.reshape(-1, jac.shape[-1]), b.ravel()
-
-
-def information(request, scale: float, H: int, m, dm):
-    """The SDP's data in the coordinates ``W`` with ``W W' = P_{k+1|k}`` (so the prior
-    information is I): ``S_j = E F^j W / sqrt(scale)``, and ``Y_j = C_j + B_j d`` with
-    ``C_j`` the information at the nominal plan and ``B_j`` its linear increments; and
-    ``G_j = F^j W`` (``S_j = E G_j / sqrt(scale)``)."""
-    cost = request.cost
-    P_pred = request.predicted.P
-    W = np.linalg.cholesky(0.5 * (P_pred + P_pred.T))
-    powers = [np.eye(4)]
-    for _ in range(H):
-        powers.append(cost.F @ powers[-1])
-    G = np.array([F_j @ W for F_j in powers])  # F^j W, j = 0..H: (H+1, 4, 4)
-    rows = G[:, [0, 2]]  # E F^j W
-    S = rows[1:] / np.sqrt(scale)
-    ux, uy = rows[:H, 0], rows[:H, 1]  # stage i's bearings inform E F^(i-1) x_{k+1}
-    basis = np.stack([np.einsum("ia,ib->iab", ux, ux),
-                      np.einsum("ia,ib->iab", ux, uy) + np.einsum("ia,ib->iab", uy, ux),
-                      np.einsum("ia,ib->iab", uy, uy)], axis=1)  # (H, 3, 4, 4) for Mxx, Mxy, Myy
-    C = np.eye(4) + np.cumsum(np.einsum("ie,ieab->iab", m, basis), axis=0)
-    B = np.cumsum(np.einsum("ieab,iel->iabl", basis, dm), axis=0)
-    return S, C, B, G[1:]
-
-
-def position_coordinates(G, C, B):
-    """``(C~, B~)``: each stage's information ``Y_j = C_j + B_j d`` (``information``'s
-    coordinates) in the state coordinates of the stage, ``G_j = F^j W`` (``S_j = E G_j /
-    sqrt(scale)``), (position, velocity) order, normalised to I at ``d = 0``: ``Y~_j =
-    M_j Y_j M_j'`` with ``M_j = K_j Pi G_j^-T`` (``K_j`` upper triangular).  The position
-    block of ``Y~_j^-1`` is ``K_pp^-T (E G_j Y_j^-1 G_j' E') K_pp^-1``, the stage's
-    (unscaled) position covariance in other coordinates, so its ``log det`` is the
-    stage's up to a constant of the request, and it is ``-log det`` of the Schur
-    complement ``schur_position(Y~_j)``.  Affine in ``d``, as ``Y_j`` is (F, W invertible)."""
-    order = [0, 2, 1, 3]  # (x, vx, y, vy) -> (x, y, vx, vy)
-    M = np.swapaxes(np.linalg.inv(G), 1, 2)[:, order]  # Pi G_j^-T, (stages, 4, 4)
-    # then by K_j = U_j^-1, U_j U_j' = M_j C_j M_j' with U_j upper triangular, so that Y~_j = I
-    # at the nominal plan (a well-scaled cone: the information in m^-2 is far from 1); an
-    # upper block triangular K keeps (Y~^-1)_pp = K_pp^-T (Y^-1)_pp K_pp^-1, so log det
-    # moves by a constant (U = J chol(J Y J) J, J the reversal)
-    Y0 = np.einsum("jab,jbc,jdc->jad", M, C, M)
-    U = np.linalg.cholesky(0.5 * (Y0 + np.swapaxes(Y0, 1, 2))[:, ::-1, ::-1])[:, ::-1, ::-1]
-    M = np.linalg.inv(U) @ M
-    return (np.einsum("jab,jbc,jdc->jad", M, C, M),
-            np.einsum("jab,jbcl,jdc->jadl", M, B, M))
-
-
-def schur_position(Y: np.ndarray) -> np.ndarray:
-    """The Schur complement ``Y_pp - Y_pv Y_vv^-1 Y_vp`` of the velocity block (the last
-    two rows and columns) of the 4 x 4 ``Y``: the inverse of ``(Y^-1)_pp``."""
-    return Y[:2, :2] - Y[:2, 2:] @ np.linalg.solve(Y[2:, 2:], Y[2:, :2])
 
 
 def psd_factor(hess: np.ndarray) -> np.ndarray:

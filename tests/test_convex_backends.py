@@ -8,7 +8,8 @@ solved before; and the convex model of every objective and stage is the exact co
 import numpy as np
 import pytest
 
-from compare.testing import check_lockstep, check_planner, check_threads
+from compare.testing import check_lockstep, check_planner, check_threads, replayed_requests
+from models import load_scenario
 from models.ops import NUMPY
 from planners import FAILED, INACCURATE, OK, make_planner
 from planners.conic import CLARABEL_SETTINGS, Backend, Result, objective_scale, scale_objective
@@ -99,7 +100,41 @@ def test_direct_data_equal_cvxpys_compiled_data_up_to_row_order(paper_a, request
     appear only in its equality rows, and those rows are the lifted form's ``y`` rows
     (the condensed form has none: its P is the Hessian); the objective is CVXPY's
     objective expression at random points."""
-    planner, seen = _subproblem_values(paper_a, requests_a[:3], **options)
+    _check_data_against_cvxpy(*_subproblem_values(paper_a, requests_a[:3], **options))
+
+
+@pytest.fixture(scope="module")
+def chance_a():
+    """paper-a under the chance clearance, and replayed requests of its greedy closed loop."""
+    scenario = load_scenario("paper-a").replace(clearance_model="chance")
+    return scenario, replayed_requests("greedy", scenario, steps=24)
+
+
+@pytest.mark.parametrize("subproblem", ["condensed", "lifted"])
+def test_under_chance_the_data_and_answers_are_the_references(chance_a, subproblem):
+    """Under ``clearance_model = "chance"`` each clearance row's tightening is a value of the
+    subproblem (``bend_clear``): the clarabel backend's data with it are CVXPY's
+    compilation (as ``test_direct_data_equal_cvxpys_compiled_data_up_to_row_order``), and
+    both backends answer as the reference on requests 20-23 (values within 1e-7, increments
+    within 1e-5 rad)."""
+    scenario, requests = chance_a
+    planner, seen = _subproblem_values(scenario, requests[20:23], horizon=4, subproblem=subproblem)
+    assert all("bend_clear" in values for values in seen)
+    _check_data_against_cvxpy(planner, seen)
+    for backend in sorted(BACKENDS):
+        planner, seen = _subproblem_values(scenario, requests[20:23], horizon=4, subproblem=subproblem,
+                                           backend=backend)
+        other = ReferenceBackend(planner.problem.layout, planner.options)
+        for values in seen:
+            a, b = planner.problem.backend.solve(values), other.solve(values)
+            assert a.status == b.status == OK
+            assert a.value == pytest.approx(b.value, abs=1e-7)
+            np.testing.assert_allclose(a.d, b.d, rtol=0, atol=1e-5)
+
+
+def _check_data_against_cvxpy(planner, seen) -> None:
+    """``test_direct_data_equal_cvxpys_compiled_data_up_to_row_order``'s check of the
+    subproblems ``seen`` by ``planner``."""
     form, layout = planner.problem.backend.form, planner.problem.layout
     sub = BACKENDS["cvxpy"](layout, planner.options).sub
     shared = [name for name in layout.columns if sub.variables.get(name) is not None]
@@ -387,8 +422,8 @@ def test_the_sdp_logdet_optimum_is_minus_log_det_of_the_schur_complement(paper_a
     computed here in NumPy, plus the exact L1 penalty of the half-planes with ``u = d^2``;
     and that, less the nominal plan's, is the exact change of ``sum log det`` of the
     stages' position covariances ``E G_j Y_j(d)^-1 G_j' E'`` (the unnormalised
-    information of ``convex_model.information``, a separate path)."""
-    from planners.convex_model import information
+    information of ``convex_sdp.information``, a separate path)."""
+    from planners.convex_sdp import information
 
     planner, seen = _subproblem_values(paper_a, requests_a[:3], **{**options, "backend": backend})
     layout, backend_ = planner.problem.layout, planner.problem.backend

@@ -2,7 +2,8 @@
 exact cost's to first order (the gradient and the positions' Jacobian, against finite
 differences of the single-shooting cost and positions), its curvature positive
 semidefinite; converged, it reaches the condensed form's optimum; the ``auto`` rule;
-and a step that still uses a slack plans again from the first guess (``restart``)."""
+a step that still uses a slack plans again from the first guess (``restart``); and under
+the chance clearance both forms' rows and plans keep the inflated radius."""
 
 import numpy as np
 import pytest
@@ -134,3 +135,51 @@ def test_a_step_still_inside_a_circle_plans_again_from_the_first_guess():
     assert without.diagnostics["slack_used"] and not with_restart.diagnostics["slack_used"]
     assert with_restart.objective < without.objective
     assert with_restart.diagnostics["first_guess"] == "greedy heading held"
+
+
+def _chance_radius_m(request, positions_m, d_min_m, confidence):
+    """The chance radius d_min + z sigma_n written out here (z from SciPy's normal quantile,
+    sigma_n the predicted position standard deviation along each position's line to its
+    stage's predicted target F^(j+1) x_{k|k}), and the distances to those targets."""
+    from scipy.stats import norm
+
+    x, centres = request.posterior.x, []
+    for _ in range(len(positions_m)):
+        x = request.cost.F @ x
+        centres.append(x[[0, 2]])
+    offset = positions_m - np.array(centres)[:, None, :]
+    n = offset / np.linalg.norm(offset, axis=-1, keepdims=True)
+    sigma = np.sqrt(np.einsum("...i,ij,...j->...", n, request.predicted.P[np.ix_([0, 2], [0, 2])], n))
+    return d_min_m + norm.ppf(confidence) * sigma, np.linalg.norm(offset, axis=-1)
+
+
+@pytest.mark.parametrize("subproblem", ["condensed", "lifted"])
+def test_under_chance_the_rows_and_plans_keep_the_inflated_radius(subproblem):
+    """On the last requests of nlp's closed loop on single-platform-bot under
+    ``clearance_model = "chance"`` (the clearance circle is flown there): each clearance
+    row's half-plane and tightening use the chance radius at its nominal point (8-33%
+    beyond d_min there), and the converged plans keep that radius everywhere and ride it
+    (planned for d_min alone they went 11-14% inside it)."""
+    from models import load_scenario
+    from planners.horizon import CONSTRAINT_MARGIN
+
+    scenario = load_scenario("single-platform-bot").replace(clearance_model="chance")
+    requests = replayed_requests("nlp", scenario, 40, horizon=5)[-4:]
+    planner = make_planner("convex", horizon=5, iterations=50, subproblem=subproblem)
+    for request in requests:
+        planner.reset(scenario)
+        model = planner.problem.step(request)
+        nominal = model.evaluate(planner.nominal(request)[0])
+        values, _ = model.linearise(nominal, planner.options.trust_region_rad)
+        radius, distance = _chance_radius_m(request, nominal.positions, scenario.d_min_m, scenario.clearance_confidence)
+        radius *= 1.0 + CONSTRAINT_MARGIN
+        assert radius.min() > 1.05 * scenario.d_min_m
+        np.testing.assert_allclose(values["b_clear"], (distance / radius).ravel(), rtol=1e-10)
+        half_step = 0.5 * scenario.speed_mps * scenario.dt_s
+        np.testing.assert_allclose(values["bend_clear"], (half_step / radius).ravel(), rtol=1e-10)
+        plan = planner.plan(request)
+        assert plan.status == "ok" and not plan.diagnostics["slack_used"]
+        radius, distance = _chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
+                                            scenario.clearance_confidence)
+        assert np.all(distance >= radius * (1 - 1e-7))
+        assert np.any(distance <= radius * (1 + 1e-3))
