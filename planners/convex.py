@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.util
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,8 +20,8 @@ from models.options import option
 from models.scenario import KEEP_OUT, PENALTY
 
 from .base import INACCURATE, OK, Plan, PlanRequest
-from .clarabel_direct import ClarabelSolve
-from .conic import Backend, Layout
+from .clarabel_solve import ClarabelSolve
+from .conic import Backend, LiftedLayout, Layout
 from .conic_cvxpy import CvxpySolve
 from .convex_model import Linearisation, Nominal, StepModel
 from .heading_plans import clamp_plan, shift_plan
@@ -29,6 +30,11 @@ from .problem_cache import ProblemCache
 
 # The backends by name (``conic.Backend``): each is built as ``cls(layout, options)``.
 BACKENDS = {"clarabel": ClarabelSolve, "cvxpy": CvxpySolve}
+SUBPROBLEMS = ("auto", "condensed", "lifted")
+# "auto": the qp model's subproblem in lifted form from these horizons on (two platforms or more;
+# one platform): below them the condensed form is faster (docs/performance.md)
+AUTO_LIFTED_FROM_HORIZON = 50
+AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON = 100
 MIN_RADIUS_RAD = 1e-4  # a trust region this small ends the iterations of a step
 CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is about 1) ends them too
 
@@ -36,11 +42,19 @@ CONVERGED = 1e-7  # a predicted decrease below this (the scaled objective is abo
 @dataclass(frozen=True)
 class ConvexOptions(HorizonOptions):
     model: str = option("qp", '"qp" (gradient + clipped Hessian) or "sdp" (information + Schur complement)')
+    subproblem: str = option("auto", '"condensed" (onto the headings: a dense curvature in them), "lifted" (the '
+                             'stage states as variables, the linearised dynamics as equalities, a curvature block '
+                             'a stage; qp model only) or "auto" (lifted for the qp model from '
+                             f'H = {AUTO_LIFTED_FROM_HORIZON}, H = {AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON} with one '
+                             'platform, else condensed)')
     iterations: int = option(3, "subproblems per step at most; 1 is the real-time iteration", at_least=1,
                              at_most=100)
     curvature: str = option("first", '"first" (the qp model\'s Hessian of a step\'s first subproblem re-used by '
                             'its later ones, the gradient fresh) or "exact" (the Hessian at each subproblem\'s '
                             'nominal plan); the sdp model computes its terms at each')
+    restart: bool = option(True, "where the plan from the shifted previous plan still enters a clearance or "
+                           "keep-out circle (uses a slack), plan again from the first guess and keep the plan of "
+                           "lower exact merit")
     trust_region_rad: float = option(0.3, "largest change of a heading from the nominal plan in one subproblem",
                                      above=MIN_RADIUS_RAD, at_most=np.pi)
     backend: str = option("clarabel", '"clarabel" (Clarabel on conic data built by the planner, one solver '
@@ -51,6 +65,9 @@ class ConvexOptions(HorizonOptions):
     def __post_init__(self):
         self.check("convex", [
             (self.model in ("qp", "sdp"), f"model must be 'qp' or 'sdp', got {self.model!r}"),
+            (self.subproblem in SUBPROBLEMS,
+             f"subproblem must be one of {', '.join(map(repr, SUBPROBLEMS))}, got {self.subproblem!r}"),
+            (self.model == "qp" or self.subproblem != "lifted", "subproblem 'lifted' needs model = 'qp'"),
             (self.curvature in ("exact", "first"), f"curvature must be 'exact' or 'first', got {self.curvature!r}"),
             (isinstance(self.iterations, int) and self.iterations >= 1,
              f"iterations must be an integer >= 1, got {self.iterations!r}"),
@@ -58,6 +75,7 @@ class ConvexOptions(HorizonOptions):
              f"trust_region_rad must be above {MIN_RADIUS_RAD}, got {self.trust_region_rad!r}"),
             (self.backend in BACKENDS, f"backend must be one of {', '.join(map(repr, BACKENDS))}, "
              f"got {self.backend!r}"),
+            (isinstance(self.restart, bool), f"restart must be true or false, got {self.restart!r}"),
             (isinstance(self.solver, str) and bool(self.solver), f"solver must be a solver name, got {self.solver!r}"),
             (self.backend != "clarabel" or str(self.solver).upper() == "CLARABEL",
              f"backend 'clarabel' solves with Clarabel only; solver={self.solver!r} needs backend='cvxpy'"),
@@ -72,12 +90,33 @@ class ConvexOptions(HorizonOptions):
                 raise InputError(f"planner convex: solver {self.solver!r} is not installed "
                                  f"(installed: {', '.join(cp.installed_solvers())})")
 
+    def resolved_subproblem(self, n_platforms: int) -> str:
+        """The subproblem's form: ``subproblem`` itself, or for ``"auto"`` the lifted form for
+        the qp model from ``AUTO_LIFTED_FROM_HORIZON`` steps on
+        (``AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON`` with one platform), else the condensed one."""
+        if self.subproblem != "auto":
+            return self.subproblem
+        start = AUTO_LIFTED_FROM_HORIZON if n_platforms > 1 else AUTO_LIFTED_ONE_PLATFORM_FROM_HORIZON
+        return "lifted" if self.model == "qp" and self.horizon >= start else "condensed"
+
 
 def make_backend(layout: Layout, options: ConvexOptions) -> tuple[Backend, float]:
     """The backend ``options.backend`` (``BACKENDS``) of the subproblem ``layout``,
     compiled, and the seconds its compilation took."""
     backend = BACKENDS[options.backend](layout, options)
     return backend, backend.compile()
+
+
+class Descent(NamedTuple):
+    """One descent of ``ConvexPlanner._descend``: the plan it ends at (``Nominal``, None if
+    its start could not be evaluated), the trust region, the counts of accepted, rejected
+    and inaccurately solved subproblems, the subproblems solved and the last solver status."""
+
+    current: Nominal | None
+    radius: float
+    counts: dict
+    solved: int
+    solver_status: str
 
 
 class ConvexProblem:
@@ -88,8 +127,12 @@ class ConvexProblem:
     def __init__(self, scenario, options: ConvexOptions):
         start = time.perf_counter()
         self.spec = options.spec(scenario)
-        self.lin = Linearisation(self.spec, CostModel(scenario), options.model)
-        self.layout = Layout(self.spec, options.model)
+        self.form = options.resolved_subproblem(scenario.n_platforms)
+        self.lin = Linearisation(self.spec, CostModel(scenario), options.model, self.form)
+        if self.form == "lifted":
+            self.layout = LiftedLayout(self.spec, self.lin.linearise.gap_pattern, self.lin.linearise.unit_m)
+        else:
+            self.layout = Layout(self.spec, options.model)
         self.backend, self.compile_s = make_backend(self.layout, options)
         # CasADi Functions and the backend's model; compile_s of it: CVXPY's one compilation,
         # or the clarabel backend's fixed pattern
@@ -176,13 +219,45 @@ class ConvexPlanner(HorizonPlanner):
         o, model = self.options, self.problem.step(request)
         times = {"linearise_s": 0.0, "modelling_s": 0.0, "solver_s": 0.0}
         psi0, source = self.nominal(request)
+        descent = self._descend(model, psi0, min(o.trust_region_rad, 2.0 * self._radius), times)
+        restarted = False
+        if o.restart and source == SHIFTED_PLAN and descent.solved and self._relaxes(descent.current):
+            # the shifted plan can lead the descent into a local minimum of the exact penalty
+            # (a plan that keeps a circle entered); the first guess may lead elsewhere
+            guess, guess_source = self.first_guess(request)
+            other = self._descend(model, guess, o.trust_region_rad, times)
+            restarted = True
+            if other.solved and other.current.merit < descent.current.merit:
+                descent, source = other, guess_source
+        self._radius = max(descent.radius, MIN_RADIUS_RAD)
+        if descent.solved == 0:
+            return self._fallback(psi0, source, start, descent.solver_status, times)
+        current = descent.current
+        self._previous = current.psi
+        # a later subproblem that failed ends the iterations; the plan so far stands (its
+        # status says how accurately its subproblems were solved, ``solver_status`` says why)
+        status = INACCURATE if descent.counts["inaccurate"] else OK
+        return Plan(wrap_angle(current.psi[0]), status, current.merit, current.positions, descent.solved,
+                    time.perf_counter() - start,
+                    {"slack_used": self._relaxes(current), "solver_status": descent.solver_status,
+                     **descent.counts, "radius_rad": descent.radius, "first_guess": source, "restarted": restarted,
+                     **times})
+
+    def _relaxes(self, current: Nominal) -> bool:
+        """Whether a plan relaxes a clearance or keep-out row: enters a circle by more than
+        the spec's ``slack_used``."""
+        return bool(current.violation > self.spec.slack_used)
+
+    def _descend(self, model: StepModel, psi0, radius: float, times: dict) -> Descent:
+        """Up to ``iterations`` trust-region steps from the plan ``psi0`` (H, N), each a
+        subproblem about the current plan, its times added to ``times``."""
+        o = self.options
         try:
             current = model.evaluate(psi0)
         except RuntimeError:  # CasADi raises on NaN/Inf in evaluation
             current = None
-        radius = min(o.trust_region_rad, 2.0 * self._radius)
-        counts = {"accepted": 0, "rejected": 0, "inaccurate": 0, "solved": 0}
-        solver_status, curvature = "", None
+        counts = {"accepted": 0, "rejected": 0, "inaccurate": 0}
+        solved, solver_status, curvature = 0, "", None
         for _ in range(o.iterations if current is not None else 0):
             tic = time.perf_counter()
             try:
@@ -200,7 +275,7 @@ class ConvexPlanner(HorizonPlanner):
             d = result.d
             if result.status not in (OK, INACCURATE) or d is None or not np.all(np.isfinite(d)):
                 break
-            counts["solved"] += 1
+            solved += 1
             counts["inaccurate"] += result.status == INACCURATE
             predicted = model0 - result.value
             if predicted < CONVERGED:  # converged: the nominal plan is optimal in its trust region
@@ -209,18 +284,7 @@ class ConvexPlanner(HorizonPlanner):
             counts["accepted" if step_accepted else "rejected"] += 1
             if radius < MIN_RADIUS_RAD:
                 break
-        self._radius = max(radius, MIN_RADIUS_RAD)
-        solved = counts.pop("solved")
-        if solved == 0:
-            return self._fallback(psi0, source, start, solver_status, times)
-        self._previous = current.psi
-        # a later subproblem that failed ends the iterations; the plan so far stands (its
-        # status says how accurately its subproblems were solved, ``solver_status`` says why)
-        status = INACCURATE if counts["inaccurate"] else OK
-        return Plan(wrap_angle(current.psi[0]), status, current.merit, current.positions, solved,
-                    time.perf_counter() - start,
-                    {"slack_used": bool(current.violation > self.spec.slack_used), "solver_status": solver_status,
-                     **counts, "radius_rad": radius, "first_guess": source, **times})
+        return Descent(current, radius, counts, solved, solver_status)
 
     def nominal(self, request: PlanRequest):
         """The plan the step's first subproblem is built about: the shifted previous plan,
