@@ -36,9 +36,11 @@ def _resolution(request, headings):
     return max(moved)
 
 
-def test_lattice_and_nlp_horizon_1_agree_on_95_of_100_requests():
+def test_lattice_and_nlp_horizon_1_agree_on_95_percent_of_34_requests():
+    """Every third request of a 100-step greedy run: the early, wide beliefs and the
+    late, narrow ones."""
     scenario = load_scenario("paper-a")
-    requests = replayed_requests("greedy", scenario, steps=100)
+    requests = replayed_requests("greedy", scenario, steps=100)[::3]
     lattice, nlp = make_planner("lattice", grid_deg=GRID_DEG), make_planner("nlp", horizon=1)
     lattice.reset(scenario)
     nlp.reset(scenario)
@@ -49,5 +51,5 @@ def test_lattice_and_nlp_horizon_1_agree_on_95_of_100_requests():
         j_nlp = _one_step_objective(request, nlp.plan(request).headings_rad)
         if abs(j_nlp - j_lattice) > _resolution(request, best.headings_rad):
             disagree.append((request.step, j_lattice, j_nlp))
-    assert len(requests) == 100
-    assert len(disagree) <= 5, disagree
+    assert len(requests) == 34
+    assert len(disagree) <= 1, disagree

@@ -61,7 +61,7 @@ def test_a_step_a_scenario_lacks_is_left_out_and_said(mixed, capsys):
 
 
 def test_plot_and_report_show_each_scenario_at_its_own_last_step(mixed, capsys, monkeypatch, tmp_path):
-    from compare.report import plots
+    from compare.report import accuracy, plots
 
     drawn = {}
     real = plots.mse_vs_horizon_figure
@@ -74,6 +74,7 @@ def test_plot_and_report_show_each_scenario_at_its_own_last_step(mixed, capsys, 
     tiny = lambda *args: plots.plt.subplots(figsize=(1, 1))[0]  # noqa: E731  the other figures: not under test
     monkeypatch.setattr(plots, "mse_evolution_figure", tiny)
     monkeypatch.setattr(plots, "plan_time_figure", tiny)
+    monkeypatch.setattr(accuracy, "accuracy_compute_figure", tiny)
     assert main(["plot", str(mixed), "--no-trajectories"]) == 0
     assert drawn == {s: [k] for s, k in FINAL.items()}
     assert main(["plot", str(mixed), "--no-trajectories", "--steps", "3,9"]) == 0

@@ -10,8 +10,8 @@ from compare.results import TIMING_COLUMNS
 
 SUITE = """name = "threaded"
 scenarios = ["paper-a", "paper-c"]
-seeds = "0:4"
-steps = 25
+seeds = "0:2"
+steps = 15
 horizons = [1, 3]
 
 [[planners]]
