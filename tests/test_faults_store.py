@@ -251,6 +251,7 @@ DAMAGE = {
     "scenarios": lambda s: s["scenarios"].append(s["scenarios"][0]),  # a label twice
     "planners": lambda s: s["planners"][1].update(name="no-such-planner"),
     "horizons": lambda s: s["planners"][1].update(horizons=[0]),
+    "options": lambda s: s["planners"][0]["options"].update(objective="no-such-objective"),  # greedy's
     "estimators": lambda s: s["estimators"][0].update(name="no-such-filter"),
     "divergence_m": lambda s: s.update(divergence_m=-1.0),
 }

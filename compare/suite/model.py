@@ -19,7 +19,7 @@ from models.estimators import DEFAULT_ESTIMATOR, estimator_problem
 from models.limits import MAX_HORIZON, MAX_ROWS, MAX_SEED, MAX_SEEDS, MAX_STEPS, count_problem
 from models.scenario import THREAT_MODELS
 from models.scenario_files import scenario_to_dict
-from planners import planner_names
+from planners import planner_class, planner_names
 
 from ..simulate import noise_scale_problem
 
@@ -223,7 +223,8 @@ def resolved_problem(data: dict) -> tuple[str, str] | None:
     """``(field, problem)`` of the first value of a resolved suite (a store's suite.json)
     that ``load_suite`` would refuse, or None: labels (``LABEL_RULE``, none twice), seeds,
     steps and horizons within ``models.limits``, the divergence threshold and noise scale,
-    planners that are registered or ``module:Class`` (checked by name, not imported),
+    planners that are registered or ``module:Class`` (checked by name, not imported) and
+    a registered planner's options (as it checks them itself),
     estimators and their options (``models.estimators.estimator_problem``), the baseline,
     and the rows of runs.csv within ``MAX_ROWS``."""
     try:
@@ -292,9 +293,27 @@ def _entry_problem(group: str, entry: dict) -> tuple[str, str] | None:
         if "threat_models" in entry and threat_models_problem(entry["threat_models"]):
             return "threat_models", threat_models_problem(entry["threat_models"])
         problem = _horizons_problem(entry.get("horizons"), allow_none=True)
-        return ("horizons", problem) if problem else None
+        if problem:
+            return "horizons", problem
+        problem = _options_problem(name, entry["options"], entry["horizons"]) if name in planner_names() else None
+        return ("options", problem) if problem else None
     problem = estimator_problem(entry.get("name"), entry.get("options"))
     return ("name" if "unknown estimator" in (problem or "") else "options", problem) if problem else None
+
+
+def _options_problem(name: str, options: dict, horizons: list) -> str | None:
+    """What planner ``name`` (registered here) says of ``options`` at each of ``horizons``,
+    as ``load_suite`` asks it, or None.  A ``module:Class`` planner is not asked: reading a
+    store never imports code."""
+    for h in horizons:
+        try:
+            cls = planner_class(name)
+            cls(**options) if h is None else cls(**options, horizon=h)
+        except InputError as exc:
+            return str(exc)
+        except (TypeError, ValueError) as exc:
+            return f"bad options {options}: {str(exc).splitlines()[0][:80]}"
+    return None
 
 
 def _horizons_problem(horizons, allow_none: bool) -> str | None:
