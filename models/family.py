@@ -91,16 +91,9 @@ class Family:
                 target_state0=[target_xy[0], v_true[0], target_xy[1], v_true[1]],
                 ekf_state0=[target_xy[0] + offset[0], v_guess[0], target_xy[1] + offset[1], v_guess[1]],
                 threats=threats)
-        except ScenarioError:
+        except ScenarioError:  # a start the scenario refuses (inside d_min or a threat's radius): redrawn
             return None
-        return scenario if _starts_clear(scenario) else None
-
-
-def _starts_clear(s: Scenario) -> bool:
-    p = s.platform_positions0
-    if np.any(np.linalg.norm(p - s.target_state0[[0, 2]], axis=1) <= s.d_min_m):
-        return False
-    return all(np.all(np.linalg.norm(p - t.center_m, axis=1) > math.sqrt(t.kappa_m2)) for t in s.threats)
+        return scenario
 
 
 def family_from_dict(table: dict, base: Scenario) -> Family:
