@@ -11,7 +11,8 @@ import scipy.linalg
 import scipy.linalg.lapack
 
 from .casadi_util import InPlace, quiet_stdout
-from .rti_stages import EIGEN_FLOOR, ScreenedQP, StageRiccati
+from .rti_hpipm import HpipmQPs
+from .rti_stages import EIGEN_FLOOR, StageRiccati
 
 
 class RealTimeIteration:
@@ -50,16 +51,16 @@ class RealTimeIteration:
     STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125)  # tried in this order; if none lowers the merit, no step
     QP_OPTIONS = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9,
                                                                         "eps_rel": 1e-9, "max_iter": 20000}},
-                  # HPIPM boxes every variable: an unbounded step's box at +-1e4 (its default 1e8 stalls
-                  # its interior point at the iteration cap), far beyond any step of a plan.  Its
-                  # "speed_abs" mode with residuals of 1e-6 takes about half the iterations of
-                  # "robust" (to 1e-8); where it fails (some of the Riccati-convexified QPs of
-                  # ``StageRiccati`` in closed loop), the same QP again in ``QP_RETRY``'s
-                  # "balance" mode (docs/performance.md); each iteration is one Riccati pass
-                  # over the stages
+                  # HPIPM, called directly (planners.rti_hpipm): a one-sided row's or bound's open
+                  # side at +-1e4 (1e8 stalls its interior point at the iteration cap), far
+                  # beyond any step of a plan.  Its "speed_abs" mode with tolerances of 1e-6 takes
+                  # about half the iterations of "robust" (to 1e-8); where it fails (some of the
+                  # Riccati-convexified QPs of ``StageRiccati`` in closed loop), the same QP again
+                  # in ``QP_RETRY``'s "balance" mode (docs/performance.md); each iteration is one
+                  # Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100, "res_g_max": 1e-6,
-                                                  "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}},
+                  "hpipm": {"mode": "speed_abs", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-6, "tol_eq": 1e-6,
+                            "tol_ineq": 1e-6, "tol_comp": 1e-6},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
     QP_RETRY = {"hpipm": {"mode": "balance"}}  # options changed for a second try of a failed QP
 
@@ -116,33 +117,27 @@ class RealTimeIteration:
         trial = ca.MX.sym("trial", n_psi + n_p)
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
         self._jac_sparsity = jac.sparsity()
-        self.qp = self.qp_function()
-        self.qp_retry = self.qp_function(retry=True) if qp_solver in self.QP_RETRY else None
-        # HPIPM on the lifted problem: first the QP without the clearance and keep-out rows
-        self.screen = (ScreenedQP(nlp, h_sp, self._jac_sparsity, flat)
-                       if qp_solver == "hpipm" and nlp.layout is not None else None)
-        self.qp_screened = self.qp_function(screen=self.screen) if self.screen is not None else None
+        # HPIPM on the lifted problem, directly (first the QP without the clearance and keep-out
+        # rows); any other QP solver through CasADi's conic interface
+        self.hpipm = (HpipmQPs(nlp, h_sp, self._jac_sparsity, flat, self.QP_OPTIONS["hpipm"], self.QP_RETRY["hpipm"])
+                      if qp_solver == "hpipm" and nlp.layout is not None else None)
+        self.qp = self.qp_function() if self.hpipm is None else None
+        self.qp_retry = self.qp_function(retry=True) if qp_solver in self.QP_RETRY and self.hpipm is None else None
         self._stats, self.solved_once = {}, False
 
-    def qp_function(self, retry: bool = False, screen: "ScreenedQP | None" = None) -> InPlace:
-        """The QP in the step d: min 1/2 d'Hd + grad'd, lbg - g <= J d <= ubg - g,
-        lbx - x <= d <= ubx - x, in one call: QP data and (x, p) in; step, multipliers
-        and the merit after the full step and at the warm start out.  With ``screen``,
-        its QP without the dropped rows and variables (the data and the step theirs)."""
+    def qp_function(self, retry: bool = False) -> InPlace:
+        """The QP in the step d through CasADi's conic interface: min 1/2 d'Hd + grad'd,
+        lbg - g <= J d <= ubg - g, lbx - x <= d <= ubx - x, in one call: QP data and (x, p)
+        in; step, multipliers and the merit after the full step and at the warm start out."""
         import casadi as ca
 
         n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
-        h_sp, jac_sp, structure, in_step = self.h_sp, self._jac_sparsity, self.structure, self.heading_index
+        h_sp, jac_sp, in_step = self.h_sp, self._jac_sparsity, self.heading_index
         n_q, n_a = n_x, n_g  # the QP's variables and rows
-        if screen is not None:
-            h_sp, jac_sp, structure, in_step = screen.h_sp, screen.jac_sp, screen.structure, screen.heading_index
-            n_q, n_a = screen.keep.size, screen.rows.size
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
         if retry:
             inner = self.qp_solver
             options[inner] = {**options.get(inner, {}), **self.QP_RETRY[inner]}
-        if self.qp_solver == "hpipm":
-            options.update(structure)
         with quiet_stdout():  # qpOASES's banner
             qp = ca.conic("aoa_rti_qp", self.qp_solver, {"h": h_sp, "a": jac_sp}, options)
             sizes = [h_sp.nnz(), n_q, jac_sp.nnz(), n_a, n_a, n_q, n_q, n_q, n_a, n_x, n_p]
@@ -168,10 +163,37 @@ class RealTimeIteration:
         it (or beside it, in a lockstep batch): ~1e-13 m, but not the same bits."""
         copy = object.__new__(type(self))
         copy.__dict__.update(self.__dict__)
-        copy.qp, copy._stats, copy.solved_once = self.qp_function(), {}, False
+        copy._stats, copy.solved_once = {}, False
+        copy.qp = self.qp_function() if self.qp is not None else None
         copy.qp_retry = self.qp_function(retry=True) if self.qp_retry is not None else None
-        copy.qp_screened = self.qp_function(screen=self.screen) if self.screen is not None else None
+        copy.hpipm = self.hpipm.fork() if self.hpipm is not None else None
         return copy
+
+    def _solve_qp(self, h, grad, jac, g, x, lam_x, lam_g, p) -> tuple:
+        """``(qp, success)``: the QP's step, multipliers and the merits after the full step
+        and at the warm start, stacked as ``qp_function``'s output; HPIPM's directly
+        (``self.hpipm``), the merits evaluated here.  Counts screened and retried QPs."""
+        problem = self.nlp
+        lba, uba, lbx, ubx = problem.lbg - g, problem.ubg - g, problem.lbx - x, problem.ubx - x
+        if self.hpipm is None:
+            data = np.concatenate([h, grad, jac, lba, uba, lbx, ubx, lam_x, lam_g, x, p])
+            qp = self.qp(data)
+            success = self.qp.stats().get("success", False)
+            if not success and self.qp_retry is not None:
+                qp, self._stats["qp_retries"] = self.qp_retry(data), self._stats.get("qp_retries", 0) + 1
+                success = self.qp_retry.stats().get("success", False)
+            self._qp_status = (self.qp_retry if self.qp_retry is not None and not success else self.qp).stats()
+            return qp, success
+        out = self.hpipm.solve(h, grad, jac, lba, uba, lbx, ubx)
+        stats = self._qp_status = self.hpipm.stats()
+        for key, counted in (("qp_screened", stats["screened"]), ("qp_retries", stats["retried"])):
+            self._stats[key] = self._stats.get(key, 0) + int(counted)
+        if out is None:
+            return None, False
+        step, qp_lam_x, qp_lam_g = out
+        headings = x[self.heading_index]
+        merits = [self.merit(np.concatenate([headings + length * step[self.heading_index], p])) for length in (1, 0)]
+        return np.concatenate([step, qp_lam_x, qp_lam_g, *merits]), True
 
     def _convexified(self, nz: np.ndarray) -> np.ndarray:
         """The Hessian's nonzeros with each diagonal block's eigenvalues reflected and
@@ -222,20 +244,10 @@ class RealTimeIteration:
                 self._stats["return_status"] = "Convexification_Failed"
                 break
             tic = time.perf_counter()
-            data = np.concatenate([h, grad, jac, problem.lbg - g, problem.ubg - g, problem.lbx - x,
-                                   problem.ubx - x, lam_x, lam_g, x, p])
-            qp = self.screen.solve(self.qp_screened, data, h, grad, jac) if self.screen is not None else None
-            if qp is not None:
-                qp_stats = {"success": True}
-                self._stats["qp_screened"] = self._stats.get("qp_screened", 0) + 1
-            else:
-                qp, qp_stats = self.qp(data), self.qp.stats()
-            if not qp_stats.get("success", False) and self.qp_retry is not None:
-                qp, qp_stats = self.qp_retry(data), self.qp_retry.stats()
-                self._stats["qp_retries"] = self._stats.get("qp_retries", 0) + 1
+            qp, success = self._solve_qp(h, grad, jac, g, x, lam_x, lam_g, p)
             self._stats["t_wall_qp"] += time.perf_counter() - tic
-            if not qp_stats.get("success", False):
-                self._stats["return_status"] = f"QP: {qp_stats.get('return_status', 'failed')}"
+            if not success:
+                self._stats["return_status"] = f"QP: {self._qp_status.get('return_status', 'failed')}"
                 break
             step, qp_lam_x, qp_lam_g = qp[:n_x][hi], qp[n_x:2 * n_x], qp[2 * n_x:2 * n_x + n_g]
             full, start = qp[2 * n_x + n_g:].reshape(2, 1 + n_x)

@@ -1,7 +1,7 @@
 """The real-time iteration's pieces for a multiple-shooting problem (``planners.rti``):
 the stage-structured convexification of the Lagrangian's Hessian (``StageRiccati``) and
 the QP screened of its clearance and keep-out rows (``ScreenedQP``), both on the
-problem's stage layout (``planners.stages``)."""
+problem's stage layout (``planners.stages``); HPIPM solves them (``planners.rti_hpipm``)."""
 
 from __future__ import annotations
 
@@ -15,26 +15,18 @@ EIGEN_FLOOR = 1e-6  # the least curvature a convexified block keeps (``RealTimeI
 class ScreenedQP:
     """The multiple-shooting QP without its clearance and keep-out rows and their slacks
     (HPIPM's stages then have nu = N instead of N (2 + K) controls, and its Riccati passes
-    cost about a third less).  Where the reduced step meets the dropped rows with every
-    slack at its bound (zero), it is the full QP's solution: dropping rows can only lower
-    the optimum, and the slacks, in no other row and curved only on the diagonal with a
-    positive cost, are then best at their bound.  Otherwise the full QP is solved."""
+    cost about a third less): which variables and rows it keeps (``keep``, ``rows``), and
+    ``complete``, the full QP's solution from its own.  Where the reduced step meets the
+    dropped rows with every slack at its bound (zero), it is the full QP's solution:
+    dropping rows can only lower the optimum, and the slacks, in no other row and curved
+    only on the diagonal with a positive cost, are then best at their bound.  Otherwise the
+    full QP is solved (``planners.rti_hpipm.HpipmQPs``)."""
 
     def __init__(self, nlp, h_sp, jac_sp, flat: np.ndarray):
-        import casadi as ca
-
-        layout = nlp.layout
         n_x, n_g = h_sp.size1(), jac_sp.size1()
         slack = np.sort(nlp.slack_index)
         assert np.isin(slack, flat).all()  # the slacks: curved on the diagonal only
-        keep = np.setdiff1d(np.arange(n_x), slack)
         dropped = np.sort(np.concatenate([nlp.rows["clearance"], nlp.rows["keep_out"]]))
-        rows = np.setdiff1d(np.arange(n_g), dropped)
-        numbered = lambda sp: ca.DM(sp, np.arange(sp.nnz(), dtype=float))  # noqa: E731
-        h_sub, jac_sub = numbered(h_sp)[keep.tolist(), keep.tolist()], numbered(jac_sp)[rows.tolist(), keep.tolist()]
-        self.h_sp, self.jac_sp = h_sub.sparsity(), jac_sub.sparsity()
-        self.h_nz = np.array(h_sub.nonzeros(), dtype=int)  # the full QP's nonzeros the reduced one takes
-        self.jac_nz = np.array(jac_sub.nonzeros(), dtype=int)
         r, c = (np.array(v) for v in jac_sp.get_triplet())  # in nonzero order
         in_dropped = np.isin(r, dropped)
         assert not np.isin(c[~in_dropped], slack).any()  # the slacks enter their own rows only
@@ -43,37 +35,23 @@ class ScreenedQP:
         diagonal = nonzero_map(h_sp)[slack, slack]
         assert np.all(diagonal >= 0)
         self.slack_diagonal = diagonal
-        N, H = layout.n_platforms, layout.horizon
-        per_stage = N * (1 + layout.n_threat_slacks)  # the clearance and keep-out rows of a stage
-        self.structure = {"N": H, "nx": layout.stage_sizes()[0], "nu": [N] * H + [0],
-                          "ng": [n - per_stage for n in nlp.path_rows[:H]] + [0]}
-        self.heading_index = np.searchsorted(keep, nlp.heading_index)
-        self.keep, self.rows, self.dropped, self.slack, self.n_x, self.n_g = keep, rows, dropped, slack, n_x, n_g
+        self.keep, self.rows = np.setdiff1d(np.arange(n_x), slack), np.setdiff1d(np.arange(n_g), dropped)
+        self.dropped, self.slack = dropped, slack
 
-    def solve(self, qp, data: np.ndarray, h: np.ndarray, grad: np.ndarray, jac: np.ndarray) -> np.ndarray | None:
-        """The full QP's output (step, multipliers, merits) from the reduced QP ``qp`` on
-        the full QP's ``data``, or None where it fails or its step breaks a dropped row."""
-        n_x, n_g, keep, rows = self.n_x, self.n_g, self.keep, self.rows
-        cut = np.cumsum([0, h.size, n_x, jac.size, n_g, n_g, n_x, n_x, n_x, n_g])
-        lba, lbx, ubx = data[cut[3]:cut[4]], data[cut[5]:cut[6]], data[cut[6]:cut[7]]
-        lam_x0, lam_a0 = data[cut[7]:cut[8]], data[cut[8]:cut[9]]
-        reduced = np.concatenate([h[self.h_nz], grad[keep], jac[self.jac_nz], lba[rows], data[cut[4]:cut[5]][rows],
-                                  lbx[keep], ubx[keep], lam_x0[keep], lam_a0[rows], data[cut[9]:]])
-        out = qp(reduced)
-        if not qp.stats().get("success", False):
-            return None
-        n_q, n_a = keep.size, rows.size
-        step = np.empty(n_x)
-        step[keep], step[self.slack] = out[:n_q], lbx[self.slack]  # every slack to zero
+    def complete(self, step, lam_x, lam_g, h, grad, jac, lba, lbx) -> tuple | None:
+        """The full QP's ``(step, lam_x, lam_g)`` from the reduced QP's (full indexing, the
+        slacks' and the dropped rows' entries zero), or None where that step breaks a
+        dropped row with every slack at zero (``lbx`` and ``lba`` the QP's bounds in the
+        step, ``h``, ``grad`` and ``jac`` its data)."""
+        step, lam_x = step.copy(), lam_x.copy()
+        step[self.slack] = lbx[self.slack]  # every slack to zero
         reach = np.bincount(self.dropped_row, jac[self.dropped_nz] * step[self.dropped_col],
                             minlength=self.dropped.size)
         if np.any(reach < lba[self.dropped]):
             return None
-        lam_x, lam_a = np.zeros(n_x), np.zeros(n_g)
-        lam_x[keep], lam_a[rows] = out[n_q:2 * n_q], out[2 * n_q:2 * n_q + n_a]
         # the slacks' bound multipliers from stationarity (the dropped rows' are zero)
         lam_x[self.slack] = -(grad[self.slack] + h[self.slack_diagonal] * step[self.slack])
-        return np.concatenate([step, lam_x, lam_a, out[2 * n_q + n_a:]])
+        return step, lam_x, lam_g
 
 
 def nonzero_map(sparsity) -> np.ndarray:

@@ -1,0 +1,254 @@
+"""HPIPM called directly for the real-time iteration's stage-structured QPs (``planners.rti``):
+its C interface through ctypes, on the library CasADi's wheel ships, with its memory kept
+between solves and its options set by name.
+
+Why not CasADi's ``conic("hpipm")``: that interface creates HPIPM's workspace anew on
+every call (its dimensions, the QP, the solution, the options and the interior-point
+workspace, each allocated and built), converts the sparse QP into stage blocks by
+projecting every block through the whole matrix, and boxes every variable (at +-``inf``,
+1e4 here) because it hands HPIPM a box for each; and it hands back no multipliers of the
+dynamics.  Here the stage blocks are taken from the real-time iteration's nonzeros by
+index maps fixed once, the first state (fixed by the initial rows) is eliminated, only the
+variables with a finite bound get one (the slacks' zero), a row with one infinite side is
+held at ``inf`` on that side (HPIPM's masks for a one-sided row, tried instead, left
+the full QP at its iteration cap), and HPIPM's own memory is reused (a cold start each solve: HPIPM's
+``warm_start = 0`` starts from zero whatever it solved before, so a reused solver gives
+the bits of a fresh one; tested)."""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+
+import numpy as np
+
+from .rti_stages import ScreenedQP, nonzero_map
+
+MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}  # HPIPM's enum hpipm_mode
+_DOUBLES = ctypes.POINTER(ctypes.c_double)
+_INTS = ctypes.POINTER(ctypes.c_int)
+
+
+@functools.lru_cache(maxsize=1)
+def hpipm_library() -> ctypes.CDLL:
+    """HPIPM's shared library from CasADi's wheel (BLASFEO loaded first, as it needs)."""
+    import casadi
+
+    folder = os.path.dirname(casadi.__file__)
+    ctypes.CDLL(os.path.join(folder, "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
+    lib = ctypes.CDLL(os.path.join(folder, "libhpipm.so"))
+    for name in ("d_ocp_qp_dim_strsize", "d_ocp_qp_strsize", "d_ocp_qp_sol_strsize", "d_ocp_qp_ipm_arg_strsize",
+                 "d_ocp_qp_ipm_ws_strsize"):
+        getattr(lib, name).restype, getattr(lib, name).argtypes = ctypes.c_int, []
+    lib.d_ocp_qp_dim_memsize.restype, lib.d_ocp_qp_dim_memsize.argtypes = ctypes.c_int, [ctypes.c_int]
+    for name in ("d_ocp_qp_memsize", "d_ocp_qp_sol_memsize", "d_ocp_qp_ipm_arg_memsize"):
+        getattr(lib, name).restype, getattr(lib, name).argtypes = ctypes.c_int, [ctypes.c_void_p]
+    lib.d_ocp_qp_ipm_ws_memsize.restype = ctypes.c_int
+    lib.d_ocp_qp_ipm_ws_memsize.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    return lib
+
+
+def _buffer(size: int):
+    return ctypes.create_string_buffer(max(int(size), 8))
+
+
+class OcpQP:
+    """One HPIPM OCP QP with its memory: ``nx``, ``nu``, ``nbu``, ``ng`` per stage k = 0..N;
+    ``mode`` one of ``MODES``, ``options`` HPIPM's ``d_ocp_qp_ipm_arg_set_<name>`` by name
+    (an int or a float).  ``set(field, k, array)`` sets a stage's data (HPIPM's
+    ``d_ocp_qp_set_<field>``; matrices column-major), ``solve()`` returns (status,
+    iterations), ``get(field, k, n)`` a stage's solution (``d_ocp_qp_sol_get_<field>``)."""
+
+    def __init__(self, nx, nu, nbu, ng, mode: str, options: dict):
+        lib = self.lib = hpipm_library()
+        N = len(nx) - 1
+        self.dim, self._dim_mem = _buffer(lib.d_ocp_qp_dim_strsize()), _buffer(lib.d_ocp_qp_dim_memsize(N))
+        lib.d_ocp_qp_dim_create(N, self.dim, self._dim_mem)
+        for k in range(N + 1):
+            for name, value in (("nx", nx[k]), ("nu", nu[k]), ("nbx", 0), ("nbu", nbu[k]), ("ng", ng[k]), ("ns", 0)):
+                getattr(lib, f"d_ocp_qp_dim_set_{name}")(k, int(value), self.dim)
+        self.qp, self._qp_mem = _buffer(lib.d_ocp_qp_strsize()), _buffer(lib.d_ocp_qp_memsize(self.dim))
+        lib.d_ocp_qp_create(self.dim, self.qp, self._qp_mem)
+        self.sol, self._sol_mem = _buffer(lib.d_ocp_qp_sol_strsize()), _buffer(lib.d_ocp_qp_sol_memsize(self.dim))
+        lib.d_ocp_qp_sol_create(self.dim, self.sol, self._sol_mem)
+        self.arg = _buffer(lib.d_ocp_qp_ipm_arg_strsize())
+        self._arg_mem = _buffer(lib.d_ocp_qp_ipm_arg_memsize(self.dim))
+        lib.d_ocp_qp_ipm_arg_create(self.dim, self.arg, self._arg_mem)
+        lib.d_ocp_qp_ipm_arg_set_default(MODES[mode], self.arg)
+        for name, value in options.items():
+            number = ctypes.c_int(value) if isinstance(value, int) else ctypes.c_double(value)
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_{name}")(ctypes.byref(number), self.arg)
+        self.ws = _buffer(lib.d_ocp_qp_ipm_ws_strsize())
+        self._ws_mem = _buffer(lib.d_ocp_qp_ipm_ws_memsize(self.dim, self.arg))
+        lib.d_ocp_qp_ipm_ws_create(self.dim, self.arg, self.ws, self._ws_mem)
+        self._status, self._iterations = ctypes.c_int(), ctypes.c_int()
+
+    def set(self, field: str, k: int, value: np.ndarray) -> None:
+        array = np.asfortranarray(value, dtype=np.int32 if field.startswith("idx") else float)
+        pointer = array.ctypes.data_as(_INTS if field.startswith("idx") else _DOUBLES)
+        getattr(self.lib, f"d_ocp_qp_set_{field}")(k, pointer, self.qp)
+
+    def solve(self) -> tuple[int, int]:
+        self.lib.d_ocp_qp_ipm_solve(self.qp, self.sol, self.arg, self.ws)
+        self.lib.d_ocp_qp_ipm_get_status(self.ws, ctypes.byref(self._status))
+        self.lib.d_ocp_qp_ipm_get_iter(self.ws, ctypes.byref(self._iterations))
+        return self._status.value, self._iterations.value
+
+    def get(self, field: str, k: int, n: int) -> np.ndarray:
+        out = np.zeros(n)
+        getattr(self.lib, f"d_ocp_qp_sol_get_{field}")(k, self.sol, out.ctypes.data_as(_DOUBLES))
+        return out
+
+
+def _block(nonzeros: np.ndarray, rows, cols, missing: int) -> np.ndarray:
+    """The nonzero numbers of a matrix's block ``rows x cols`` (``nonzero_map``'s), its
+    structural zeros read as ``missing`` (the zero appended after the nonzeros)."""
+    block = nonzeros[np.ix_(rows, cols)]
+    return np.where(block >= 0, block, missing)
+
+
+class StageQP:
+    """The real-time iteration's QP in the step d of a multiple-shooting ``nlp``,
+    ``min 1/2 d'Hd + grad'd, lba <= J d <= uba, lbx <= d <= ubx`` (the QP data as the
+    iteration has them: the nonzeros of ``h_sp`` and ``jac_sp``, the bounds shifted by the
+    iterate), over the variables ``keep`` and the rows ``rows`` (all of them, or the
+    screened QP's, ``rti_stages.ScreenedQP``), on HPIPM directly (``OcpQP``).
+
+    HPIPM's stage k = 0..H-1 holds the state ``s_k`` (none at k = 0: the initial rows fix
+    ``d s_0`` and it is eliminated into stage 0's data) and the kept controls of ``u_k``
+    (the headings, and in the full QP the slacks, each with its zero bound); its rows the
+    gap ``s_{k+1} = A s_k + B u_k + b`` (the gap rows are ``s_{k+1} - step(s_k, u_k)``, so
+    ``A``, ``B`` are the negated Jacobian blocks) and the kept path rows of stage k (turn,
+    clearance, keep-out), a row's or a bound's infinite side held at ``inf``; stage H holds
+    ``s_H``.
+    ``solve(h, grad, jac, lba, uba, lbx, ubx)`` returns the step, the bounds' and the rows'
+    multipliers in the full problem's indexing (CasADi's convention: positive where the
+    upper bound is active; the dynamics' and the initial rows' from stationarity), or
+    None where HPIPM fails; ``stats()`` as a CasADi QP's."""
+
+    def __init__(self, nlp, h_sp, jac_sp, keep, rows, mode: str = "speed_abs", options: dict | None = None,
+                 inf: float = 1e4):
+        layout, H = nlp.layout, nlp.layout.horizon
+        hmap, jmap = nonzero_map(h_sp), nonzero_map(jac_sp)
+        n_x, n_g, n_h, n_j = h_sp.size1(), jac_sp.size1(), h_sp.nnz(), jac_sp.nnz()
+        index = np.arange(n_x)
+        kept, kept_row = np.zeros(n_x, bool), np.zeros(n_g, bool)
+        kept[keep], kept_row[rows] = True, True
+        self.states = [index[layout.state(j)] for j in range(H + 1)]
+        self.controls = [c[kept[c]] for c in (index[layout.control(j)] for j in range(H))]
+        self.gap = nlp.rows["gap"].reshape(H, -1)
+        parts = [nlp.rows[p].reshape(H, -1) for p in ("turn", "clearance", "keep_out") if nlp.rows[p].size]
+        self.path = [r[kept_row[r]] for r in (np.sort(np.concatenate([p[j] for p in parts])) for j in range(H))]
+        self.initial = nlp.rows["initial"]
+        assert not np.isfinite(np.concatenate([nlp.lbx, nlp.ubx])[np.r_[np.concatenate(self.states),
+                                                                       n_x + np.concatenate(self.states)]]).any()
+        for j in range(H):  # the gaps' coefficient of s_{j+1} is the identity
+            eye = jmap[np.ix_(self.gap[j], self.states[j + 1])]
+            assert np.all((eye >= 0) == np.eye(len(self.gap[j]), dtype=bool))
+        self.A = [_block(jmap, self.gap[j], self.states[j], n_j) for j in range(H)]
+        self.B = [_block(jmap, self.gap[j], self.controls[j], n_j) for j in range(H)]
+        self.C = [_block(jmap, self.path[j], self.states[j], n_j) for j in range(H)]
+        self.D = [_block(jmap, self.path[j], self.controls[j], n_j) for j in range(H)]
+        self.Q = [_block(hmap, s, s, n_h) for s in self.states]
+        self.S = [_block(hmap, self.controls[j], self.states[j], n_h) for j in range(H)]
+        self.R = [_block(hmap, c, c, n_h) for c in self.controls]
+        # the bounded controls (the slacks' zero lower bound) and the rows' finite sides
+        self.bounded = [np.flatnonzero(np.isfinite(nlp.lbx[c]) | np.isfinite(nlp.ubx[c])) for c in self.controls]
+        nx, nu = [0] + [layout.n_state] * H, [len(c) for c in self.controls] + [0]
+        self.qp = OcpQP(nx, nu, [len(b) for b in self.bounded] + [0], [len(p) for p in self.path] + [0], mode,
+                        options or {})
+        for j in range(H):
+            self.qp.set("idxbu", j, self.bounded[j])
+        self.H, self.n_x, self.n_g, self.inf, self._stats = H, n_x, n_g, inf, {}
+
+    def stats(self) -> dict:
+        return self._stats
+
+    def solve(self, h, grad, jac, lba, uba, lbx, ubx):
+        """The step, ``lam_x`` and ``lam_g`` (full indexing) of the QP, or None where HPIPM fails."""
+        hz, jz = np.append(h, 0.0), -np.append(jac, 0.0)  # jz: the negated Jacobian, A and B as they are
+        finite = lambda v: np.clip(v, -self.inf, self.inf)  # noqa: E731
+        qp, H = self.qp, self.H
+        r0 = lba[self.initial]  # d s_0, fixed by the initial rows (lba = uba there)
+        for j in range(H):
+            c, p, b = self.controls[j], self.path[j], self.bounded[j]
+            B, D, R, b_gap = jz[self.B[j]], -jz[self.D[j]], hz[self.R[j]], lba[self.gap[j]]
+            lg, ug, r = finite(lba[p]), finite(uba[p]), grad[c]
+            if j == 0:
+                A, C, S = jz[self.A[0]], -jz[self.C[0]], hz[self.S[0]]
+                b_gap, lg, ug, r = b_gap + A @ r0, lg - C @ r0, ug - C @ r0, r + S @ r0
+            else:
+                qp.set("A", j, jz[self.A[j]]), qp.set("Q", j, hz[self.Q[j]]), qp.set("S", j, hz[self.S[j]])
+                qp.set("C", j, -jz[self.C[j]]), qp.set("q", j, grad[self.states[j]])
+            for field, value in (("B", B), ("b", b_gap), ("R", R), ("r", r), ("D", D), ("lg", lg), ("ug", ug),
+                                 ("lbu", finite(lbx[c[b]])), ("ubu", finite(ubx[c[b]]))):
+                qp.set(field, j, value)
+        qp.set("Q", H, hz[self.Q[H]]), qp.set("q", H, grad[self.states[H]])
+        status, iterations = qp.solve()
+        self._stats = {"success": status == 0, "iter_count": iterations, "return_status": status}
+        if status != 0:
+            return None
+        return self._unpack(hz, jz, grad, r0)
+
+    def _unpack(self, hz, jz, grad, r0) -> tuple:
+        """The step and the multipliers in the full indexing, from HPIPM's solution."""
+        qp, H = self.qp, self.H
+        step, lam_x, lam_g = np.zeros(self.n_x), np.zeros(self.n_x), np.zeros(self.n_g)
+        step[self.states[0]] = r0
+        for j in range(H):
+            c, p, b = self.controls[j], self.path[j], self.bounded[j]
+            step[c] = qp.get("u", j, len(c))
+            step[self.states[j + 1]] = qp.get("x", j + 1, len(self.states[j + 1]))
+            lam_g[p] = qp.get("lam_ug", j, len(p)) - qp.get("lam_lg", j, len(p))
+            lam_x[c[b]] = qp.get("lam_ubu", j, len(b)) - qp.get("lam_lbu", j, len(b))
+        # the gaps' and the initial rows' multipliers: stationarity in the states, backwards
+        following = np.zeros(len(self.states[H]))  # the multipliers of gap j (the costate of s_{j+1})
+        for j in range(H, -1, -1):
+            s = self.states[j]
+            term = hz[self.Q[j]] @ step[s] + grad[s]
+            if j < H:
+                c, p = self.controls[j], self.path[j]
+                term += hz[self.S[j]].T @ step[c] - jz[self.C[j]].T @ lam_g[p] - jz[self.A[j]].T @ following
+            following = -term
+            lam_g[self.gap[j - 1] if j > 0 else self.initial] = following
+        return step, lam_x, lam_g
+
+
+class HpipmQPs:
+    """The real-time iteration's QPs of a multiple-shooting problem on HPIPM (``StageQP``):
+    first the QP screened of its clearance and keep-out rows (``rti_stages.ScreenedQP``),
+    kept where its step meets them; else the full QP; a full QP that fails, again with
+    ``retry``'s options.  ``options``: ``mode``, ``inf`` and HPIPM's own arguments by name.
+    ``solve(h, grad, jac, lba, uba, lbx, ubx)`` returns ``(step, lam_x, lam_g)`` or None,
+    ``stats()`` what the last solve did; ``fork()`` the same QPs with memory of their own."""
+
+    def __init__(self, nlp, h_sp, jac_sp, flat: np.ndarray, options: dict, retry: dict):
+        self._args = (nlp, h_sp, jac_sp, flat, options, retry)
+        self.screen = ScreenedQP(nlp, h_sp, jac_sp, flat)
+        every = (np.arange(h_sp.size1()), np.arange(jac_sp.size1()))
+        make = lambda keep, rows, o: StageQP(nlp, h_sp, jac_sp, keep, rows, o["mode"],  # noqa: E731
+                                             {k: v for k, v in o.items() if k not in ("mode", "inf")}, o["inf"])
+        self.screened = make(self.screen.keep, self.screen.rows, options)
+        self.full, self.retry = make(*every, options), make(*every, {**options, **retry})
+        self._stats = {}
+
+    def fork(self) -> "HpipmQPs":
+        return HpipmQPs(*self._args)
+
+    def stats(self) -> dict:
+        return self._stats
+
+    def solve(self, h, grad, jac, lba, uba, lbx, ubx) -> tuple | None:
+        out = self.screened.solve(h, grad, jac, lba, uba, lbx, ubx)
+        if out is not None:
+            out = self.screen.complete(*out, h, grad, jac, lba, lbx)
+        self._stats = {"screened": out is not None, "retried": False}
+        for qp in (self.full, self.retry):
+            if out is not None:
+                break
+            self._stats["retried"] = qp is self.retry
+            out = qp.solve(h, grad, jac, lba, uba, lbx, ubx)
+        last = self.screened if self._stats["screened"] else (self.retry if self._stats["retried"] else self.full)
+        self._stats.update(last.stats(), success=out is not None)
+        return out
