@@ -27,6 +27,7 @@ from .nlp_search import StartSearch
 from .nlp_warm import initial_guess
 from .problem_cache import ProblemCache
 from .rti import RealTimeIteration
+from .rti_hpipm import INTERFACES
 from .stages import stage_problem
 
 TRANSCRIPTIONS = ("auto", "single", "multiple")
@@ -52,6 +53,9 @@ class NLPOptions(HorizonOptions):
                          'by qp_solver)')
     qp_solver: str = option("qpoases", 'the real-time iteration\'s QP solver (sqp only): "qpoases", "hpipm" '
                             '(multiple shooting only), "osqp", "daqp", "qrqp", "proxqp"')
+    hpipm_interface: str = option("direct", 'how the real-time iteration calls HPIPM (qp_solver "hpipm"): "direct" '
+                                  '(its C interface, planners.rti_hpipm) or "casadi" (CasADi\'s conic interface, '
+                                  'kept to measure against)')
     max_iter: int | None = option(None, "iterations of one solve: default 100 for ipopt, 1 for sqp",
                                   at_least=1, at_most=10_000)
     jit: bool = option(False, "compile the problem's functions to C (needs a C compiler; tens of seconds at "
@@ -88,6 +92,8 @@ class NLPOptions(HorizonOptions):
              f"transcription must be one of {', '.join(TRANSCRIPTIONS)}, got {self.transcription!r}"),
             (self.solver in SOLVERS, f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"),
             (self.qp_solver in QP_SOLVERS, f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}"),
+            (self.hpipm_interface in INTERFACES,
+             f"hpipm_interface must be one of {', '.join(INTERFACES)}, got {self.hpipm_interface!r}"),
             (self.solver != "fatrop" or self.transcription != "single",
              "solver 'fatrop' needs transcription = 'multiple' (it solves stage-structured problems)"),
             (self.solver != "sqp" or self.qp_solver != "hpipm" or self.transcription != "single",
@@ -124,7 +130,8 @@ class NLPSolver:
             self.nlp = stage_problem(spec, cost, IPOPT_POSITION_UNIT_M if options.solver == "ipopt" else 1.0)
         self.options, self._cold_solve, self._search = options, None, None
         if options.solver == "sqp":
-            self.solve = RealTimeIteration(self.nlp, options.max_iter or 1, jit_options(options), options.qp_solver)
+            self.solve = RealTimeIteration(self.nlp, options.max_iter or 1, jit_options(options), options.qp_solver,
+                                           options.hpipm_interface)
             return
         with quiet_stdout():
             solver = ca.nlpsol("aoa_nlp", options.solver, self._nlp_dict(), solver_options(options, self.nlp))

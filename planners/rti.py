@@ -59,12 +59,12 @@ class RealTimeIteration:
                   # in ``QP_RETRY``'s "balance" mode (docs/performance.md); each iteration is one
                   # Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"mode": "speed_abs", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-6, "tol_eq": 1e-6,
-                            "tol_ineq": 1e-6, "tol_comp": 1e-6},
+                  "hpipm": {"mode": "speed", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-8, "tol_eq": 1e-8,
+                            "tol_ineq": 1e-8, "tol_comp": 1e-8},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
     QP_RETRY = {"hpipm": {"mode": "balance"}}  # options changed for a second try of a failed QP
 
-    def __init__(self, nlp, max_iter: int, jit: dict, qp_solver: str = "qpoases"):
+    def __init__(self, nlp, max_iter: int, jit: dict, qp_solver: str = "qpoases", hpipm_interface: str = "direct"):
         import casadi as ca
 
         self.max_iter, self.nlp = max_iter, nlp
@@ -116,11 +116,12 @@ class RealTimeIteration:
         self._merit = ca.Function("rti_merit", [headings, p_], [ca.vertcat(value(x_trial, p_), x_trial)])
         trial = ca.MX.sym("trial", n_psi + n_p)
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
-        self._jac_sparsity = jac.sparsity()
-        # HPIPM on the lifted problem, directly (first the QP without the clearance and keep-out
-        # rows); any other QP solver through CasADi's conic interface
-        self.hpipm = (HpipmQPs(nlp, h_sp, self._jac_sparsity, flat, self.QP_OPTIONS["hpipm"], self.QP_RETRY["hpipm"])
-                      if qp_solver == "hpipm" and nlp.layout is not None else None)
+        self.jac_sp = jac.sparsity()
+        # HPIPM on the lifted problem (first the QP without the clearance and keep-out rows),
+        # directly or through CasADi (``hpipm_interface``); any other QP solver through
+        # CasADi's conic interface
+        self.hpipm = (HpipmQPs(nlp, h_sp, self.jac_sp, flat, self.QP_OPTIONS["hpipm"], self.QP_RETRY["hpipm"],
+                               hpipm_interface) if qp_solver == "hpipm" and nlp.layout is not None else None)
         self.qp = self.qp_function() if self.hpipm is None else None
         self.qp_retry = self.qp_function(retry=True) if qp_solver in self.QP_RETRY and self.hpipm is None else None
         self._stats, self.solved_once = {}, False
@@ -132,7 +133,7 @@ class RealTimeIteration:
         import casadi as ca
 
         n_x, n_g, n_p = self.n_x, self.n_g, self.n_p
-        h_sp, jac_sp, in_step = self.h_sp, self._jac_sparsity, self.heading_index
+        h_sp, jac_sp, in_step = self.h_sp, self.jac_sp, self.heading_index
         n_q, n_a = n_x, n_g  # the QP's variables and rows
         options = {**self.QP_OPTIONS.get(self.qp_solver, {}), "error_on_fail": False}
         if retry:

@@ -23,6 +23,7 @@ import os
 
 import numpy as np
 
+from .casadi_util import quiet_stdout
 from .rti_stages import ScreenedQP, nonzero_map
 
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}  # HPIPM's enum hpipm_mode
@@ -215,20 +216,76 @@ class StageQP:
         return step, lam_x, lam_g
 
 
+def conic_options(options: dict) -> dict:
+    """``StageQP``'s options (``mode``, ``inf``, ``iter_max`` and the ``tol_*``) as CasADi's
+    ``conic("hpipm")`` takes them (HPIPM's ``tol_stat``, ``tol_eq``, ``tol_ineq`` and
+    ``tol_comp`` set its ``res_g_max``, ``res_b_max``, ``res_d_max`` and ``res_m_max``)."""
+    names = {"tol_stat": "res_g_max", "tol_eq": "res_b_max", "tol_ineq": "res_d_max", "tol_comp": "res_m_max"}
+    inner = {names.get(k, k): v for k, v in options.items() if k != "inf"}
+    return {"inf": options["inf"], "hpipm": inner, "error_on_fail": False}
+
+
+class ConicStageQP:
+    """``StageQP``'s QP (the same ``keep`` and ``rows``, the same ``solve`` and ``stats``)
+    through CasADi's ``conic("hpipm")`` instead, given the stage ``structure`` (``N``,
+    ``nx``, ``nu``, ``ng``) of the kept QP: the interface ``StageQP`` replaced, kept to
+    measure the two side by side (``NLPOptions.hpipm_interface``)."""
+
+    def __init__(self, nlp, h_sp, jac_sp, keep, rows, structure: dict, options: dict):
+        import casadi as ca
+
+        numbered = lambda sp: ca.DM(sp, np.arange(sp.nnz(), dtype=float))  # noqa: E731
+        h_sub, jac_sub = numbered(h_sp)[keep.tolist(), keep.tolist()], numbered(jac_sp)[rows.tolist(), keep.tolist()]
+        self.h_nz = np.array(h_sub.nonzeros(), dtype=int)  # the full QP's nonzeros the kept one takes
+        self.jac_nz = np.array(jac_sub.nonzeros(), dtype=int)
+        self.h_sp, self.jac_sp, self.DM = h_sub.sparsity(), jac_sub.sparsity(), ca.DM
+        with quiet_stdout():
+            self.qp = ca.conic("aoa_rti_hpipm", "hpipm", {"h": self.h_sp, "a": self.jac_sp},
+                               {**conic_options(options), **structure})
+        self.keep, self.rows, self.n_x, self.n_g, self._stats = keep, rows, h_sp.size1(), jac_sp.size1(), {}
+
+    def stats(self) -> dict:
+        return self._stats
+
+    def solve(self, h, grad, jac, lba, uba, lbx, ubx):
+        keep, rows = self.keep, self.rows
+        out = self.qp(h=self.DM(self.h_sp, h[self.h_nz]), g=grad[keep], a=self.DM(self.jac_sp, jac[self.jac_nz]), lba=lba[rows], uba=uba[rows], lbx=lbx[keep],
+                      ubx=ubx[keep])
+        self._stats = self.qp.stats()
+        if not self._stats.get("success", False):
+            return None
+        step, lam_x, lam_g = np.zeros(self.n_x), np.zeros(self.n_x), np.zeros(self.n_g)
+        step[keep], lam_x[keep] = out["x"].full().ravel(), out["lam_x"].full().ravel()
+        lam_g[rows] = out["lam_a"].full().ravel()
+        return step, lam_x, lam_g
+
+
+INTERFACES = ("direct", "casadi")  # HpipmQPs' QPs: StageQP, or ConicStageQP
+
+
 class HpipmQPs:
-    """The real-time iteration's QPs of a multiple-shooting problem on HPIPM (``StageQP``):
-    first the QP screened of its clearance and keep-out rows (``rti_stages.ScreenedQP``),
-    kept where its step meets them; else the full QP; a full QP that fails, again with
-    ``retry``'s options.  ``options``: ``mode``, ``inf`` and HPIPM's own arguments by name.
+    """The real-time iteration's QPs of a multiple-shooting problem on HPIPM (``StageQP``,
+    or with ``interface="casadi"`` ``ConicStageQP``): first the QP screened of its
+    clearance and keep-out rows (``rti_stages.ScreenedQP``), kept where its step meets
+    them; else the full QP; a full QP that fails, again with ``retry``'s options.
+    ``options``: ``mode``, ``inf`` and HPIPM's own arguments by name.
     ``solve(h, grad, jac, lba, uba, lbx, ubx)`` returns ``(step, lam_x, lam_g)`` or None,
     ``stats()`` what the last solve did; ``fork()`` the same QPs with memory of their own."""
 
-    def __init__(self, nlp, h_sp, jac_sp, flat: np.ndarray, options: dict, retry: dict):
-        self._args = (nlp, h_sp, jac_sp, flat, options, retry)
+    def __init__(self, nlp, h_sp, jac_sp, flat: np.ndarray, options: dict, retry: dict, interface: str = "direct"):
+        self._args = (nlp, h_sp, jac_sp, flat, options, retry, interface)
         self.screen = ScreenedQP(nlp, h_sp, jac_sp, flat)
         every = (np.arange(h_sp.size1()), np.arange(jac_sp.size1()))
-        make = lambda keep, rows, o: StageQP(nlp, h_sp, jac_sp, keep, rows, o["mode"],  # noqa: E731
-                                             {k: v for k, v in o.items() if k not in ("mode", "inf")}, o["inf"])
+        if interface == "casadi":
+            layout = nlp.layout
+            per_stage = layout.n_platforms * (1 + layout.n_threat_slacks)  # a stage's clearance and keep-out rows
+            screened = {"N": layout.horizon, "nx": layout.stage_sizes()[0], "nu": [layout.n_platforms] * layout.horizon
+                        + [0], "ng": [n - per_stage for n in nlp.path_rows[:layout.horizon]] + [0]}
+            make = lambda keep, rows, o: ConicStageQP(nlp, h_sp, jac_sp, keep, rows,  # noqa: E731
+                                                      screened if keep.size < every[0].size else nlp.structure(), o)
+        else:
+            make = lambda keep, rows, o: StageQP(nlp, h_sp, jac_sp, keep, rows, o["mode"],  # noqa: E731
+                                                 {k: v for k, v in o.items() if k not in ("mode", "inf")}, o["inf"])
         self.screened = make(self.screen.keep, self.screen.rows, options)
         self.full, self.retry = make(*every, options), make(*every, {**options, **retry})
         self._stats = {}

@@ -5,11 +5,12 @@ k + 1, the order rotating, so that all of them see the same load."""
 import time
 
 
-def plan_alternately(planners: dict, requests, times: dict, parts: dict, headings: dict | None = None) -> None:
+def plan_alternately(planners: dict, requests, times: dict, parts: dict, headings: dict | None = None,
+                     plans: dict | None = None) -> None:
     """Plan ``requests`` with each of ``planners`` (label -> planner) in turn; append to
     ``times[label]`` each step's seconds, to ``parts[label]`` its ``[linearise, modelling,
     solver, whole]`` seconds (from the plan's diagnostics), and, with ``headings``, to
-    ``headings[label]`` the planned headings."""
+    ``headings[label]`` the planned headings, with ``plans``, to ``plans[label]`` the plans."""
     labels = list(planners)
     for i, request in enumerate(requests):
         for label in labels[i % len(labels):] + labels[:i % len(labels)]:
@@ -22,3 +23,5 @@ def plan_alternately(planners: dict, requests, times: dict, parts: dict, heading
                                  elapsed])
             if headings is not None:
                 headings[label].append(plan.headings_rad)
+            if plans is not None:
+                plans[label].append(plan)

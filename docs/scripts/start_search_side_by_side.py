@@ -1,0 +1,60 @@
+"""The nlp planner's options side by side on the bench's replayed requests, for
+docs/performance.md: the greedy paper-a run's requests (``bench_scenario(N)``, seed 0),
+each configuration planning request k before any plans k + 1 (the order rotating, so all
+see the same load), each warm-started from its own last plan as in closed loop.  Per
+configuration: the cold first step, the warm median, the mean and p95 over every step
+(``compare.bench.steps.step_summary``), the fallbacks, the largest violation, IPOPT's
+iterations on the cold step and the warm steps' median, the far steps, and the
+configurations' mean ratio to the first one's.
+
+    python docs/scripts/start_search_side_by_side.py N,N H,H STEPS CONFIG[,CONFIG...] [REPLAY]
+
+CONFIG names one of ``CONFIGS`` (the first one is the ratios' base); REPLAY ``greedy``
+(default) or ``nlp``: the default nlp planner's own closed loop at each horizon (as
+``aoa-compare bench frameworks --replay nlp``)."""
+
+import sys
+
+import numpy as np
+from alternating import plan_alternately
+
+from compare.bench.frameworks import violation
+from compare.bench.steps import step_summary
+from compare.testing import bench_scenario, replayed_requests
+from planners import FALLBACK, make_planner
+
+CONFIGS = {"search-on": ("nlp", {"start_search": True}), "search-off": ("nlp", {"start_search": False}),
+           "rti-hpipm": ("nlp", {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"}),
+           "rti-hpipm-conic": ("nlp", {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm",
+                                       "hpipm_interface": "casadi"})}
+
+
+def main(counts, horizons, steps: int, labels, replay: str = "greedy") -> None:
+    for n in counts:
+        scenario = bench_scenario(n)
+        for horizon in horizons:
+            requests = replayed_requests(replay, scenario, steps, **({"horizon": horizon} if replay == "nlp" else {}))
+            planners = {label: make_planner(CONFIGS[label][0], horizon=horizon, **CONFIGS[label][1])
+                        for label in labels}
+            for planner in planners.values():
+                planner.reset(scenario)
+            times, parts, plans = ({k: [] for k in labels} for _ in range(3))
+            plan_alternately(planners, requests, times, parts, plans=plans)
+            base = np.mean(times[labels[0]])
+            for label in labels:
+                s, p = step_summary(times[label]), plans[label]
+                its = [q.iterations for q in p]
+                far = sum(bool(q.diagnostics.get("far_step")) for q in p[1:])
+                worst = max((violation(r, q.planned_positions_m) for r, q in zip(requests, p)
+                             if q.status != FALLBACK and q.planned_positions_m is not None), default=0.0)
+                print(f"{replay} N={n} H={horizon} {label:16s} cold {s['cold_ms']:8.1f} median {s['median_ms']:7.1f} "
+                      f"mean {s['mean_ms']:7.1f} p95 {s['p95_ms']:8.1f} ms  mean/{labels[0]} "
+                      f"{np.mean(times[label]) / base:.2f}  fallbacks {sum(q.status == FALLBACK for q in p)}  "
+                      f"violation {worst:.1e}  iterations cold {its[0]} warm median {np.median(its[1:]):.0f} "
+                      f"max {max(its[1:])}  far steps {far}  start {p[0].diagnostics.get('first_guess')}",
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main([int(v) for v in sys.argv[1].split(",")], [int(v) for v in sys.argv[2].split(",")], int(sys.argv[3]),
+         sys.argv[4].split(","), *sys.argv[5:6])
