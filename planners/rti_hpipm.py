@@ -27,6 +27,8 @@ from .casadi_util import quiet_stdout
 from .rti_stages import ScreenedQP, nonzero_map
 
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}  # HPIPM's enum hpipm_mode
+STAGE_FIELDS = ("A", "B", "b", "Q", "S", "R", "q", "r", "C", "D", "lg", "ug", "lbu", "ubu", "idxbu")
+SOLUTION_FIELDS = ("u", "x", "lam_lg", "lam_ug", "lam_lbu", "lam_ubu")
 _DOUBLES = ctypes.POINTER(ctypes.c_double)
 _INTS = ctypes.POINTER(ctypes.c_int)
 
@@ -47,6 +49,10 @@ def hpipm_library() -> ctypes.CDLL:
         getattr(lib, name).restype, getattr(lib, name).argtypes = ctypes.c_int, [ctypes.c_void_p]
     lib.d_ocp_qp_ipm_ws_memsize.restype = ctypes.c_int
     lib.d_ocp_qp_ipm_ws_memsize.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    for field in STAGE_FIELDS:  # (stage, data, qp): the data as an address
+        getattr(lib, f"d_ocp_qp_set_{field}").argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    for field in SOLUTION_FIELDS:  # (stage, solution, out)
+        getattr(lib, f"d_ocp_qp_sol_get_{field}").argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
     return lib
 
 
@@ -57,9 +63,9 @@ def _buffer(size: int):
 class OcpQP:
     """One HPIPM OCP QP with its memory: ``nx``, ``nu``, ``nbu``, ``ng`` per stage k = 0..N;
     ``mode`` one of ``MODES``, ``options`` HPIPM's ``d_ocp_qp_ipm_arg_set_<name>`` by name
-    (an int or a float).  ``set(field, k, array)`` sets a stage's data (HPIPM's
-    ``d_ocp_qp_set_<field>``; matrices column-major), ``solve()`` returns (status,
-    iterations), ``get(field, k, n)`` a stage's solution (``d_ocp_qp_sol_get_<field>``)."""
+    (an int or a float).  ``set(field, first, values)`` sets stages' data (HPIPM's
+    ``d_ocp_qp_set_<field>``), ``solve()`` returns (status, iterations), ``get(field,
+    first, stages, n)`` stages' solution (``d_ocp_qp_sol_get_<field>``)."""
 
     def __init__(self, nx, nu, nbu, ng, mode: str, options: dict):
         lib = self.lib = hpipm_library()
@@ -85,10 +91,14 @@ class OcpQP:
         lib.d_ocp_qp_ipm_ws_create(self.dim, self.arg, self.ws, self._ws_mem)
         self._status, self._iterations = ctypes.c_int(), ctypes.c_int()
 
-    def set(self, field: str, k: int, value: np.ndarray) -> None:
-        array = np.asfortranarray(value, dtype=np.int32 if field.startswith("idx") else float)
-        pointer = array.ctypes.data_as(_INTS if field.startswith("idx") else _DOUBLES)
-        getattr(self.lib, f"d_ocp_qp_set_{field}")(k, pointer, self.qp)
+    def set(self, field: str, first: int, values: np.ndarray) -> None:
+        """Stages ``first``, ``first + 1``, ... of ``field`` from ``values`` stacked on its
+        first axis (a stage's vector, or its matrix, handed over column-major)."""
+        dtype = np.int32 if field.startswith("idx") else float
+        array = np.ascontiguousarray(np.swapaxes(values, 1, 2) if np.ndim(values) == 3 else values, dtype=dtype)
+        setter, base, size = getattr(self.lib, f"d_ocp_qp_set_{field}"), array.ctypes.data, array[0].nbytes
+        for i in range(len(array)):
+            setter(first + i, base + i * size, self.qp)
 
     def solve(self) -> tuple[int, int]:
         self.lib.d_ocp_qp_ipm_solve(self.qp, self.sol, self.arg, self.ws)
@@ -96,9 +106,12 @@ class OcpQP:
         self.lib.d_ocp_qp_ipm_get_iter(self.ws, ctypes.byref(self._iterations))
         return self._status.value, self._iterations.value
 
-    def get(self, field: str, k: int, n: int) -> np.ndarray:
-        out = np.zeros(n)
-        getattr(self.lib, f"d_ocp_qp_sol_get_{field}")(k, self.sol, out.ctypes.data_as(_DOUBLES))
+    def get(self, field: str, first: int, stages: int, n: int) -> np.ndarray:
+        """``field`` of the solution at ``stages`` stages from ``first``, stacked (stages, n)."""
+        out = np.zeros((stages, n))
+        getter, base = getattr(self.lib, f"d_ocp_qp_sol_get_{field}"), out.ctypes.data
+        for i in range(stages):
+            getter(first + i, self.sol, base + 8 * i * n)
         return out
 
 
@@ -122,13 +135,15 @@ class StageQP:
     gap ``s_{k+1} = A s_k + B u_k + b`` (the gap rows are ``s_{k+1} - step(s_k, u_k)``, so
     ``A``, ``B`` are the negated Jacobian blocks) and the kept path rows of stage k (turn,
     clearance, keep-out), a row's or a bound's infinite side held at ``inf``; stage H holds
-    ``s_H``.
+    ``s_H``.  Every stage's block of a kind has the same shape, so each is gathered for all
+    stages in one indexing (``index``: the nonzero numbers, stacked by stage) and handed
+    over in one pass.
     ``solve(h, grad, jac, lba, uba, lbx, ubx)`` returns the step, the bounds' and the rows'
     multipliers in the full problem's indexing (CasADi's convention: positive where the
     upper bound is active; the dynamics' and the initial rows' from stationarity), or
     None where HPIPM fails; ``stats()`` as a CasADi QP's."""
 
-    def __init__(self, nlp, h_sp, jac_sp, keep, rows, mode: str = "speed_abs", options: dict | None = None,
+    def __init__(self, nlp, h_sp, jac_sp, keep, rows, mode: str = "speed", options: dict | None = None,
                  inf: float = 1e4):
         layout, H = nlp.layout, nlp.layout.horizon
         hmap, jmap = nonzero_map(h_sp), nonzero_map(jac_sp)
@@ -136,31 +151,28 @@ class StageQP:
         index = np.arange(n_x)
         kept, kept_row = np.zeros(n_x, bool), np.zeros(n_g, bool)
         kept[keep], kept_row[rows] = True, True
-        self.states = [index[layout.state(j)] for j in range(H + 1)]
-        self.controls = [c[kept[c]] for c in (index[layout.control(j)] for j in range(H))]
-        self.gap = nlp.rows["gap"].reshape(H, -1)
+        states = np.stack([index[layout.state(j)] for j in range(H + 1)])
+        controls = np.stack([c[kept[c]] for c in (index[layout.control(j)] for j in range(H))])
+        gap = nlp.rows["gap"].reshape(H, -1)
         parts = [nlp.rows[p].reshape(H, -1) for p in ("turn", "clearance", "keep_out") if nlp.rows[p].size]
-        self.path = [r[kept_row[r]] for r in (np.sort(np.concatenate([p[j] for p in parts])) for j in range(H))]
-        self.initial = nlp.rows["initial"]
-        assert not np.isfinite(np.concatenate([nlp.lbx, nlp.ubx])[np.r_[np.concatenate(self.states),
-                                                                       n_x + np.concatenate(self.states)]]).any()
+        path = np.stack([r[kept_row[r]] for r in (np.sort(np.concatenate([p[j] for p in parts])) for j in range(H))])
+        assert not np.isfinite(np.concatenate([nlp.lbx, nlp.ubx])[np.r_[states.ravel(), n_x + states.ravel()]]).any()
         for j in range(H):  # the gaps' coefficient of s_{j+1} is the identity
-            eye = jmap[np.ix_(self.gap[j], self.states[j + 1])]
-            assert np.all((eye >= 0) == np.eye(len(self.gap[j]), dtype=bool))
-        self.A = [_block(jmap, self.gap[j], self.states[j], n_j) for j in range(H)]
-        self.B = [_block(jmap, self.gap[j], self.controls[j], n_j) for j in range(H)]
-        self.C = [_block(jmap, self.path[j], self.states[j], n_j) for j in range(H)]
-        self.D = [_block(jmap, self.path[j], self.controls[j], n_j) for j in range(H)]
-        self.Q = [_block(hmap, s, s, n_h) for s in self.states]
-        self.S = [_block(hmap, self.controls[j], self.states[j], n_h) for j in range(H)]
-        self.R = [_block(hmap, c, c, n_h) for c in self.controls]
-        # the bounded controls (the slacks' zero lower bound) and the rows' finite sides
-        self.bounded = [np.flatnonzero(np.isfinite(nlp.lbx[c]) | np.isfinite(nlp.ubx[c])) for c in self.controls]
-        nx, nu = [0] + [layout.n_state] * H, [len(c) for c in self.controls] + [0]
-        self.qp = OcpQP(nx, nu, [len(b) for b in self.bounded] + [0], [len(p) for p in self.path] + [0], mode,
-                        options or {})
-        for j in range(H):
-            self.qp.set("idxbu", j, self.bounded[j])
+            assert np.all((jmap[np.ix_(gap[j], states[j + 1])] >= 0) == np.eye(gap.shape[1], dtype=bool))
+        blocks = lambda nz, missing, r, c: np.stack([_block(nz, r[j], c[j], missing) for j in range(len(r))])  # noqa: E731
+        # the bounded controls (the slacks' zero lower bound), the same in every stage
+        bounded = np.flatnonzero(np.isfinite(nlp.lbx[controls[0]]) | np.isfinite(nlp.ubx[controls[0]]))
+        assert all(np.array_equal(np.flatnonzero(np.isfinite(nlp.lbx[c]) | np.isfinite(nlp.ubx[c])), bounded)
+                   for c in controls)
+        self.index = {"A": blocks(jmap, n_j, gap, states), "B": blocks(jmap, n_j, gap, controls),
+                      "C": blocks(jmap, n_j, path, states), "D": blocks(jmap, n_j, path, controls),
+                      "Q": blocks(hmap, n_h, states, states), "S": blocks(hmap, n_h, controls, states),
+                      "R": blocks(hmap, n_h, controls, controls)}
+        self.states, self.controls, self.gap, self.path, self.initial = states, controls, gap, path, nlp.rows["initial"]
+        self.bounded = controls[:, bounded]
+        self.qp = OcpQP([0] + [layout.n_state] * H, [controls.shape[1]] * H + [0], [bounded.size] * H + [0],
+                        [path.shape[1]] * H + [0], mode, options or {})
+        self.qp.set("idxbu", 0, np.tile(bounded, (H, 1)))
         self.H, self.n_x, self.n_g, self.inf, self._stats = H, n_x, n_g, inf, {}
 
     def stats(self) -> dict:
@@ -170,48 +182,43 @@ class StageQP:
         """The step, ``lam_x`` and ``lam_g`` (full indexing) of the QP, or None where HPIPM fails."""
         hz, jz = np.append(h, 0.0), -np.append(jac, 0.0)  # jz: the negated Jacobian, A and B as they are
         finite = lambda v: np.clip(v, -self.inf, self.inf)  # noqa: E731
-        qp, H = self.qp, self.H
+        qp, H, index = self.qp, self.H, self.index
+        blocks = {k: (jz if k in "ABCD" else hz)[v] for k, v in index.items()}
+        A, C, S = blocks["A"], -blocks["C"], blocks["S"]
         r0 = lba[self.initial]  # d s_0, fixed by the initial rows (lba = uba there)
-        for j in range(H):
-            c, p, b = self.controls[j], self.path[j], self.bounded[j]
-            B, D, R, b_gap = jz[self.B[j]], -jz[self.D[j]], hz[self.R[j]], lba[self.gap[j]]
-            lg, ug, r = finite(lba[p]), finite(uba[p]), grad[c]
-            if j == 0:
-                A, C, S = jz[self.A[0]], -jz[self.C[0]], hz[self.S[0]]
-                b_gap, lg, ug, r = b_gap + A @ r0, lg - C @ r0, ug - C @ r0, r + S @ r0
-            else:
-                qp.set("A", j, jz[self.A[j]]), qp.set("Q", j, hz[self.Q[j]]), qp.set("S", j, hz[self.S[j]])
-                qp.set("C", j, -jz[self.C[j]]), qp.set("q", j, grad[self.states[j]])
-            for field, value in (("B", B), ("b", b_gap), ("R", R), ("r", r), ("D", D), ("lg", lg), ("ug", ug),
-                                 ("lbu", finite(lbx[c[b]])), ("ubu", finite(ubx[c[b]]))):
-                qp.set(field, j, value)
-        qp.set("Q", H, hz[self.Q[H]]), qp.set("q", H, grad[self.states[H]])
+        b, lg, ug, r = lba[self.gap], finite(lba[self.path]), finite(uba[self.path]), grad[self.controls]
+        b[0], lg[0], ug[0], r[0] = b[0] + A[0] @ r0, lg[0] - C[0] @ r0, ug[0] - C[0] @ r0, r[0] + S[0] @ r0
+        for field, first, values in (("A", 1, A[1:]), ("B", 0, blocks["B"]), ("b", 0, b), ("Q", 1, blocks["Q"][1:]),
+                                     ("S", 1, S[1:]), ("R", 0, blocks["R"]), ("q", 1, grad[self.states[1:]]),
+                                     ("r", 0, r), ("C", 1, C[1:]), ("D", 0, -blocks["D"]), ("lg", 0, lg),
+                                     ("ug", 0, ug), ("lbu", 0, finite(lbx[self.bounded])),
+                                     ("ubu", 0, finite(ubx[self.bounded]))):
+            qp.set(field, first, values)
         status, iterations = qp.solve()
         self._stats = {"success": status == 0, "iter_count": iterations, "return_status": status}
         if status != 0:
             return None
-        return self._unpack(hz, jz, grad, r0)
+        return self._unpack(blocks, grad, r0)
 
-    def _unpack(self, hz, jz, grad, r0) -> tuple:
+    def _unpack(self, blocks, grad, r0) -> tuple:
         """The step and the multipliers in the full indexing, from HPIPM's solution."""
-        qp, H = self.qp, self.H
+        qp, H, n_s = self.qp, self.H, self.states.shape[1]
         step, lam_x, lam_g = np.zeros(self.n_x), np.zeros(self.n_x), np.zeros(self.n_g)
         step[self.states[0]] = r0
-        for j in range(H):
-            c, p, b = self.controls[j], self.path[j], self.bounded[j]
-            step[c] = qp.get("u", j, len(c))
-            step[self.states[j + 1]] = qp.get("x", j + 1, len(self.states[j + 1]))
-            lam_g[p] = qp.get("lam_ug", j, len(p)) - qp.get("lam_lg", j, len(p))
-            lam_x[c[b]] = qp.get("lam_ubu", j, len(b)) - qp.get("lam_lbu", j, len(b))
+        step[self.controls] = qp.get("u", 0, H, self.controls.shape[1])
+        step[self.states[1:]] = qp.get("x", 1, H, n_s)
+        n_p, n_b = self.path.shape[1], self.bounded.shape[1]
+        lam_g[self.path] = qp.get("lam_ug", 0, H, n_p) - qp.get("lam_lg", 0, H, n_p)
+        lam_x[self.bounded] = qp.get("lam_ubu", 0, H, n_b) - qp.get("lam_lbu", 0, H, n_b)
         # the gaps' and the initial rows' multipliers: stationarity in the states, backwards
-        following = np.zeros(len(self.states[H]))  # the multipliers of gap j (the costate of s_{j+1})
-        for j in range(H, -1, -1):
-            s = self.states[j]
-            term = hz[self.Q[j]] @ step[s] + grad[s]
-            if j < H:
-                c, p = self.controls[j], self.path[j]
-                term += hz[self.S[j]].T @ step[c] - jz[self.C[j]].T @ lam_g[p] - jz[self.A[j]].T @ following
-            following = -term
+        s, u = step[self.states], step[self.controls]
+        term = np.einsum("kij,kj->ki", blocks["Q"], s) + grad[self.states]
+        term[:H] += (np.einsum("kji,kj->ki", blocks["S"], u)
+                     - np.einsum("kji,kj->ki", blocks["C"], lam_g[self.path]))
+        A, following = blocks["A"], -term[H]  # the multipliers of gap j (the costate of s_{j+1})
+        lam_g[self.gap[H - 1]] = following
+        for j in range(H - 1, -1, -1):
+            following = -(term[j] - A[j].T @ following)
             lam_g[self.gap[j - 1] if j > 0 else self.initial] = following
         return step, lam_x, lam_g
 
