@@ -94,6 +94,8 @@ class OcpQP:
     def set(self, field: str, first: int, values: np.ndarray) -> None:
         """Stages ``first``, ``first + 1``, ... of ``field`` from ``values`` stacked on its
         first axis (a stage's vector, or its matrix, handed over column-major)."""
+        if not len(values):
+            return
         dtype = np.int32 if field.startswith("idx") else float
         array = np.ascontiguousarray(np.swapaxes(values, 1, 2) if np.ndim(values) == 3 else values, dtype=dtype)
         setter, base, size = getattr(self.lib, f"d_ocp_qp_set_{field}"), array.ctypes.data, array[0].nbytes
