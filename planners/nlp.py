@@ -237,7 +237,11 @@ class NLPPlanner(HorizonPlanner):
                     time.perf_counter() - start,
                     {"slack_used": bool(slack.size and slack.max() > self.spec.slack_used),
                      "solver_status": str(stats.get("return_status", "")), "first_guess": first_guess, "solve_s": solve_s,
-                     "casadi_s": casadi_seconds(stats), "cold": cold, "far_step": far})
+                     "casadi_s": casadi_seconds(stats), "cold": cold, "far_step": far,
+                     **{name: stats[key] for name, key in (("convexify_s", "t_wall_convexify"), ("qp_s", "t_wall_qp"),
+                                                             ("qp_solver_s", "t_wall_solver"),
+                                                             ("qp_iterations", "qp_iterations"))
+                        if key in stats}})
 
     # ------------------------------------------------------------ pieces
 

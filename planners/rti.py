@@ -187,8 +187,9 @@ class RealTimeIteration:
             return qp, success
         out = self.hpipm.solve(h, grad, jac, lba, uba, lbx, ubx)
         stats = self._qp_status = self.hpipm.stats()
-        for key, counted in (("qp_screened", stats["screened"]), ("qp_retries", stats["retried"])):
-            self._stats[key] = self._stats.get(key, 0) + int(counted)
+        for key, counted in (("qp_screened", stats["screened"]), ("qp_retries", stats["retried"]),
+                             ("t_wall_solver", stats["t_wall_solver"]), ("qp_iterations", stats.get("iter_count", 0))):
+            self._stats[key] = self._stats.get(key, 0) + counted
         if out is None:
             return None, False
         step, qp_lam_x, qp_lam_g = out
@@ -226,9 +227,10 @@ class RealTimeIteration:
         problem, hi = self.nlp, self.heading_index
         x, p, lam_x, lam_g = problem.split_input(stacked)
         x = x.copy()
-        # wall time in CasADi's derivative evaluations and in the QP, for the benchmarks
+        # wall time in CasADi's derivative evaluations, the convexification and the QP (its
+        # data handed over, solved, the merits at its step), for the benchmarks
         self._stats = {"iter_count": 0, "return_status": "Maximum_Iterations_Exceeded", "t_wall_casadi": 0.0,
-                       "t_wall_qp": 0.0}
+                       "t_wall_convexify": 0.0, "t_wall_qp": 0.0}
         f = np.nan
         for _ in range(self.max_iter):
             tic = time.perf_counter()
@@ -239,11 +241,13 @@ class RealTimeIteration:
                 break
             cut = self.cut
             grad, g, jac, hess = d[cut[1]:cut[2]], d[cut[2]:cut[3]], d[cut[3]:cut[4]], d[cut[4]:]
+            tic = time.perf_counter()
             try:
                 h = self._convexified(hess) if self.stages is None else self.stages.convexified(hess, jac)
             except np.linalg.LinAlgError:  # an eigen-decomposition that did not converge: a failed step
                 self._stats["return_status"] = "Convexification_Failed"
                 break
+            self._stats["t_wall_convexify"] += time.perf_counter() - tic
             tic = time.perf_counter()
             qp, success = self._solve_qp(h, grad, jac, g, x, lam_x, lam_g, p)
             self._stats["t_wall_qp"] += time.perf_counter() - tic

@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import os
+import time
 
 import numpy as np
 
@@ -196,8 +197,10 @@ class StageQP:
                                      ("ug", 0, ug), ("lbu", 0, finite(lbx[self.bounded])),
                                      ("ubu", 0, finite(ubx[self.bounded]))):
             qp.set(field, first, values)
+        tic = time.perf_counter()
         status, iterations = qp.solve()
-        self._stats = {"success": status == 0, "iter_count": iterations, "return_status": status}
+        self._stats = {"success": status == 0, "iter_count": iterations, "return_status": status,
+                       "t_wall_solver": time.perf_counter() - tic}
         if status != 0:
             return None
         return self._unpack(blocks, grad, r0)
@@ -279,7 +282,8 @@ class HpipmQPs:
     them; else the full QP; a full QP that fails, again with ``retry``'s options.
     ``options``: ``mode``, ``inf`` and HPIPM's own arguments by name.
     ``solve(h, grad, jac, lba, uba, lbx, ubx)`` returns ``(step, lam_x, lam_g)`` or None,
-    ``stats()`` what the last solve did; ``fork()`` the same QPs with memory of their own."""
+    ``stats()`` what the last solve did (``t_wall_solver``: seconds in HPIPM's solve proper,
+    over the QPs tried); ``fork()`` the same QPs with memory of their own."""
 
     def __init__(self, nlp, h_sp, jac_sp, flat: np.ndarray, options: dict, retry: dict, interface: str = "direct"):
         self._args = (nlp, h_sp, jac_sp, flat, options, retry, interface)
@@ -310,11 +314,13 @@ class HpipmQPs:
         if out is not None:
             out = self.screen.complete(*out, h, grad, jac, lba, lbx)
         self._stats = {"screened": out is not None, "retried": False}
+        solver_s = self.screened.stats().get("t_wall_solver", 0.0)
         for qp in (self.full, self.retry):
             if out is not None:
                 break
             self._stats["retried"] = qp is self.retry
             out = qp.solve(h, grad, jac, lba, uba, lbx, ubx)
+            solver_s += qp.stats().get("t_wall_solver", 0.0)
         last = self.screened if self._stats["screened"] else (self.retry if self._stats["retried"] else self.full)
-        self._stats.update(last.stats(), success=out is not None)
+        self._stats.update(last.stats(), success=out is not None, t_wall_solver=solver_s)
         return out

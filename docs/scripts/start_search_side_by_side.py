@@ -1,4 +1,5 @@
-"""The nlp planner's options side by side on the bench's replayed requests, for
+"""The nlp planner's options side by side (the start search on and off; the real-time
+iteration with HPIPM directly or through CasADi, with its options or the earlier ones) on the bench's replayed requests, for
 docs/performance.md: the greedy paper-a run's requests (``bench_scenario(N)``, seed 0),
 each configuration planning request k before any plans k + 1 (the order rotating, so all
 see the same load), each warm-started from its own last plan as in closed loop.  Per
@@ -22,11 +23,35 @@ from compare.bench.frameworks import violation
 from compare.bench.steps import step_summary
 from compare.testing import bench_scenario, replayed_requests
 from planners import FALLBACK, make_planner
+from planners.rti import RealTimeIteration
 
-CONFIGS = {"search-on": ("nlp", {"start_search": True}), "search-off": ("nlp", {"start_search": False}),
-           "rti-hpipm": ("nlp", {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"}),
-           "rti-hpipm-conic": ("nlp", {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm",
-                                       "hpipm_interface": "casadi"})}
+RTI = {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"}
+# HPIPM's options before the direct interface: mode speed_abs to 1e-6
+SPEED_ABS = {"mode": "speed_abs", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-6, "tol_eq": 1e-6, "tol_ineq": 1e-6,
+             "tol_comp": 1e-6}
+# label -> (planner, options, HPIPM's options in place of RealTimeIteration.QP_OPTIONS' or None)
+CONFIGS = {"search-on": ("nlp", {"start_search": True}, None), "search-off": ("nlp", {"start_search": False}, None),
+           "rti-direct": ("nlp", RTI, None), "rti-casadi": ("nlp", {**RTI, "hpipm_interface": "casadi"}, None),
+           "rti-direct-speed_abs": ("nlp", RTI, SPEED_ABS),
+           "rti-casadi-speed_abs": ("nlp", {**RTI, "hpipm_interface": "casadi"}, SPEED_ABS)}
+
+
+def build(label: str, horizon: int, scenario):
+    """The planner of ``label`` reset on ``scenario``; with HPIPM options of its own, built
+    on a renamed copy of it (the problem cache's key: a problem of its own) while
+    ``RealTimeIteration.QP_OPTIONS`` holds them."""
+    name, options, hpipm = CONFIGS[label]
+    planner = make_planner(name, horizon=horizon, **options)
+    if hpipm is None:
+        planner.reset(scenario)
+        return planner
+    saved = RealTimeIteration.QP_OPTIONS
+    RealTimeIteration.QP_OPTIONS = {**saved, "hpipm": hpipm}
+    try:
+        planner.reset(scenario.replace(name=f"{scenario.name} ({label})"))
+    finally:
+        RealTimeIteration.QP_OPTIONS = saved
+    return planner
 
 
 def main(counts, horizons, steps: int, labels, replay: str = "greedy") -> None:
@@ -34,10 +59,7 @@ def main(counts, horizons, steps: int, labels, replay: str = "greedy") -> None:
         scenario = bench_scenario(n)
         for horizon in horizons:
             requests = replayed_requests(replay, scenario, steps, **({"horizon": horizon} if replay == "nlp" else {}))
-            planners = {label: make_planner(CONFIGS[label][0], horizon=horizon, **CONFIGS[label][1])
-                        for label in labels}
-            for planner in planners.values():
-                planner.reset(scenario)
+            planners = {label: build(label, horizon, scenario) for label in labels}
             times, parts, plans = ({k: [] for k in labels} for _ in range(3))
             plan_alternately(planners, requests, times, parts, plans=plans)
             base = np.mean(times[labels[0]])
@@ -53,6 +75,14 @@ def main(counts, horizons, steps: int, labels, replay: str = "greedy") -> None:
                       f"violation {worst:.1e}  iterations cold {its[0]} warm median {np.median(its[1:]):.0f} "
                       f"max {max(its[1:])}  far steps {far}  start {p[0].diagnostics.get('first_guess')}",
                       flush=True)
+                if "qp_s" in p[0].diagnostics:  # a real-time iteration: where its steps' time went
+                    shares = {k: sum(q.diagnostics[k] for q in p) / sum(times[label])
+                              for k in ("casadi_s", "convexify_s", "qp_s", "qp_solver_s")}
+                    qp_iterations = [q.diagnostics.get("qp_iterations", 0) for q in p]
+                    print(f"    time: CasADi {shares['casadi_s']:.0%}, convexification {shares['convexify_s']:.0%}, "
+                          f"QP {shares['qp_s']:.0%} (HPIPM's solve {shares['qp_solver_s']:.0%}), the rest "
+                          f"{1 - shares['casadi_s'] - shares['convexify_s'] - shares['qp_s']:.0%}; HPIPM iterations "
+                          f"median {np.median(qp_iterations):.0f}", flush=True)
 
 
 if __name__ == "__main__":
