@@ -54,13 +54,15 @@ class RealTimeIteration:
                   # HPIPM, called directly (planners.rti_hpipm): a one-sided row's or bound's open
                   # side at +-1e4 (1e8 stalls its interior point at the iteration cap), far
                   # beyond any step of a plan.  Its "speed_abs" mode with tolerances of 1e-6 takes
-                  # about half the iterations of "robust" (to 1e-8); where it fails (some of the
-                  # Riccati-convexified QPs of ``StageRiccati`` in closed loop), the same QP again
-                  # in ``QP_RETRY``'s "balance" mode (docs/performance.md); each iteration is one
-                  # Riccati pass over the stages
+                  # about half the iterations of "speed" to 1e-8; it stops short of the QP's
+                  # optimum in the flat directions of the headings (the objective 5e-4 above
+                  # it), and the closed loop is no worse for it (docs/performance.md); where it
+                  # fails (some of the Riccati-convexified QPs of ``StageRiccati`` in closed
+                  # loop), the same QP again in ``QP_RETRY``'s "balance" mode; each iteration is
+                  # one Riccati pass over the stages
                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-                  "hpipm": {"mode": "speed", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-8, "tol_eq": 1e-8,
-                            "tol_ineq": 1e-8, "tol_comp": 1e-8},
+                  "hpipm": {"mode": "speed_abs", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-6, "tol_eq": 1e-6,
+                            "tol_ineq": 1e-6, "tol_comp": 1e-6},
                   "proxqp": {"proxqp": {"eps_abs": 1e-9}}}
     QP_RETRY = {"hpipm": {"mode": "balance"}}  # options changed for a second try of a failed QP
 

@@ -1,6 +1,6 @@
 """The nlp planner's options side by side (the start search on and off; the real-time
-iteration with HPIPM directly or through CasADi, with its options or the earlier ones) on the bench's replayed requests, for
-docs/performance.md: the greedy paper-a run's requests (``bench_scenario(N)``, seed 0),
+iteration with HPIPM directly or through CasADi, in its default mode or in speed mode
+to 1e-8) on the bench's replayed requests, for docs/performance.md: the greedy paper-a run's requests (``bench_scenario(N)``, seed 0),
 each configuration planning request k before any plans k + 1 (the order rotating, so all
 see the same load), each warm-started from its own last plan as in closed loop.  Per
 configuration: the cold first step, the warm median, the mean and p95 over every step
@@ -14,6 +14,7 @@ CONFIG names one of ``CONFIGS`` (the first one is the ratios' base); REPLAY ``gr
 (default) or ``nlp``: the default nlp planner's own closed loop at each horizon (as
 ``aoa-compare bench frameworks --replay nlp``)."""
 
+import contextlib
 import sys
 
 import numpy as np
@@ -26,31 +27,39 @@ from planners import FALLBACK, make_planner
 from planners.rti import RealTimeIteration
 
 RTI = {"transcription": "multiple", "solver": "sqp", "qp_solver": "hpipm"}
-# HPIPM's options before the direct interface: mode speed_abs to 1e-6
-SPEED_ABS = {"mode": "speed_abs", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-6, "tol_eq": 1e-6, "tol_ineq": 1e-6,
-             "tol_comp": 1e-6}
+# HPIPM's options in its speed mode to 1e-8, in place of the default speed_abs to 1e-6
+SPEED = {"mode": "speed", "inf": 1e4, "iter_max": 100, "tol_stat": 1e-8, "tol_eq": 1e-8, "tol_ineq": 1e-8,
+         "tol_comp": 1e-8}
 # label -> (planner, options, HPIPM's options in place of RealTimeIteration.QP_OPTIONS' or None)
 CONFIGS = {"search-on": ("nlp", {"start_search": True}, None), "search-off": ("nlp", {"start_search": False}, None),
            "rti-direct": ("nlp", RTI, None), "rti-casadi": ("nlp", {**RTI, "hpipm_interface": "casadi"}, None),
-           "rti-direct-speed_abs": ("nlp", RTI, SPEED_ABS),
-           "rti-casadi-speed_abs": ("nlp", {**RTI, "hpipm_interface": "casadi"}, SPEED_ABS)}
+           "rti-direct-speed": ("nlp", RTI, SPEED),
+           "rti-casadi-speed": ("nlp", {**RTI, "hpipm_interface": "casadi"}, SPEED)}
 
 
-def build(label: str, horizon: int, scenario):
-    """The planner of ``label`` reset on ``scenario``; with HPIPM options of its own, built
-    on a renamed copy of it (the problem cache's key: a problem of its own) while
-    ``RealTimeIteration.QP_OPTIONS`` holds them."""
-    name, options, hpipm = CONFIGS[label]
-    planner = make_planner(name, horizon=horizon, **options)
+@contextlib.contextmanager
+def configured(label: str, scenario):
+    """The scenario to reset ``label``'s planner on: ``scenario`` itself, or with HPIPM
+    options of its own a renamed copy (the problem cache's key: a problem of its own),
+    ``RealTimeIteration.QP_OPTIONS`` holding them meanwhile."""
+    hpipm = CONFIGS[label][2]
     if hpipm is None:
-        planner.reset(scenario)
-        return planner
+        yield scenario
+        return
     saved = RealTimeIteration.QP_OPTIONS
     RealTimeIteration.QP_OPTIONS = {**saved, "hpipm": hpipm}
     try:
-        planner.reset(scenario.replace(name=f"{scenario.name} ({label})"))
+        yield scenario.replace(name=f"{scenario.name} ({label})")
     finally:
         RealTimeIteration.QP_OPTIONS = saved
+
+
+def build(label: str, horizon: int, scenario):
+    """The planner of ``label`` reset on ``scenario`` (``configured``)."""
+    name, options, _ = CONFIGS[label]
+    planner = make_planner(name, horizon=horizon, **options)
+    with configured(label, scenario) as own:
+        planner.reset(own)
     return planner
 
 
