@@ -27,10 +27,11 @@ class RealTimeIteration:
        skipped when a Cholesky test finds every eigenvalue above the floor; in multiple
        shooting, the stage-structured convexification of the reduced Hessian
        (``StageRiccati``);
-    3. the QP in the step (``qp_solver``: qpOASES by default; HPIPM on the stages of a
-       multiple-shooting problem, given their ``structure``, first without the clearance
-       and keep-out rows and their slacks where that step meets them: ``ScreenedQP``),
-       then a line search over
+    3. the QP in the step (``qp_solver``: qpOASES by default, through CasADi's conic
+       interface; HPIPM on the stages of a multiple-shooting problem, called directly or
+       through CasADi (``hpipm_interface``, ``planners.rti_hpipm.HpipmQPs``), first
+       without the clearance and keep-out rows and their slacks where that step meets
+       them: ``ScreenedQP``), then a line search over
        ``STEP_LENGTHS`` on the exact L1 merit function of the headings: the objective at
        ``nlp.complete(headings)``, the variables that follow the trial headings (the
        states rolled out, the least slacks their constraints need: the slack part of the
@@ -70,7 +71,7 @@ class RealTimeIteration:
         import casadi as ca
 
         self.max_iter, self.nlp = max_iter, nlp
-        self.qp_solver, self.structure = qp_solver, nlp.structure()
+        self.qp_solver = qp_solver
         variables, params, objective, g, blocks = nlp.x, nlp.p, nlp.f, nlp.g, nlp.curvature_blocks()
         n_x, n_g, n_p = nlp.n_x, nlp.n_g, nlp.n_p
         heading_index = nlp.heading_index

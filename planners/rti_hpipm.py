@@ -146,7 +146,7 @@ class StageQP:
     upper bound is active; the dynamics' and the initial rows' from stationarity), or
     None where HPIPM fails; ``stats()`` as a CasADi QP's."""
 
-    def __init__(self, nlp, h_sp, jac_sp, keep, rows, mode: str = "speed", options: dict | None = None,
+    def __init__(self, nlp, h_sp, jac_sp, keep, rows, mode: str = "speed_abs", options: dict | None = None,
                  inf: float = 1e4):
         layout, H = nlp.layout, nlp.layout.horizon
         hmap, jmap = nonzero_map(h_sp), nonzero_map(jac_sp)

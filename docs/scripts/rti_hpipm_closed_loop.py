@@ -1,5 +1,5 @@
 """The real-time iteration with HPIPM in closed loop, for docs/performance.md: two
-configurations of ``start_search_side_by_side.CONFIGS`` flown on the same seeds (each
+configurations of ``nlp_side_by_side.CONFIGS`` flown on the same seeds (each
 seed's noise the same for both), the paired difference of the squared position error at
 the steps asked, its mean (an MSE difference) and 95% interval over the seeds.
 
@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 from scipy import stats
-from start_search_side_by_side import CONFIGS, configured
+from nlp_side_by_side import CONFIGS, configured
 
 from compare import simulate
 from models import load_scenario

@@ -1,14 +1,17 @@
-"""The nlp planner's options side by side (the start search on and off; the real-time
-iteration with HPIPM directly or through CasADi, in its default mode or in speed mode
-to 1e-8) on the bench's replayed requests, for docs/performance.md: the greedy paper-a run's requests (``bench_scenario(N)``, seed 0),
-each configuration planning request k before any plans k + 1 (the order rotating, so all
-see the same load), each warm-started from its own last plan as in closed loop.  Per
-configuration: the cold first step, the warm median, the mean and p95 over every step
-(``compare.bench.steps.step_summary``), the fallbacks, the largest violation, IPOPT's
-iterations on the cold step and the warm steps' median, the far steps, and the
-configurations' mean ratio to the first one's.
+"""The nlp planner's options side by side on the bench's replayed requests, for
+docs/performance.md: the start search on and off; the real-time iteration with HPIPM
+directly or through CasADi, in its default mode or in speed mode to 1e-8.  The greedy
+paper-a run's requests (``bench_scenario(N)``, seed 0), each configuration planning
+request k before any plans k + 1 (the order rotating, so all see the same load), each
+warm-started from its own last plan as in closed loop.  Per configuration: the cold
+first step, the warm median, the mean and p95 over every step
+(``compare.bench.steps.step_summary``), the fallbacks, the largest violation, the
+solver's iterations on the cold step and the warm steps' median, the far steps, and the
+mean's ratio to the first configuration's; for a real-time iteration, where its steps'
+time went (the nlp diagnostics' ``casadi_s``, ``convexify_s``, ``qp_s``,
+``qp_solver_s``) and HPIPM's iterations.
 
-    python docs/scripts/start_search_side_by_side.py N,N H,H STEPS CONFIG[,CONFIG...] [REPLAY]
+    python docs/scripts/nlp_side_by_side.py N,N H,H STEPS CONFIG[,CONFIG...] [REPLAY]
 
 CONFIG names one of ``CONFIGS`` (the first one is the ratios' base); REPLAY ``greedy``
 (default) or ``nlp``: the default nlp planner's own closed loop at each horizon (as
