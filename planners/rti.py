@@ -120,9 +120,7 @@ class RealTimeIteration:
         trial = ca.MX.sym("trial", n_psi + n_p)
         self.merit = InPlace(ca.Function("rti_merit_stacked", [trial], [self._merit(trial[:n_psi], trial[n_psi:])]))
         self.jac_sp = jac.sparsity()
-        # HPIPM on the lifted problem (first the QP without the clearance and keep-out rows),
-        # directly or through CasADi (``hpipm_interface``); any other QP solver through
-        # CasADi's conic interface
+        # HPIPM on the lifted problem (``hpipm_interface``); any other QP solver through CasADi
         self.hpipm = (HpipmQPs(nlp, h_sp, self.jac_sp, flat, self.QP_OPTIONS["hpipm"], self.QP_RETRY["hpipm"],
                                hpipm_interface) if qp_solver == "hpipm" and nlp.layout is not None else None)
         self.qp = self.qp_function() if self.hpipm is None else None
