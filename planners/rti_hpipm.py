@@ -30,8 +30,6 @@ from .rti_stages import ScreenedQP, nonzero_map
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}  # HPIPM's enum hpipm_mode
 STAGE_FIELDS = ("A", "B", "b", "Q", "S", "R", "q", "r", "C", "D", "lg", "ug", "lbu", "ubu", "idxbu")
 SOLUTION_FIELDS = ("u", "x", "lam_lg", "lam_ug", "lam_lbu", "lam_ubu")
-_DOUBLES = ctypes.POINTER(ctypes.c_double)
-_INTS = ctypes.POINTER(ctypes.c_int)
 
 
 @functools.lru_cache(maxsize=1)

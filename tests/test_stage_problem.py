@@ -246,7 +246,8 @@ def test_a_real_time_iteration_starts_and_stays_within_the_turn_limits(options):
     turns = np.abs(wrap_angle(np.diff(np.vstack([turned.headings_rad, _planned_headings(turned, plan)]), axis=0)))
     assert plan.status == "ok" and turns.max() <= scenario.max_turn_rad * (1.0 + 1e-9)
     # the real-time iteration meets the clearance to first order only (a step of 0.8 rad here
-    # enters d_min by 2% on the lifted QP's optimum): a plan that enters it must say so
+    # enters d_min by 0.3% at HPIPM's tolerance, 2% at the QP's optimum): a plan that
+    # enters it must say so
     assert violation(turned, plan.planned_positions_m) <= 1e-6 or plan.diagnostics["slack_used"]
 
 
