@@ -9,26 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .casadi_util import InPlace
-from .rti_stages import StageRiccati
+from .rti_stages import StageRiccati, block_sparsity
 from .stages import stage_problem
-
-
-def block_sparsity(n_x: int, blocks: list):
-    """A CasADi sparsity of an ``n_x`` square matrix dense on each diagonal block (index
-    sets ``blocks``) and diagonal elsewhere, and the nonzero numbers of that diagonal."""
-    import casadi as ca
-
-    curved = np.zeros(n_x, dtype=bool)
-    rows, cols = [], []
-    for block in blocks:
-        curved[block] = True
-        r, c = np.meshgrid(block, block, indexing="ij")
-        rows.append(r.ravel()), cols.append(c.ravel())
-    flat = np.flatnonzero(~curved)
-    rows.append(flat), cols.append(flat)
-    sparsity = ca.Sparsity.triplet(n_x, n_x, np.concatenate(rows).tolist(), np.concatenate(cols).tolist())
-    where = np.array(ca.densify(ca.DM(sparsity, np.arange(sparsity.nnz(), dtype=float))))
-    return sparsity, where[flat, flat].astype(int)
 
 
 class LiftedLinearisation:
@@ -54,7 +36,8 @@ class LiftedLinearisation:
         problem = stage_problem(spec, cost, self.unit_m)
         layout, x, g = problem.layout, problem.x, problem.g
         H, N = spec.horizon, spec.n_platforms
-        h_sp, flat_nz = block_sparsity(problem.n_x, problem.curvature_blocks())
+        h_sp, where, flat = block_sparsity(problem.n_x, problem.curvature_blocks())
+        flat_nz = where[flat, flat]
         lam = ca.SX.sym("lam", problem.n_g)
         exact = ca.hessian(problem.cost + ca.dot(lam, g), x)[0]
         jac = ca.jacobian(g, x)

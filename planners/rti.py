@@ -12,7 +12,7 @@ import scipy.linalg.lapack
 
 from .casadi_util import InPlace, quiet_stdout
 from .rti_hpipm import HpipmQPs
-from .rti_stages import EIGEN_FLOOR, StageRiccati
+from .rti_stages import EIGEN_FLOOR, StageRiccati, block_sparsity
 
 
 class RealTimeIteration:
@@ -79,24 +79,13 @@ class RealTimeIteration:
         self.n_x, self.n_g, self.n_psi, self.n_p = n_x, n_g, n_psi, n_p
         self.heading_index = heading_index
         # --- the Hessian's sparsity: its dense diagonal blocks, and a diagonal for the rest
-        curved = np.zeros(n_x, dtype=bool)
-        rows, cols = [], []
-        for block in blocks:
-            curved[block] = True
-            r, c = np.meshgrid(block, block, indexing="ij")
-            rows.append(r.ravel()), cols.append(c.ravel())
-        flat = np.flatnonzero(~curved)
-        rows.append(flat), cols.append(flat)
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        h_sp = ca.Sparsity.triplet(n_x, n_x, rows.tolist(), cols.tolist())
-        where = ca.DM(h_sp, np.arange(h_sp.nnz(), dtype=float))  # nonzero number of each entry
-        dense = np.array(ca.densify(where))
+        h_sp, dense, flat = block_sparsity(n_x, blocks)
         # the blocks' nonzero numbers, grouped by size: each group tested in one batched call
         by_size = {}
         for b in blocks:
-            by_size.setdefault(len(b), []).append(dense[np.ix_(b, b)].astype(int))
+            by_size.setdefault(len(b), []).append(dense[np.ix_(b, b)])
         self.blocks = [np.stack(group) for group in by_size.values()]
-        self.flat_nz = dense[flat, flat].astype(int)
+        self.flat_nz = dense[flat, flat]
         self.h_sp = h_sp
         jac = ca.jacobian(g, variables)
         # --- derivatives at (x, p, lam_g), stacked: f, grad f, g, jac g (nonzeros), Hessian of L (nonzeros)

@@ -62,6 +62,24 @@ def nonzero_map(sparsity) -> np.ndarray:
     return np.array(ca.densify(where)).astype(int) - 1
 
 
+def block_sparsity(n_x: int, blocks: list) -> tuple:
+    """``(sparsity, where, flat)``: a CasADi sparsity of an ``n_x`` square matrix dense on
+    each diagonal block (index sets ``blocks``) and diagonal elsewhere, the dense matrix
+    of its nonzero numbers (``nonzero_map``), and the indices outside every block."""
+    import casadi as ca
+
+    curved = np.zeros(n_x, dtype=bool)
+    rows, cols = [], []
+    for block in blocks:
+        curved[block] = True
+        r, c = np.meshgrid(block, block, indexing="ij")
+        rows.append(r.ravel()), cols.append(c.ravel())
+    flat = np.flatnonzero(~curved)
+    rows.append(flat), cols.append(flat)
+    sparsity = ca.Sparsity.triplet(n_x, n_x, np.concatenate(rows).tolist(), np.concatenate(cols).tolist())
+    return sparsity, nonzero_map(sparsity), flat
+
+
 def symmetric_part(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + m.T)
 
