@@ -141,7 +141,7 @@ def test_the_paper_rule_under_chance_rotates_onto_the_grown_circle():
 
 
 def test_the_scenario_fields_and_their_checks(tmp_path, capsys):
-    s = load_scenario("emitter-approach")
+    s = load_scenario("paper-a")  # no clearance_model in its file: the paper's default
     assert s.clearance_model == "estimate" and s.clearance_confidence == DEFAULT_CONFIDENCE
     assert CLEARANCE_MODELS == ("estimate", "chance") and clearance_quantile(s) == 0.0
     assert clearance_quantile(s.replace(clearance_model="chance")) == pytest.approx(stats.norm.ppf(DEFAULT_CONFIDENCE))
@@ -149,7 +149,7 @@ def test_the_scenario_fields_and_their_checks(tmp_path, capsys):
                          ("clearance_confidence", 0.2), ("clearance_confidence", float("nan"))):
         with pytest.raises(ScenarioError, match=field):
             s.replace(**{field: value})
-    text = 'clearance_model = "chance"\nclearance_confidence = 1.5\n' + load_scenario_text("emitter-approach")
+    text = 'clearance_model = "chance"\nclearance_confidence = 1.5\n' + load_scenario_text("paper-a")
     path = tmp_path / "bad.toml"
     path.write_text(text)
     assert main(["simulate", str(path), "--steps", "2", "--out", str(tmp_path / "o")]) == 2

@@ -24,7 +24,7 @@ seeds = "0:6"
 steps = 10
 divergence_m = 3000.0
 scenarios = [{ name = "pen", base = "paper-a" },
-             { name = "ko", base = "emitter-approach", threat_model = "keep-out" }]
+             { name = "ko", base = "emitter-approach", threat_model = "keep-out", safety_rule = "paper", clearance_model = "estimate" }]
 [[planners]]
 name = "greedy"
 [[planners]]

@@ -113,7 +113,7 @@ def test_the_spec_applies_each_margin_once():
     from planners.horizon import CONSTRAINT_MARGIN, RTI_CLEARANCE_MARGIN, SLACK_USED
     from planners.nlp import NLPOptions
 
-    scenario = load_scenario("threat-corridor")  # keep-out threats
+    scenario = load_scenario("threat-corridor").replace(clearance_model="estimate")  # keep-out threats, d_min
     plain = NLPOptions(horizon=2).spec(scenario)
     rti = NLPOptions(horizon=2, solver="sqp").spec(scenario)
     wide = NLPOptions(horizon=2, inflate_clearance=True).spec(scenario)
@@ -160,7 +160,7 @@ def test_the_chance_clearance_radius_holds_the_predicted_covariance():
 
     scenario = load_scenario("single-platform-bot").replace(clearance_model="chance", clearance_confidence=0.999)
     spec = NLPOptions(horizon=3).spec(scenario)
-    assert spec.chance and not NLPOptions(horizon=3).spec(load_scenario("single-platform-bot")).chance
+    assert spec.chance and not NLPOptions(horizon=3).spec(scenario.replace(clearance_model="estimate")).chance
     rng = np.random.default_rng(4)
     for request in sample_requests(scenario, count=3):
         positions = request.positions_m + rng.uniform(-3000.0, 3000.0, (3, scenario.n_platforms, 2))
@@ -178,7 +178,7 @@ def test_nlp_plans_keep_the_chance_radius(options):
     (d_min alone left them 11-14% inside it)."""
     from compare.testing import replayed_requests
 
-    scenario = load_scenario("single-platform-bot").replace(clearance_model="chance")
+    scenario = load_scenario("single-platform-bot").replace(safety_rule="paper", clearance_model="chance")
     requests = replayed_requests("nlp", scenario, 40, horizon=5)[-4:]
     planner = make_planner("nlp", horizon=5, **options)
     for request in requests:

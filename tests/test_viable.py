@@ -19,7 +19,8 @@ from models.safety import SAFETY_RULES, apply_safety, interventions, step_positi
 from models.viability import Clearance, backup_margin, start_allows, viable_headings
 from planners import make_planner
 
-SCENARIO = load_scenario("emitter-approach").replace(safety_rule="viable")  # L = 300 m, phi = 30 deg, d = 1 km
+# L = 300 m, phi = 30 deg, d = 1 km; the clearance about the estimate
+SCENARIO = load_scenario("emitter-approach").replace(safety_rule="viable", clearance_model="estimate")
 L = SCENARIO.speed_mps * SCENARIO.dt_s
 PHI, D = SCENARIO.max_turn_rad, SCENARIO.d_min_m
 
@@ -142,7 +143,8 @@ def test_viability_is_kept_from_a_viable_state(r, a, heading, wish, speed, cours
 
 def test_shipped_starts_allow_the_rule_and_a_start_at_the_circle_does_not():
     for name in shipped_scenarios():
-        s = load_scenario(name).replace(safety_rule="viable")
+        # about the estimate: under the chance model the broad priors' radius holds most starts (deviation 19)
+        s = load_scenario(name).replace(safety_rule="viable", clearance_model="estimate")
         fixed_observer = s.speed_mps * s.dt_s < 1e-6  # gordon-1993: it cannot turn away from a target passing by
         assert bool(start_allows(s)) == (not fixed_observer), name
     at_circle = SCENARIO.replace(platform_positions0=[[8000.0, 2000.0 - D - 10.0]] * 1,
