@@ -244,7 +244,7 @@ def test_first_guess_is_one_policy_for_both_horizon_planners():
     and both name it in their diagnostics."""
     from planners.horizon import FIRST_GUESS
 
-    scenario = load_scenario("cluttered")
+    scenario = load_scenario("cluttered").replace(clearance_model="estimate")
     request = replayed_requests("greedy", scenario, steps=1)[0]
     guesses = []
     for name in ("nlp", "convex"):

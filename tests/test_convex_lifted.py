@@ -163,7 +163,7 @@ def test_under_chance_the_rows_and_plans_keep_the_inflated_radius(subproblem):
     from models import load_scenario
     from planners.horizon import CONSTRAINT_MARGIN
 
-    scenario = load_scenario("single-platform-bot").replace(clearance_model="chance")
+    scenario = load_scenario("single-platform-bot").replace(safety_rule="paper", clearance_model="chance")
     requests = replayed_requests("nlp", scenario, 40, horizon=5)[-4:]
     planner = make_planner("convex", horizon=5, iterations=50, subproblem=subproblem)
     for request in requests:

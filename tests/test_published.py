@@ -214,8 +214,8 @@ def test_inflated_clearance_eq50_restores_it(kappa_m, turn_deg):
 
 
 # the viable rule (the safety layer's backup manoeuvre) against eqs. 48-50, on
-# emitter-approach's kinematics: L = v T = 300 m, phi = 30 deg, kappa = d_min = 1 km
-VIABLE = load_scenario("emitter-approach").replace(safety_rule="viable")
+# emitter-approach's kinematics: L = v T = 300 m, phi = 30 deg, kappa = d_min = 1 km about the estimate
+VIABLE = load_scenario("emitter-approach").replace(safety_rule="viable", clearance_model="estimate")
 L = VIABLE.speed_mps * VIABLE.dt_s
 PHI, D = VIABLE.max_turn_rad, VIABLE.d_min_m
 
