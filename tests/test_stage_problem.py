@@ -189,10 +189,13 @@ def test_an_unavailable_plugin_is_one_line_naming_it(monkeypatch):
 
 
 def _cluttered_first_request():
-    """The first request of a greedy closed loop on ``cluttered`` (one platform, five soft threats)."""
+    """The first request of a greedy closed loop on ``cluttered`` (one platform, five soft threats)
+    under the paper's setting, the request these tests were written for (under the chance
+    clearance FATROP's restoration phase can loop on it without end, the upstream hang
+    docs/planners.md describes)."""
     from compare.testing import replayed_requests
 
-    scenario = load_scenario("cluttered")
+    scenario = load_scenario("cluttered").replace(safety_rule="paper", clearance_model="estimate")
     return scenario, replayed_requests("greedy", scenario, 1)[0]
 
 
