@@ -78,7 +78,7 @@ def solver_options(options, nlp, cold: bool = False, searched: bool = False) -> 
         **({"warm_start_mult_bound_push": 1e-9} if lifted else {}),
         # a searched first step: the probing oracle takes the barrier from the affine step,
         # which from that start is short; with the quality function a first step walked
-        # 40 to 100 iterations where probing takes 3 (docs/performance.md)
+        # many times the iterations probing takes (docs/performance.md)
         **({"mu_oracle": "probing"} if searched else {}),
     }}
 
