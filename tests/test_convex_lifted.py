@@ -8,6 +8,7 @@ the chance clearance both forms' rows and plans keep the inflated radius."""
 import numpy as np
 import pytest
 
+from chance_reference import chance_radius_m
 from compare.testing import check_lockstep, check_planner, check_threads, replayed_requests
 from models.ops import NUMPY
 from models.scenario_files import scenario_from_dict, scenario_to_dict
@@ -137,22 +138,6 @@ def test_a_step_still_inside_a_circle_plans_again_from_the_first_guess():
     assert with_restart.diagnostics["first_guess"] == "greedy heading held"
 
 
-def _chance_radius_m(request, positions_m, d_min_m, confidence):
-    """The chance radius d_min + z sigma_n written out here (z from SciPy's normal quantile,
-    sigma_n the predicted position standard deviation along each position's line to its
-    stage's predicted target F^(j+1) x_{k|k}), and the distances to those targets."""
-    from scipy.stats import norm
-
-    x, centres = request.posterior.x, []
-    for _ in range(len(positions_m)):
-        x = request.cost.F @ x
-        centres.append(x[[0, 2]])
-    offset = positions_m - np.array(centres)[:, None, :]
-    n = offset / np.linalg.norm(offset, axis=-1, keepdims=True)
-    sigma = np.sqrt(np.einsum("...i,ij,...j->...", n, request.predicted.P[np.ix_([0, 2], [0, 2])], n))
-    return d_min_m + norm.ppf(confidence) * sigma, np.linalg.norm(offset, axis=-1)
-
-
 @pytest.mark.parametrize("subproblem", ["condensed", "lifted"])
 def test_under_chance_the_rows_and_plans_keep_the_inflated_radius(subproblem):
     """On the last requests of nlp's closed loop on single-platform-bot under
@@ -171,7 +156,7 @@ def test_under_chance_the_rows_and_plans_keep_the_inflated_radius(subproblem):
         model = planner.problem.step(request)
         nominal = model.evaluate(planner.nominal(request)[0])
         values, _ = model.linearise(nominal, planner.options.trust_region_rad)
-        radius, distance = _chance_radius_m(request, nominal.positions, scenario.d_min_m, scenario.clearance_confidence)
+        radius, distance = chance_radius_m(request, nominal.positions, scenario.d_min_m, scenario.clearance_confidence)
         radius *= 1.0 + CONSTRAINT_MARGIN
         assert radius.min() > 1.05 * scenario.d_min_m
         np.testing.assert_allclose(values["b_clear"], (distance / radius).ravel(), rtol=1e-10)
@@ -179,7 +164,7 @@ def test_under_chance_the_rows_and_plans_keep_the_inflated_radius(subproblem):
         np.testing.assert_allclose(values["bend_clear"], (half_step / radius).ravel(), rtol=1e-10)
         plan = planner.plan(request)
         assert plan.status == "ok" and not plan.diagnostics["slack_used"]
-        radius, distance = _chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
+        radius, distance = chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
                                             scenario.clearance_confidence)
         assert np.all(distance >= radius * (1 - 1e-7))
         assert np.any(distance <= radius * (1 + 1e-3))

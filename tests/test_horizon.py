@@ -8,6 +8,7 @@ import threading
 import numpy as np
 import pytest
 
+from chance_reference import chance_radius_m
 from models import InputError, load_scenario
 from models.bearings import wrap_angle
 from planners import make_planner
@@ -133,23 +134,6 @@ def test_the_spec_applies_each_margin_once():
     assert soft.soft_threats and not soft.keep_out_circles
 
 
-def _chance_radius_m(request, positions_m, d_min_m, confidence):
-    """The chance radius d_min + z sigma_n written out here: z from SciPy's normal
-    quantile, sigma_n the predicted position standard deviation along each planned
-    position's line to its stage's predicted target F^(j+1) x_{k|k}."""
-    from scipy.stats import norm
-
-    x, centres = request.posterior.x, []
-    for _ in range(len(positions_m)):
-        x = request.cost.F @ x
-        centres.append(x[[0, 2]])
-    offset = positions_m - np.array(centres)[:, None, :]
-    n = offset / np.linalg.norm(offset, axis=-1, keepdims=True)
-    block = request.predicted.P[np.ix_([0, 2], [0, 2])]
-    sigma = np.sqrt(np.einsum("...i,ij,...j->...", n, block, n))
-    return d_min_m + norm.ppf(confidence) * sigma, np.linalg.norm(offset, axis=-1)
-
-
 def test_the_chance_clearance_radius_holds_the_predicted_covariance():
     """Under ``clearance_model = "chance"`` the spec's radius is the chance margin about
     each stage's predicted target with the predicted covariance P_{k+1|k} held, with the
@@ -164,7 +148,7 @@ def test_the_chance_clearance_radius_holds_the_predicted_covariance():
     rng = np.random.default_rng(4)
     for request in sample_requests(scenario, count=3):
         positions = request.positions_m + rng.uniform(-3000.0, 3000.0, (3, scenario.n_platforms, 2))
-        expected, _ = _chance_radius_m(request, positions, scenario.d_min_m, 0.999)
+        expected, _ = chance_radius_m(request, positions, scenario.d_min_m, 0.999)
         np.testing.assert_allclose(spec.clearance_radii_m(request, positions), expected * (1 + CONSTRAINT_MARGIN),
                                    rtol=1e-12)
     np.testing.assert_array_equal(spec.clearance_radii_m(), [scenario.d_min_m * (1 + CONSTRAINT_MARGIN)] * 3)
@@ -185,7 +169,7 @@ def test_nlp_plans_keep_the_chance_radius(options):
         planner.reset(scenario)
         plan = planner.plan(request)
         assert plan.status == "ok" and not plan.diagnostics["slack_used"]
-        radius, distance = _chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
+        radius, distance = chance_radius_m(request, plan.planned_positions_m, scenario.d_min_m,
                                             scenario.clearance_confidence)
         assert np.all(distance >= radius * (1 - 1e-7))
         assert np.any(distance <= radius * (1 + 1e-3))  # riding it: the chance radius is what binds
